@@ -1,0 +1,93 @@
+"""The one place that initialises Taichi (entry points and test fixtures call it).
+
+Never at import: ``import taichi_shock`` has no side effects on Taichi.
+"""
+
+from __future__ import annotations
+
+import os
+
+import taichi as ti
+
+_current: dict[str, object] = {}
+
+ARCHES = ("auto", "cpu", "cuda")
+PRECISIONS = ("f64", "f32")
+
+
+def cuda_available() -> bool:
+    """True when Taichi can run on CUDA here (checked without initialising a runtime)."""
+    try:
+        from taichi._lib import core as _ti_core
+
+        return bool(_ti_core.with_cuda()) and _has_cuda_device()
+    except Exception:  # pragma: no cover - depends on the wheel
+        return False
+
+
+def _has_cuda_device() -> bool:
+    if os.environ.get("TAICHI_SHOCK_NO_CUDA"):
+        return False
+    for lib in ("libcuda.so.1", "libcuda.so"):
+        try:
+            import ctypes
+
+            cuda = ctypes.CDLL(lib)
+            count = ctypes.c_int(0)
+            if cuda.cuInit(0) == 0 and cuda.cuDeviceGetCount(ctypes.byref(count)) == 0:
+                return count.value > 0
+        except OSError:
+            continue
+    return False
+
+
+def available_arches() -> list[str]:
+    """Concrete arches this machine can run: always 'cpu', plus 'cuda' with a GPU."""
+    return ["cpu"] + (["cuda"] if cuda_available() else [])
+
+
+def resolve_arch(arch: str) -> str:
+    if arch not in ARCHES:
+        raise ValueError(f"arch must be one of {ARCHES}, got {arch!r}")
+    if arch == "auto":
+        return "cuda" if cuda_available() else "cpu"
+    if arch == "cuda" and not cuda_available():
+        raise RuntimeError("arch 'cuda' requested but no CUDA device is available here")
+    return arch
+
+
+def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None = None,
+                debug: bool = False, force: bool = False) -> str:
+    """Initialise Taichi once for (arch, precision); returns the concrete arch.
+
+    Calling again with the same settings is a no-op; other settings reset Taichi (every
+    existing field and kernel is then invalid).
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    concrete = resolve_arch(arch)
+    key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug}
+    if _current == key and not force:
+        return concrete
+    if _current:
+        ti.reset()
+    fp = ti.f64 if precision == "f64" else ti.f32
+    kwargs = dict(arch=getattr(ti, concrete), default_fp=fp, default_ip=ti.i32,
+                  debug=debug, log_level=ti.WARN, offline_cache=True)
+    if threads is not None and concrete == "cpu":
+        kwargs["cpu_max_num_threads"] = int(threads)
+    if concrete == "cuda":
+        kwargs["device_memory_fraction"] = 0.8
+    ti.init(**kwargs)
+    _current.clear()
+    _current.update(key)
+    return concrete
+
+
+def current() -> dict[str, object]:
+    """Settings of the live Taichi runtime ({} before init)."""
+    return dict(_current)
+
+
+def dtype_of(precision: str):
+    return ti.f64 if precision == "f64" else ti.f32

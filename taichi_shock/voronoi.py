@@ -1,0 +1,147 @@
+"""Per-particle Voronoi volumes and volume fractions (paper eq 14), behind a small interface.
+
+A backend takes positions and a box and returns one cell volume per position:
+
+    backend.volumes(positions (n, 3), bounds ((x0, x1), (y0, y1), (z0, z1)),
+                    periodic (px, py, pz)) -> (n,) volumes
+
+The engine's box is periodic in y and z and bounded by walls at the inflow and outflow
+planes. ``HostVoronoi`` (Voro++ through pyvoro2) is the reference; faster backends are
+checked against it. :class:`VoronoiVolumeFraction` is the observer that refreshes
+``ParticleState.phi_v`` every N steps and keeps its own timing.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Protocol
+
+import numpy as np
+
+PARTICLE_VOLUME = math.pi / 6.0
+"""Volume of a unit-diameter sphere (engine units)."""
+
+Bounds = tuple[tuple[float, float], tuple[float, float], tuple[float, float]]
+
+
+class VoronoiBackend(Protocol):
+    name: str
+
+    def volumes(self, positions: np.ndarray, bounds: Bounds,
+                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray: ...
+
+
+def wrap_into(positions: np.ndarray, bounds: Bounds,
+              periodic: tuple[bool, bool, bool]) -> np.ndarray:
+    """Wrap periodic coordinates into [lo, hi); non-periodic ones are left as they are."""
+    p = np.array(positions, dtype=np.float64, copy=True)
+    for a in range(3):
+        if periodic[a]:
+            lo, hi = bounds[a]
+            p[:, a] = lo + np.mod(p[:, a] - lo, hi - lo)
+            p[p[:, a] >= hi, a] = lo  # mod can round up to exactly hi
+    return p
+
+
+class HostVoronoi:
+    """Voro++ (via pyvoro2's ``OrthorhombicCell``, per-axis periodic flags) on the host."""
+
+    name = "voro++"
+
+    def __init__(self, block_size: float | None = 2.5):
+        self.block_size = block_size
+
+    def volumes(self, positions: np.ndarray, bounds: Bounds,
+                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray:
+        import pyvoro2
+
+        p = wrap_into(positions, bounds, periodic)
+        n = len(p)
+        if n == 0:
+            return np.zeros(0)
+        for a in range(3):
+            if not periodic[a]:
+                lo, hi = bounds[a]
+                if p[:, a].min() < lo or p[:, a].max() > hi:
+                    raise ValueError(f"positions outside the walls on axis {'xyz'[a]}: "
+                                     f"[{p[:, a].min():.6g}, {p[:, a].max():.6g}] not in "
+                                     f"[{lo}, {hi}]")
+        dom = pyvoro2.OrthorhombicCell(bounds=tuple(tuple(map(float, b)) for b in bounds),
+                                       periodic=tuple(bool(x) for x in periodic))
+        cells = pyvoro2.compute(p, domain=dom, block_size=self.block_size,
+                                return_vertices=False, return_adjacency=False,
+                                return_faces=False, output="cells", include_empty=True)
+        vol = np.empty(n)
+        for c in cells:
+            vol[c["id"]] = c["volume"]
+        return vol
+
+
+def volume_fraction(volumes: np.ndarray) -> np.ndarray:
+    """phi_v = V_p / V_i for unit-diameter spheres."""
+    return PARTICLE_VOLUME / volumes
+
+
+def make_backend(name: str) -> VoronoiBackend:
+    """Backend by scene name ('voro++', 'taichi', 'auto')."""
+    if name in ("voro++", "auto"):
+        # 'auto' picks the Taichi backend once it exists and passes its self-check.
+        try:
+            if name == "auto":
+                from .voronoi_taichi import auto_backend  # noqa: F401  (issue 9)
+
+                return auto_backend()
+        except ImportError:
+            pass
+        return HostVoronoi()
+    if name == "taichi":
+        from .voronoi_taichi import TaichiVoronoi
+
+        return TaichiVoronoi()
+    raise ValueError(f"unknown Voronoi backend {name!r}; choose 'auto', 'voro++' or 'taichi'")
+
+
+class VoronoiVolumeFraction:
+    """Refreshes each particle's Voronoi volume fraction in a :class:`ParticleState`.
+
+    Particles between the walls ``x_in <= x <= x_out`` are tessellated; any outside
+    (being inserted upstream, or past the outflow before deletion) get ``outside_value``.
+    """
+
+    def __init__(self, backend: VoronoiBackend, x_in: float, x_out: float, width: float,
+                 outside_value: float = 0.0):
+        self.backend = backend
+        half = width / 2.0
+        self.bounds: Bounds = ((x_in, x_out), (-half, half), (-half, half))
+        self.periodic = (False, True, True)
+        self.outside_value = outside_value
+        self.calls = 0
+        self.seconds = 0.0
+
+    def compute(self, positions: np.ndarray) -> np.ndarray:
+        """phi_v for every position (outside_value for those outside the walls)."""
+        t0 = time.perf_counter()
+        x = positions[:, 0]
+        inside = (x >= self.bounds[0][0]) & (x <= self.bounds[0][1])
+        phi = np.full(len(positions), self.outside_value)
+        if inside.any():
+            phi[inside] = volume_fraction(
+                self.backend.volumes(positions[inside], self.bounds, self.periodic))
+        self.calls += 1
+        self.seconds += time.perf_counter() - t0
+        return phi
+
+    def refresh(self, state) -> None:
+        """Recompute phi_v for the used slots of ``state`` and write it back."""
+        n = state.n
+        if n == 0:
+            return
+        pos = state.position.to_numpy()[:n]
+        active = state.active.to_numpy()[:n] == 1
+        phi = np.full(n, self.outside_value)
+        if active.any():
+            phi[active] = self.compute(pos[active])
+        buf = state.phi_v.to_numpy()
+        buf[:n] = phi
+        state.phi_v.from_numpy(buf)
