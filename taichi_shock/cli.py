@@ -56,10 +56,13 @@ def build_parser() -> argparse.ArgumentParser:
             p = sub.add_parser(name, help=f"(unavailable: {exc})")
             p.set_defaults(func=_unavailable(name, str(exc)))
             continue
-        if module == __name__:
+        if module == "taichi_shock.cli":
             _register_own(sub)
-        else:
+        elif hasattr(mod, "register"):
             mod.register(sub)
+        else:
+            p = sub.add_parser(name, help="(unavailable: not implemented yet)")
+            p.set_defaults(func=_unavailable(name, f"{module} has no register()"))
         done.add(module)
     return parser
 
