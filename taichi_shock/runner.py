@@ -1,0 +1,295 @@
+"""Run a scene to completion with outputs: the ``taichi-shock run`` command and its Python API.
+
+    from taichi_shock.runner import run_scene
+    summary = run_scene(load_scene("scenes/case1_reduced_e0.7.toml"), out_dir="runs/c1")
+
+A run folder holds ``scene.toml`` (the full validated scene), ``run.h5`` (docs/output.md),
+``checkpoints/``, optional ``vtk/`` and ``images/``, and ``summary.json`` (written last,
+atomically: its presence means the run finished). An existing non-empty folder is refused
+unless ``resume`` (continue from its latest good checkpoint) or ``overwrite``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .scene import Scene, SceneError, load_scene
+
+
+class RunFolderError(RuntimeError):
+    """The output folder cannot be used as asked (exists, or nothing to resume)."""
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def prepare_out_dir(out: Path, resume: bool, overwrite: bool) -> bool:
+    """Create or check the run folder. Returns True when an earlier run is to be resumed."""
+    if resume and overwrite:
+        raise RunFolderError("choose one of --resume and --overwrite")
+    if out.exists() and any(out.iterdir()):
+        if overwrite:
+            shutil.rmtree(out)
+        elif resume:
+            return True
+        else:
+            raise RunFolderError(
+                f"{out} exists and is not empty; pass --resume to continue it or --overwrite "
+                "to replace it (nothing was written)")
+    elif resume:
+        raise RunFolderError(f"--resume: {out} holds no run to resume")
+    out.mkdir(parents=True, exist_ok=True)
+    return False
+
+
+def default_out_dir(scene: Scene) -> Path:
+    return Path(scene.output.dir) if scene.output.dir else Path("runs") / scene.name
+
+
+class _Progress:
+    """tqdm progress bar with steps/s, active particles and ETA; silent when disabled."""
+
+    def __init__(self, total: int, initial: int, enabled: bool):
+        self.bar = None
+        self.every = max(1, total // 500)
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True,
+                            file=sys.stderr, mininterval=0.5, smoothing=0.1)
+
+    def __call__(self, sim) -> None:
+        if self.bar is None or sim.step_count % self.every:
+            return
+        self.bar.n = sim.step_count
+        self.bar.set_postfix(active=sim.state.n, phase=sim.phase, refresh=False)
+        self.bar.refresh()
+
+    def close(self, sim) -> None:
+        if self.bar is not None:
+            self.bar.n = sim.step_count
+            self.bar.close()
+
+
+def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool = False,
+              overwrite: bool = False, steps: int | None = None, arch: str | None = None,
+              precision: str | None = None, progress: bool | None = None,
+              analyze: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+    """Run ``scene`` with its outputs into ``out_dir``; returns the summary dictionary.
+
+    ``stop_after`` ends the call after that many steps of this call without finishing the
+    run (no summary.json) — used to test resuming.
+    """
+    from .io.checkpoint import load_latest_checkpoint, write_checkpoint
+    from .io.hdf5 import HDF5Writer
+    from .simulation import Simulation
+    from .triggers import Periodic
+
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scene)
+    resuming = prepare_out_dir(out, resume, overwrite)
+    scene_file = out / "scene.toml"
+    if resuming:
+        if (out / "summary.json").exists():
+            summary = json.loads((out / "summary.json").read_text())
+            summary["already_complete"] = True
+            return summary
+        if scene_file.exists():
+            saved = load_scene(scene_file)
+            if saved.to_dict() != scene.to_dict():
+                raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})")
+    else:
+        atomic_write_text(scene_file, scene.to_toml())
+
+    t_start = time.perf_counter()
+    sim = Simulation(scene, arch=arch, precision=precision)
+    total, warm = sim.planned_steps()
+    if steps is not None:
+        total = int(steps)
+        warm = min(warm, total // 2)
+    sim.phase = "warm-up"
+
+    writer = HDF5Writer(out / "run.h5", scene, sim.params, resume=resuming)
+    ckpt_dir = out / "checkpoints"
+    if resuming:
+        loaded = load_latest_checkpoint(ckpt_dir)
+        if loaded is None:
+            raise RunFolderError(f"--resume: no usable checkpoint in {ckpt_dir}")
+        arrays, meta = loaded
+        sim.load_state_dict(arrays, meta)
+        writer.truncate_after(sim.step_count)
+    else:
+        sim.initialise()
+        writer.append_ledger(0, **sim.ledger.counts())
+        writer.flush()
+
+    o = scene.output
+    stats_every = o.stats_interval
+
+    def sample(s: Simulation) -> None:
+        if s.step_count < warm:
+            return
+        s.phase = "sampling"
+        s.ensure_fresh_voronoi()
+        a = s.snapshot()
+        keep = s.in_domain(a)
+        writer.append_sample(s.step_count, s.time, a["position"][keep], a["velocity"][keep],
+                             a["phi_v"][keep])
+        writer.append_ledger(s.step_count, **s.ledger.counts())
+        writer.flush()
+
+    def snapshot(s: Simulation) -> None:
+        s.ensure_fresh_voronoi()
+        a = s.snapshot()
+        writer.write_snapshot(s.step_count, s.time, a)
+        if o.vtk:
+            from .io.vtk import write_vtk_snapshot
+
+            write_vtk_snapshot(out / "vtk", s.step_count, s.time, a, s.params)
+        if o.images:
+            from .io.images import render_snapshot
+
+            (out / "images").mkdir(exist_ok=True)
+            render_snapshot(a, s.params, out / "images" / f"phi_{s.step_count:010d}.png")
+        writer.flush()
+
+    def checkpoint(s: Simulation) -> None:
+        writer.set_timings(s.timings())
+        writer.flush()
+        arrays, meta = s.state_dict()
+        write_checkpoint(ckpt_dir, s.step_count, arrays, meta)
+
+    if stats_every:
+        sim.add_observer("sample", Periodic(stats_every), sample)
+    if o.snapshot_interval:
+        sim.add_observer("snapshot", Periodic(o.snapshot_interval), snapshot)
+    if o.checkpoint_interval:
+        sim.add_observer("checkpoint", Periodic(o.checkpoint_interval), checkpoint)
+
+    show = o.progress if progress is None else progress
+    bar = _Progress(total, sim.step_count, bool(show))
+    start_step = sim.step_count
+    try:
+        while sim.step_count < total:
+            if stop_after is not None and sim.step_count - start_step >= stop_after:
+                break
+            sim.step()
+            bar(sim)
+    finally:
+        bar.close(sim)
+        writer.set_timings(sim.timings())
+        writer.flush()
+    finished = sim.step_count >= total
+    wall = time.perf_counter() - t_start
+    if not finished:
+        writer.close()
+        return {"steps": sim.step_count, "finished": False}
+    if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
+        snapshot(sim)  # the final state is always in the run file
+    writer.close()
+    counts = sim.ledger.counts()
+    timings = sim.timings()
+    summary: dict[str, Any] = {
+        "scene": scene.name,
+        "steps": sim.step_count,
+        "warmup_steps": warm,
+        "dt_s": sim.params.dt_s,
+        "time_s": sim.time * sim.params.scales.time_s,
+        "inserted": counts["inserted"],
+        "deleted": counts["deleted"],
+        "active": counts["active"],
+        "wall_s": wall,
+        "particle_steps_per_s": sim.particle_steps / max(wall, 1e-9),
+        "arch": sim.arch,
+        "precision": sim.precision,
+        "voronoi_s": timings["voronoi_s"],
+        "voronoi_backend": timings["voronoi_backend"],
+        "voronoi_calls": timings["voronoi_calls"],
+        "timings": timings,
+        "out_dir": str(out),
+    }
+    if analyze and stats_every:
+        try:
+            from .analysis.run_analysis import analyze_run
+
+            analyze_run(out)
+            summary["analyzed"] = True
+        except ImportError:
+            summary["analyzed"] = False
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
+    return summary
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    raise TypeError(type(o))
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a scene (default: the small scene in the package)")
+    p.add_argument("scene", nargs="?", help="scene TOML file (default: the packaged scene)")
+    p.add_argument("--out", help="output folder (default: output.dir or runs/<name>)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--resume", action="store_true", help="continue the run in --out")
+    g.add_argument("--overwrite", action="store_true", help="replace the run in --out")
+    p.add_argument("--steps", type=int, help="override the run length in steps")
+    p.add_argument("--arch", choices=("auto", "cpu", "cuda"), help="override numerics.arch")
+    p.add_argument("--precision", choices=("f64", "f32"), help="override numerics.precision")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override one scene key (TOML value), may repeat")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-analyze", action="store_true", help="skip the analysis at the end")
+    p.set_defaults(func=cmd_run)
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    import tomllib
+
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SceneError([f"--set {item}: expected TABLE.KEY=VALUE"])
+        try:
+            out[key.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def cmd_run(args) -> int:
+    try:
+        scene = load_scene(args.scene)
+        if args.set:
+            scene = scene.with_overrides(parse_overrides(args.set))
+    except SceneError as exc:
+        for line in exc.problems:
+            print(f"{exc.source}: {line}", file=sys.stderr)
+        return 2
+    try:
+        summary = run_scene(scene, args.out, resume=args.resume, overwrite=args.overwrite,
+                            steps=args.steps, arch=args.arch, precision=args.precision,
+                            progress=not args.no_progress, analyze=not args.no_analyze)
+    except RunFolderError as exc:
+        print(f"taichi-shock run: {exc}", file=sys.stderr)
+        return 2
+    keys = ("scene", "steps", "inserted", "deleted", "active", "wall_s",
+            "particle_steps_per_s", "voronoi_s", "arch", "out_dir")
+    print(json.dumps({k: summary.get(k) for k in keys}, default=_json_default))
+    return 0

@@ -1,0 +1,257 @@
+"""Simulation: scene -> engine. Owns the particle state, the DEM engine, the gas forces, the
+open boundaries and the observers; the order of one step lives in :meth:`Simulation.step`.
+
+    scene = taichi_shock.load_scene("scenes/case1_reduced_e0.7.toml")
+    sim = Simulation(scene)
+    sim.run(1000)
+    arrays = sim.snapshot()          # NumPy copies of the active particles
+
+One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/HELPERS.md):
+
+1. half kick + drift, wrap y and z                    (DEMEngine.first_half)
+2. outflow removal, inflow insertion, compaction       (OutflowRemover, InflowInserter)
+3. neighbour check, contact forces                     (DEMEngine.compute_forces)
+4. gas forces + inviscid-unsteady history              (GasForces.apply)
+5. half kick                                           (DEMEngine.second_half)
+6. ledger check; observers on their triggers (Voronoi refresh first, then samplers/writers)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .backend import dtype_of, init_taichi
+from .scene import Scene
+from .triggers import Periodic, Trigger
+from .units import NondimParameters, nondimensionalize
+from .voronoi import PARTICLE_VOLUME, VoronoiVolumeFraction, make_backend
+
+PHASES = ("dem", "gas", "boundaries", "voronoi", "observers")
+
+
+@dataclass
+class PhaseTimer:
+    """Wall seconds per phase of the step (synchronising the device when asked)."""
+
+    sync: Callable[[], None] | None = None
+    seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PHASES, 0.0))
+
+    @contextmanager
+    def __call__(self, phase: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            if self.sync is not None:
+                self.sync()
+            self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - t0
+
+
+@dataclass
+class Observer:
+    """A callable run after a step when its trigger fires: ``fn(sim)``."""
+
+    name: str
+    trigger: Trigger
+    fn: Callable[[Simulation], None]
+
+
+class Simulation:
+    """The engine for one scene. Taichi is initialised here (arch and precision of the scene
+    unless overridden)."""
+
+    def __init__(self, scene: Scene, *, arch: str | None = None, precision: str | None = None,
+                 threads: int | None = None, capacity: int | None = None):
+        import taichi as ti
+
+        from .boundaries import InflowInserter, OutflowRemover, ParticleLedger
+        from .dem import Box, DEMEngine
+        from .forces import GasForces
+        from .state import ParticleState
+
+        self.scene = scene
+        self.params: NondimParameters = nondimensionalize(scene)
+        p = self.params
+        self.arch = init_taichi(arch or scene.numerics.arch,
+                                precision or scene.numerics.precision, threads)
+        self.precision = precision or scene.numerics.precision
+        self.rng = np.random.default_rng(scene.numerics.seed)
+        self.capacity = capacity or self.expected_capacity()
+        self.state = ParticleState(self.capacity, dtype_of(self.precision),
+                                   force_components=scene.output.force_components)
+        w = p.width
+        buffer = 2.0 * scene.inflow.batch_width_d + 2.0
+        self.box = Box(lower=(p.x_in - buffer, -w / 2, -w / 2), upper=(p.x_out + 2.0, w / 2, w / 2),
+                       periodic=(False, True, True))
+        self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
+                             skin=scene.numerics.neighbor_skin_d)
+        self.gas = GasForces(self.state, p, scene.forces) if scene.forces.any else None
+        self.inflow = InflowInserter(
+            x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
+            batch_width=scene.inflow.batch_width_d, mc_sweeps=scene.inflow.mc_sweeps,
+            rng=self.rng)
+        self.outflow = OutflowRemover(p.x_out)
+        self.ledger = ParticleLedger()
+        self.voronoi = VoronoiVolumeFraction(make_backend(scene.voronoi.backend), p.x_in,
+                                             p.x_out, w, outside_value=p.phi0)
+        self.timer = PhaseTimer(sync=ti.sync if self.arch == "cuda" else None)
+        self.observers: list[Observer] = []
+        self.step_count = 0
+        self.particle_steps = 0  # particle-steps advanced by this object (throughput)
+        self.phase = "warm-up"
+        self.time = 0.0
+        self.last_voronoi_step = -1
+        self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi)
+        self._initialised = False
+
+    # ---------------------------------------------------------------- set-up
+    def expected_capacity(self) -> int:
+        """Particles the domain holds at most (downstream at phie), times the safety factor."""
+        p, s = self.params, self.scene
+        area = p.width**2
+        up = (s.domain.upstream_d + 2 * s.inflow.batch_width_d + 2) * area * p.phi0
+        down = s.domain.downstream_d * area * max(p.shock.phie, p.phi0) * 1.05
+        return int(math.ceil(s.numerics.capacity_factor * (up + down) / PARTICLE_VOLUME)) + 64
+
+    def initialise(self) -> None:
+        """Fill the domain at phi0 moving at u0 (the shock meets a uniform bed at t = 0)."""
+        if self._initialised:
+            return
+        pos, vel = self.inflow.initial_fill(self.params.x_in, self.params.x_out)
+        self.state.add(pos, vel)
+        self.ledger.record_inserted(len(pos))
+        self.dem.invalidate()
+        self.refresh_voronoi()
+        self.compute_forces()
+        self.ledger.check(self.state)
+        self._initialised = True
+
+    def add_observer(self, name: str, trigger: Trigger, fn: Callable[[Simulation], None]) -> None:
+        self.observers.append(Observer(name, trigger, fn))
+
+    # ---------------------------------------------------------------- the step
+    def compute_forces(self) -> None:
+        with self.timer("dem"):
+            self.dem.compute_forces()
+        if self.gas is not None:
+            with self.timer("gas"):
+                self.gas.apply()
+
+    def step(self) -> None:
+        """Advance one time step. The order of operations is documented in the module."""
+        if not self._initialised:
+            self.initialise()
+        with self.timer("dem"):
+            self.dem.first_half()
+        with self.timer("boundaries"):
+            self.update_boundaries()
+        self.compute_forces()
+        with self.timer("dem"):
+            self.dem.second_half()
+        self.step_count += 1
+        self.particle_steps += self.state.n
+        self.time += self.params.dt
+        for obs in self.observers:
+            if obs.trigger(self.step_count):
+                with self.timer("voronoi" if obs.name == "voronoi" else "observers"):
+                    obs.fn(self)
+
+    def update_boundaries(self) -> None:
+        removed = self.outflow.apply(self.state)
+        pos, vel = self.inflow.advance(self.params.dt, self.state)
+        if removed:
+            self.state.compact()
+        if len(pos):
+            self.state.add(pos, vel)
+        if removed or len(pos):
+            self.dem.invalidate()
+        self.ledger.record(inserted=len(pos), deleted=removed)
+        self.ledger.check(self.state)
+
+    def refresh_voronoi(self) -> None:
+        self.voronoi.refresh(self.state)
+        self.last_voronoi_step = self.step_count
+
+    def ensure_fresh_voronoi(self) -> None:
+        """Samplers call this: phi_v computed at this very step."""
+        if self.last_voronoi_step != self.step_count:
+            with self.timer("voronoi"):
+                self.refresh_voronoi()
+
+    def run(self, steps: int, callback: Callable[[Simulation], None] | None = None) -> None:
+        """Advance ``steps`` steps; ``callback(sim)`` after each (e.g. a progress bar)."""
+        if not self._initialised:
+            self.initialise()
+        for _ in range(int(steps)):
+            self.step()
+            if callback is not None:
+                callback(self)
+
+    # ---------------------------------------------------------------- views
+    def snapshot(self) -> dict[str, np.ndarray]:
+        """NumPy copies of every active particle's fields (engine units)."""
+        return self.state.to_numpy(only_active=True)
+
+    def in_domain(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
+        x = arrays["position"][:, 0]
+        return (x >= self.params.x_in) & (x <= self.params.x_out)
+
+    @property
+    def steps_per_flow_through(self) -> int:
+        return int(math.ceil(self.params.flow_through_time / self.params.dt))
+
+    def planned_steps(self) -> tuple[int, int]:
+        """(total steps, warm-up steps) from the scene's run length."""
+        n = self.scene.numerics
+        total = n.steps if n.steps is not None else int(
+            math.ceil(n.flow_throughs * self.steps_per_flow_through))
+        if n.steps is not None:
+            warm = min(total - 1, int(round(n.warmup_flow_throughs
+                                            * self.steps_per_flow_through)))
+        else:
+            warm = int(round(n.warmup_flow_throughs * self.steps_per_flow_through))
+        return total, max(0, warm)
+
+    def timings(self) -> dict[str, float]:
+        t = {f"{k}_s": v for k, v in self.timer.seconds.items()}
+        t["voronoi_calls"] = self.voronoi.calls
+        t["voronoi_backend"] = getattr(self.voronoi.backend, "name", "?")
+        return t
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_dict(self) -> tuple[dict[str, np.ndarray], dict]:
+        """Everything needed to continue bit for bit: arrays and JSON-able metadata."""
+        self.state.compact()
+        arrays = self.state.to_numpy(only_active=False)
+        meta = {
+            "step": self.step_count,
+            "time": self.time,
+            "next_id": self.state.next_id,
+            "last_voronoi_step": self.last_voronoi_step,
+            "rng": self.rng.bit_generator.state,
+            "ledger": self.ledger.as_dict(),
+            "inflow": self.inflow.state_dict(),
+            "timings": self.timer.seconds,
+        }
+        # Rebuild neighbour lists here as a resumed run will, so both continue identically.
+        self.dem.invalidate()
+        return arrays, meta
+
+    def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        self.state.load_numpy(arrays, next_id=int(meta["next_id"]))
+        self.step_count = int(meta["step"])
+        self.time = float(meta["time"])
+        self.last_voronoi_step = int(meta["last_voronoi_step"])
+        self.rng.bit_generator.state = meta["rng"]
+        self.ledger.load_dict(meta["ledger"])
+        self.inflow.load_state_dict(meta["inflow"])
+        self.timer.seconds.update(meta.get("timings", {}))
+        self.dem.invalidate()
+        self._initialised = True
+        self.ledger.check(self.state)
