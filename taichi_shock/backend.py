@@ -66,6 +66,8 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     concrete = resolve_arch(arch)
+    if threads is None and os.environ.get("TAICHI_SHOCK_THREADS"):
+        threads = int(os.environ["TAICHI_SHOCK_THREADS"])
     key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug}
     if _current == key and not force:
         return concrete
