@@ -1,0 +1,552 @@
+"""The run file ``RUN_DIR/run.h5``: writer (observer) and a Taichi-free reader.
+
+Layout: ``docs/output.md`` (the contract of docs/HELPERS.md, extended). Everything is in
+engine units (:mod:`taichi_shock.units`).
+
+Crash safety (SIGKILL, an exception, a node going away while the OS survives)
+-----------------------------------------------------------------------------
+HDF5 is not journalled: a file whose metadata was half written when the process died can be
+unreadable. The writer keeps the on-disk file equal to its state at the last flush:
+
+* the default (earliest) file format with ``fs_strategy="none"``: superblock v2, which has no
+  "file is open for writing" flag (libver='latest' / SWMR write the v3 superblock, whose flag
+  makes a killed file unopenable without ``h5clear``), and freed file space is never reused,
+  so nothing the last flush left on disk is ever overwritten by later data;
+* metadata-cache evictions are disabled: dirty metadata reaches the file only in ``flush()``;
+* appended datasets are chunked and uncompressed (a chunk never moves);
+* two-phase commit: each append writes its rows and flushes, then advances a counter
+  attribute (``/samples`` attrs ``count``, ``rows``; ``/ledger`` attr ``count``; a snapshot
+  group's ``complete``) and flushes again. Readers trust the counters, not the dataset
+  lengths, so rows of an append that was interrupted are ignored.
+
+Every public write method flushes before it returns; a run killed at any moment leaves a file
+that :func:`read_run` (and plain ``h5py.File``) opens, holding every record written before
+the last completed call. ``tests/test_io.py`` checks this by SIGKILLing a writing subprocess.
+
+Resume: open with ``resume=True`` and call :meth:`HDF5Writer.truncate_after` with the
+checkpoint's step (and optionally the counts recorded in the checkpoint).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+FORMAT = "taichi_shock-run"
+VERSION = 1
+RUN_FILE = "run.h5"
+
+SAMPLE_CHUNK_ROWS = 16384
+"""Rows per chunk of the per-particle sample datasets (16384 x 3 x f32 = 192 KiB)."""
+INDEX_CHUNK_ROWS = 1024
+"""Rows per chunk of the per-sample and ledger datasets."""
+
+LEDGER_COLUMNS = ("step", "inserted", "deleted", "active")
+SNAPSHOT_REQUIRED = ("position", "velocity", "phi_v", "pid")
+SNAPSHOT_OPTIONAL = ("f_qs", "f_pg", "f_iu", "f_contact")
+UNIT_ATTRS = ("length_m", "velocity_m_s", "time_s", "mass_kg", "gas_density_kg_m3",
+              "force_n", "pressure_pa")
+
+
+class RunFileError(RuntimeError):
+    """run.h5 is missing, not a taichi_shock run file, or inconsistent with a request."""
+
+
+def run_file_path(path: str | os.PathLike) -> Path:
+    """``RUN_DIR`` or ``RUN_DIR/run.h5`` -> the run file path."""
+    p = Path(path)
+    if p.suffix in (".h5", ".hdf5"):
+        return p
+    return p / RUN_FILE
+
+
+def snapshot_name(step: int) -> str:
+    return f"{int(step):010d}"
+
+
+def _attr_value(v: Any) -> Any:
+    """A value HDF5 attributes can hold (None -> skipped by the caller)."""
+    if isinstance(v, (bool, np.bool_)):
+        return np.bool_(v)
+    if isinstance(v, (int, np.integer)):
+        return np.int64(v)
+    if isinstance(v, (float, np.floating)):
+        return np.float64(v)
+    if isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple, dict)):
+        return json.dumps(v)
+    return str(v)
+
+
+def _set_attrs(obj: h5py.HLObject, values: dict[str, Any]) -> None:
+    for k, v in values.items():
+        if v is None:
+            continue
+        obj.attrs[k] = _attr_value(v)
+
+
+def _disable_metadata_evictions(f: h5py.File) -> None:
+    """Keep dirty metadata in memory until flush (see module docstring)."""
+    cfg = f.id.get_mdc_config()
+    cfg.evictions_enabled = False
+    cfg.incr_mode = 0  # H5C_incr__off
+    cfg.flash_incr_mode = 0  # H5C_flash_incr__off
+    cfg.decr_mode = 0  # H5C_decr__off
+    f.id.set_mdc_config(cfg)
+
+
+class HDF5Writer:
+    """Writes one run file. Construct once per run; every write method flushes.
+
+    ``path``: the run directory (``run.h5`` is created inside) or a ``.h5`` path.
+    ``scene``: a :class:`~taichi_shock.scene.Scene`; ``params``: its
+    :class:`~taichi_shock.units.NondimParameters` (used for ``/domain``, ``/units``,
+    ``/shock``, ``/params`` and to keep samples inside [x_in, x_out]).
+    ``resume``: open an existing file (and keep what it holds); otherwise a new file
+    replaces any old one.
+    """
+
+    def __init__(self, path: str | os.PathLike, scene: Any, params: Any, resume: bool = False):
+        self.path = run_file_path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.x_in = float(params.x_in)
+        self.x_out = float(params.x_out)
+        if resume and self.path.exists():
+            self._f = h5py.File(self.path, "r+")
+            _disable_metadata_evictions(self._f)
+            if self._f.attrs.get("format") != FORMAT:
+                self._f.close()
+                raise RunFileError(f"{self.path}: not a {FORMAT} file")
+            self._init_appendables()  # a file from an older writer may lack a group
+        else:
+            self._f = h5py.File(self.path, "w", fs_strategy="none", track_order=False)
+            _disable_metadata_evictions(self._f)
+            self._write_header(scene, params)
+            self._init_appendables()
+        self.flush()
+
+    # ------------------------------------------------------------------ header
+    def _write_header(self, scene: Any, params: Any) -> None:
+        f = self._f
+        f.attrs["format"] = FORMAT
+        f.attrs["version"] = np.int64(VERSION)
+        g = f.create_group("scene")
+        g.attrs["toml"] = scene.to_toml()
+        g.attrs["name"] = scene.name
+        g.attrs["source_text"] = getattr(scene, "source_text", "") or ""
+        for table, values in scene.to_dict().items():
+            _set_attrs(g, {f"{table}.{k}": v for k, v in values.items()})
+        _set_attrs(f.create_group("domain"), {
+            "x_in": float(params.x_in), "x_out": float(params.x_out),
+            "width": float(params.width), "shock_x": 0.0})
+        sc = params.scales
+        _set_attrs(f.create_group("units"), {k: float(getattr(sc, k)) for k in UNIT_ATTRS})
+        _set_attrs(f.create_group("shock"), params.shock.to_dict())
+        p = {"dt": params.dt, "dt_s": params.dt_s, "rho_p": params.rho_p, "nu_g": params.nu_g,
+             "kernel_rate": params.kernel_rate, "phi0": params.phi0,
+             "impact_speed": params.impact_speed,
+             "flow_through_time": params.flow_through_time}
+        for k in ("u0", "u1", "rho0", "rho1", "p0", "p1"):
+            p[f"gas_{k}"] = getattr(params.gas, k)
+        _set_attrs(f.create_group("params"), p)
+        f.create_group("snapshots")
+        f.create_group("timings")
+
+    def _init_appendables(self) -> None:
+        f = self._f
+        if "samples" not in f:
+            s = f.create_group("samples")
+            s.create_dataset("step", (0,), np.int64, maxshape=(None,),
+                             chunks=(INDEX_CHUNK_ROWS,))
+            s.create_dataset("time", (0,), np.float64, maxshape=(None,),
+                             chunks=(INDEX_CHUNK_ROWS,))
+            s.create_dataset("offset", data=np.zeros(1, np.int64), maxshape=(None,),
+                             chunks=(INDEX_CHUNK_ROWS,))
+            s.create_dataset("position", (0, 3), np.float32, maxshape=(None, 3),
+                             chunks=(SAMPLE_CHUNK_ROWS, 3))
+            s.create_dataset("velocity", (0, 3), np.float32, maxshape=(None, 3),
+                             chunks=(SAMPLE_CHUNK_ROWS, 3))
+            s.create_dataset("phi_v", (0,), np.float32, maxshape=(None,),
+                             chunks=(SAMPLE_CHUNK_ROWS,))
+            s.attrs["count"] = np.int64(0)
+            s.attrs["rows"] = np.int64(0)
+        if "ledger" not in f:
+            g = f.create_group("ledger")
+            for c in LEDGER_COLUMNS:
+                g.create_dataset(c, (0,), np.int64, maxshape=(None,), chunks=(INDEX_CHUNK_ROWS,))
+            g.attrs["count"] = np.int64(0)
+        for name in ("snapshots", "timings"):
+            if name not in f:
+                f.create_group(name)
+
+    # ------------------------------------------------------------------ appends
+    @property
+    def n_samples(self) -> int:
+        return int(self._f["samples"].attrs["count"])
+
+    @property
+    def n_ledger(self) -> int:
+        return int(self._f["ledger"].attrs["count"])
+
+    def snapshot_steps(self) -> list[int]:
+        """Steps of the complete snapshots in the file, ascending."""
+        g = self._f["snapshots"]
+        return sorted(int(g[k].attrs["step"]) for k in g if g[k].attrs.get("complete", False))
+
+    def counts(self) -> dict[str, Any]:
+        """What the file holds; store it in a checkpoint's meta to check a resume."""
+        return {"samples": self.n_samples, "sample_rows": int(self._f["samples"].attrs["rows"]),
+                "ledger": self.n_ledger, "snapshots": self.snapshot_steps()}
+
+    def append_sample(self, step: int, time: float, position: np.ndarray,
+                      velocity: np.ndarray, phi_v: np.ndarray) -> int:
+        """Append one statistics sample; particles outside [x_in, x_out] are left out.
+        Returns the number of particle rows written."""
+        position = np.asarray(position).reshape(-1, 3)
+        velocity = np.asarray(velocity).reshape(-1, 3)
+        phi_v = np.asarray(phi_v).reshape(-1)
+        if not (len(position) == len(velocity) == len(phi_v)):
+            raise ValueError("position, velocity and phi_v must have the same length, got "
+                             f"{len(position)}, {len(velocity)}, {len(phi_v)}")
+        inside = (position[:, 0] >= self.x_in) & (position[:, 0] <= self.x_out)
+        position, velocity, phi_v = position[inside], velocity[inside], phi_v[inside]
+        s = self._f["samples"]
+        count, rows = int(s.attrs["count"]), int(s.attrs["rows"])
+        if count and int(s["step"][count - 1]) >= int(step):
+            raise RunFileError(f"sample at step {step} is not after the last one "
+                               f"({int(s['step'][count - 1])}); truncate_after() on resume")
+        k = len(position)
+        _write_rows(s["step"], count, np.array([step], np.int64))
+        _write_rows(s["time"], count, np.array([time], np.float64))
+        _write_rows(s["offset"], count + 1, np.array([rows + k], np.int64))
+        _write_rows(s["position"], rows, position.astype(np.float32))
+        _write_rows(s["velocity"], rows, velocity.astype(np.float32))
+        _write_rows(s["phi_v"], rows, phi_v.astype(np.float32))
+        self._f.flush()
+        s.attrs["count"] = np.int64(count + 1)
+        s.attrs["rows"] = np.int64(rows + k)
+        self._f.flush()
+        return k
+
+    def append_ledger(self, step: int, inserted: int, deleted: int, active: int) -> None:
+        """Append one ledger row (particles inserted and deleted since the last row)."""
+        g = self._f["ledger"]
+        count = int(g.attrs["count"])
+        for c, v in zip(LEDGER_COLUMNS, (step, inserted, deleted, active), strict=True):
+            _write_rows(g[c], count, np.array([v], np.int64))
+        self._f.flush()
+        g.attrs["count"] = np.int64(count + 1)
+        self._f.flush()
+
+    def write_snapshot(self, step: int, time: float, arrays: dict[str, np.ndarray]) -> None:
+        """Store a particle snapshot (``arrays`` as from ``ParticleState.to_numpy()``:
+        position, velocity, phi_v, pid or id; optional f_qs, f_pg, f_iu, f_contact)."""
+        arrays = dict(arrays)
+        if "pid" not in arrays and "id" in arrays:
+            arrays["pid"] = arrays["id"]
+        missing = [k for k in SNAPSHOT_REQUIRED if k not in arrays]
+        if missing:
+            raise ValueError(f"snapshot arrays lack {missing}")
+        g = self._f["snapshots"]
+        name = snapshot_name(step)
+        if name in g:
+            del g[name]
+        s = g.create_group(name)
+        s.attrs["step"] = np.int64(step)
+        s.attrs["time"] = np.float64(time)
+        s.attrs["complete"] = np.bool_(False)
+        n = len(arrays["position"])
+        for k in SNAPSHOT_REQUIRED + SNAPSHOT_OPTIONAL:
+            if k not in arrays:
+                continue
+            a = np.asarray(arrays[k])
+            a = a.astype(np.int64) if k == "pid" else a.astype(np.float64)
+            if len(a) != n:
+                raise ValueError(f"snapshot array {k} has {len(a)} rows, position has {n}")
+            s.create_dataset(k, data=a)
+        self._f.flush()
+        s.attrs["complete"] = np.bool_(True)
+        self._f.flush()
+
+    def set_timings(self, timings: dict[str, float]) -> None:
+        """Replace ``/timings`` attrs (seconds per phase, plus anything numeric)."""
+        g = self._f["timings"]
+        for k in list(g.attrs):
+            del g.attrs[k]
+        _set_attrs(g, dict(timings))
+        self._f.flush()
+
+    # ------------------------------------------------------------------ resume
+    def truncate_after(self, step: int, expected: dict[str, Any] | None = None) -> dict:
+        """Drop every sample, ledger row and snapshot with a step after ``step`` (and any
+        uncommitted tail), so a run resumed from a checkpoint at ``step`` neither repeats
+        nor misses records. With ``expected`` (the :meth:`counts` stored in that
+        checkpoint), raise :class:`RunFileError` if what remains differs from it."""
+        step = int(step)
+        s = self._f["samples"]
+        count = int(s.attrs["count"])
+        steps = s["step"][:count]
+        keep = int(np.searchsorted(steps, step, side="right"))
+        rows = int(s["offset"][keep])
+        for k in ("step", "time"):
+            s[k].resize((keep,))
+        s["offset"].resize((keep + 1,))
+        for k in ("position", "velocity"):
+            s[k].resize((rows, 3))
+        s["phi_v"].resize((rows,))
+        s.attrs["count"] = np.int64(keep)
+        s.attrs["rows"] = np.int64(rows)
+        g = self._f["ledger"]
+        count = int(g.attrs["count"])
+        lkeep = int(np.searchsorted(g["step"][:count], step, side="right"))
+        for c in LEDGER_COLUMNS:
+            g[c].resize((lkeep,))
+        g.attrs["count"] = np.int64(lkeep)
+        snaps = self._f["snapshots"]
+        for name in list(snaps):
+            grp = snaps[name]
+            if int(grp.attrs.get("step", -1)) > step or not grp.attrs.get("complete", False):
+                del snaps[name]
+        self._f.flush()
+        now = self.counts()
+        if expected is not None:
+            diff = {k: (expected[k], now[k]) for k in expected if k in now
+                    and expected[k] != now[k]}
+            if diff:
+                raise RunFileError(
+                    f"{self.path}: after truncating to step {step} the run file does not "
+                    f"match the checkpoint (expected, found): {diff}")
+        return now
+
+    # ------------------------------------------------------------------ lifetime
+    def flush(self) -> None:
+        if self._f:
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f:
+            self._f.flush()
+            self._f.close()
+
+    @property
+    def closed(self) -> bool:
+        return not bool(self._f)
+
+    def __enter__(self) -> HDF5Writer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _write_rows(ds: h5py.Dataset, start: int, rows: np.ndarray) -> None:
+    """Write ``rows`` at ``start`` (growing the dataset as needed; uncommitted rows beyond
+    ``start`` left by an interrupted append are overwritten)."""
+    end = start + len(rows)
+    if ds.shape[0] != end:
+        ds.resize((end,) + ds.shape[1:])
+    if len(rows):
+        ds[start:end] = rows
+
+
+# ====================================================================== reading
+@dataclass
+class Samples:
+    """Concatenated statistics samples; sample ``l`` is rows ``offset[l]:offset[l+1]``."""
+
+    step: np.ndarray
+    time: np.ndarray
+    offset: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    phi_v: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.step)
+
+    def sample(self, l: int) -> dict[str, np.ndarray]:
+        a, b = int(self.offset[l]), int(self.offset[l + 1])
+        return {"step": int(self.step[l]), "time": float(self.time[l]),
+                "position": self.position[a:b], "velocity": self.velocity[a:b],
+                "phi_v": self.phi_v[a:b]}
+
+
+@dataclass
+class RunData:
+    """Everything in a run file as plain Python and NumPy (no h5py objects, no Taichi)."""
+
+    path: Path
+    format: str
+    version: int
+    scene_toml: str
+    scene: dict[str, Any]
+    domain: dict[str, float]
+    units: dict[str, float]
+    shock: dict[str, float]
+    params: dict[str, float]
+    samples: Samples
+    ledger: dict[str, np.ndarray]
+    snapshot_steps: list[int]
+    snapshots: dict[int, dict[str, Any]] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+    statistics: dict[str, Any] = field(default_factory=dict)
+
+
+def _attrs(obj: h5py.HLObject | None) -> dict[str, Any]:
+    if obj is None:
+        return {}
+    out = {}
+    for k, v in obj.attrs.items():
+        if isinstance(v, bytes):
+            v = v.decode("utf-8")
+        elif isinstance(v, np.generic):
+            v = v.item()
+        out[k] = v
+    return out
+
+
+def _open(path: str | os.PathLike) -> h5py.File:
+    p = run_file_path(path)
+    if not p.exists():
+        raise RunFileError(f"{p}: no run file")
+    try:
+        f = h5py.File(p, "r")
+    except OSError as exc:
+        raise RunFileError(f"{p}: cannot open as HDF5: {exc}") from None
+    if f.attrs.get("format") != FORMAT:
+        f.close()
+        raise RunFileError(f"{p}: not a {FORMAT} file (format attr "
+                           f"{f.attrs.get('format')!r})")
+    return f
+
+
+def _complete_snapshots(f: h5py.File) -> dict[int, str]:
+    g = f.get("snapshots")
+    if g is None:
+        return {}
+    out = {}
+    for name in g:
+        grp = g[name]
+        if grp.attrs.get("complete", True):  # files without the flag: all complete
+            out[int(grp.attrs.get("step", int(name)))] = name
+    return dict(sorted(out.items()))
+
+
+def _read_snapshot_group(grp: h5py.Group) -> dict[str, Any]:
+    out: dict[str, Any] = {"step": int(grp.attrs["step"]), "time": float(grp.attrs["time"])}
+    for k in grp:
+        out[k] = grp[k][()]
+    return out
+
+
+def list_snapshots(path: str | os.PathLike) -> list[int]:
+    """Steps of the complete snapshots in a run file, ascending."""
+    with _open(path) as f:
+        return list(_complete_snapshots(f))
+
+
+def read_snapshot(path: str | os.PathLike, step: int | None = None) -> dict[str, Any]:
+    """One snapshot as NumPy arrays (``step`` None: the last). Keys: step, time, position,
+    velocity, phi_v, pid and any force components."""
+    with _open(path) as f:
+        snaps = _complete_snapshots(f)
+        if not snaps:
+            raise RunFileError(f"{run_file_path(path)}: no snapshots "
+                               "(set output.snapshot_interval in the scene)")
+        if step is None:
+            step = list(snaps)[-1]
+        if int(step) not in snaps:
+            raise RunFileError(f"{run_file_path(path)}: no snapshot at step {step}; "
+                               f"available: {_steps_text(list(snaps))}")
+        return _read_snapshot_group(f["snapshots"][snaps[int(step)]])
+
+
+def _steps_text(steps: list[int]) -> str:
+    if len(steps) <= 12:
+        return ", ".join(map(str, steps))
+    return ", ".join(map(str, steps[:5])) + f", ... ({len(steps)} in all), " + \
+        ", ".join(map(str, steps[-3:]))
+
+
+def read_run(path: str | os.PathLike, snapshots: str | list[int] = "all",
+             samples: bool = True) -> RunData:
+    """Read a run file (``RUN_DIR`` or its ``run.h5``) into :class:`RunData`.
+
+    ``snapshots``: "all", "last", "none" or a list of steps. ``samples=False`` skips the
+    per-particle sample arrays (their index, step/time/offset, is still read). Only
+    committed records are returned (see the module docstring), so a file left by a killed
+    run reads as of its last flush.
+    """
+    with _open(path) as f:
+        s = f["samples"]
+        count = int(s.attrs.get("count", len(s["step"])))
+        offset = s["offset"][: count + 1].astype(np.int64)
+        rows = int(offset[-1]) if len(offset) else 0
+
+        def rows_of(name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
+            if not samples:
+                return np.zeros((0,) + shape_tail, np.float32)
+            return s[name][:rows]
+
+        smp = Samples(step=s["step"][:count], time=s["time"][:count], offset=offset,
+                      position=rows_of("position", (3,)), velocity=rows_of("velocity", (3,)),
+                      phi_v=rows_of("phi_v", ()))
+        lg = f["ledger"]
+        lcount = int(lg.attrs.get("count", len(lg["step"])))
+        ledger = {c: lg[c][:lcount] for c in LEDGER_COLUMNS}
+        snaps = _complete_snapshots(f)
+        if snapshots == "all":
+            wanted = list(snaps)
+        elif snapshots == "last":
+            wanted = list(snaps)[-1:]
+        elif snapshots == "none":
+            wanted = []
+        else:
+            wanted = [int(k) for k in snapshots]
+            bad = [k for k in wanted if k not in snaps]
+            if bad:
+                raise RunFileError(f"{run_file_path(path)}: no snapshot at steps {bad}")
+        snap_data = {k: _read_snapshot_group(f["snapshots"][snaps[k]]) for k in wanted}
+        scene_attrs = _attrs(f.get("scene"))
+        stats: dict[str, Any] = {}
+        if "statistics" in f:
+            def visit(name: str, obj: Any) -> None:
+                if isinstance(obj, h5py.Dataset):
+                    stats[name] = obj[()]
+            f["statistics"].visititems(visit)
+            stats.update({f"@{k}": v for k, v in _attrs(f["statistics"]).items()})
+        return RunData(
+            path=run_file_path(path),
+            format=str(f.attrs["format"]),
+            version=int(f.attrs["version"]),
+            scene_toml=str(scene_attrs.pop("toml", "")),
+            scene=scene_attrs,
+            domain=_attrs(f.get("domain")),
+            units=_attrs(f.get("units")),
+            shock=_attrs(f.get("shock")),
+            params=_attrs(f.get("params")),
+            samples=smp,
+            ledger=ledger,
+            snapshot_steps=list(snaps),
+            snapshots=snap_data,
+            timings=_attrs(f.get("timings")),
+            statistics=stats,
+        )
+
+
+def domain_of(run: RunData | dict[str, Any]) -> dict[str, float]:
+    """The ``/domain`` attrs as floats (x_in, x_out, width, shock_x)."""
+    d = run.domain if isinstance(run, RunData) else run
+    out = {k: float(d[k]) for k in ("x_in", "x_out", "width")}
+    out["shock_x"] = float(d.get("shock_x", 0.0))
+    if not all(math.isfinite(v) for v in out.values()):
+        raise RunFileError(f"domain attrs are not finite: {out}")
+    return out
