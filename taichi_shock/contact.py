@@ -10,8 +10,6 @@ The elastic part and the damping part are separate functions; :func:`hertz_norma
 combines them. Plain-Python helpers here (contact time, Rayleigh time) need no Taichi.
 """
 
-from __future__ import annotations
-
 import math
 from dataclasses import dataclass
 
@@ -44,7 +42,7 @@ class HertzContact:
 
     @classmethod
     def for_spheres(cls, radius: float, mass: float, youngs_modulus: float,
-                    poisson_ratio: float, restitution: float) -> HertzContact:
+                    poisson_ratio: float, restitution: float) -> "HertzContact":
         return cls(effective_modulus(youngs_modulus, poisson_ratio), radius / 2.0, mass / 2.0,
                    damping_beta(restitution))
 
@@ -79,3 +77,164 @@ def rayleigh_time_s(diameter_m: float, youngs_modulus_pa: float, poisson_ratio: 
     g = youngs_modulus_pa / (2.0 * (1.0 + poisson_ratio))
     return math.pi * diameter_m / 2.0 * math.sqrt(density_kg_m3 / g) / (
         0.1631 * poisson_ratio + 0.8766)
+
+
+def hertz_elastic_energy(delta: float, kn_coefficient: float) -> float:
+    """Hertz elastic energy U(delta) = (2/5) kn_coefficient delta^(5/2) (dU/ddelta = f_el)."""
+    return 0.4 * kn_coefficient * max(delta, 0.0) ** 2.5
+
+
+# ---------------------------------------------------------------------------- Taichi laws
+# Scalar laws in plain arithmetic; kernels (and the test kernel below) call exactly these.
+import numpy as np  # noqa: E402
+import taichi as ti  # noqa: E402
+
+
+@ti.func
+def hertz_elastic_force(delta, kn_coefficient):
+    """Elastic normal force k_n delta = kn_coefficient delta^(3/2) (delta >= 0)."""
+    return kn_coefficient * delta * ti.sqrt(delta)
+
+
+@ti.func
+def hertz_damping_force(delta, vn, gn_coefficient):
+    """Damping normal force -gamma_n v_n, gamma_n = gn_coefficient delta^(1/4).
+
+    ``vn`` is the normal relative velocity (v_i - v_j) . n with n pointing from j to i, so
+    vn < 0 while approaching and the damping then pushes the pair apart. No limiter: the
+    sum with the elastic part may turn attractive at the end of a contact (LIGGGHTS default).
+    """
+    return -gn_coefficient * ti.sqrt(ti.sqrt(delta)) * vn
+
+
+@ti.func
+def no_damping_force(delta, vn, gn_coefficient):
+    return 0.0 * delta
+
+
+ELASTIC_LAWS = {"hertz": hertz_elastic_force}
+DAMPING_LAWS = {"hertz": hertz_damping_force, "none": no_damping_force}
+
+
+def normal_force_law(elastic: str = "hertz", damping: str = "hertz"):
+    """The combined normal law f(delta, vn, kn_coefficient, gn_coefficient) as a ti.func.
+
+    The combination is checked here, once, when the engine is built.
+    """
+    if elastic not in ELASTIC_LAWS:
+        raise ValueError(f"unknown elastic law {elastic!r}; known: {sorted(ELASTIC_LAWS)}")
+    if damping not in DAMPING_LAWS:
+        raise ValueError(f"unknown damping law {damping!r}; known: {sorted(DAMPING_LAWS)}")
+    el, dp = ELASTIC_LAWS[elastic], DAMPING_LAWS[damping]
+
+    @ti.func
+    def law(delta, vn, kn_coefficient, gn_coefficient):
+        return el(delta, kn_coefficient) + dp(delta, vn, gn_coefficient)
+
+    return law
+
+
+hertz_normal_force = normal_force_law("hertz", "hertz")
+"""f = (k_n delta - gamma_n v_n): physics-notes section 4, as a ti.func."""
+
+
+@ti.func
+def pair_contact_force(rij, vij, contact_distance, kn_coefficient, gn_coefficient):
+    """Force on i from j (a 3-vector, zero without overlap) and the overlap delta.
+
+    ``rij = x_i - x_j`` (minimum image), ``vij = v_i - v_j``.
+    """
+    r2 = rij.dot(rij)
+    f = rij * 0.0
+    delta = 0.0 * r2
+    if r2 < contact_distance * contact_distance:
+        r = ti.sqrt(r2)
+        n = rij / r
+        delta = contact_distance - r
+        f = hertz_normal_force(delta, vij.dot(n), kn_coefficient, gn_coefficient) * n
+    return f, delta
+
+
+@ti.kernel
+def _evaluate_normal_force(delta: ti.types.ndarray(), vn: ti.types.ndarray(),
+                           out_el: ti.types.ndarray(), out_total: ti.types.ndarray(),
+                           kn: ti.f64, gn: ti.f64):
+    for i in range(delta.shape[0]):
+        d = ti.cast(delta[i], ti.f64)
+        out_el[i] = hertz_elastic_force(d, kn)
+        out_total[i] = hertz_normal_force(d, ti.cast(vn[i], ti.f64), kn, gn)
+
+
+def evaluate_normal_force(contact: HertzContact, delta, vn) -> tuple[np.ndarray, np.ndarray]:
+    """Run the kernels' own normal-force law on arrays (Taichi must be initialised).
+
+    Returns (elastic force, total normal force) for each (delta, vn).
+    """
+    delta = np.ascontiguousarray(delta, dtype=np.float64).ravel()
+    vn = np.ascontiguousarray(np.broadcast_to(vn, delta.shape), dtype=np.float64)
+    el = np.zeros_like(delta)
+    tot = np.zeros_like(delta)
+    _evaluate_normal_force(delta, vn, el, tot, contact.kn_coefficient, contact.gn_coefficient)
+    return el, tot
+
+
+@ti.data_oriented
+class ContactForces:
+    """The pair-force kernel: maps :func:`pair_contact_force` over a full Verlet list.
+
+    Each particle sums the forces from its own row (no atomics) and *assigns* the sum to
+    ``state.force`` (so the force is zeroed and the contact part added in one pass), and to
+    ``state.f_contact`` when the state keeps force components. Masses are 1 (engine units),
+    so the force is the acceleration.
+    """
+
+    def __init__(self, state, nlist, contact: HertzContact, contact_distance: float = 1.0,
+                 track_overlap: bool = False):
+        self.state = state
+        self.nl = nlist
+        self.kn = float(contact.kn_coefficient)
+        self.gn = float(contact.gn_coefficient)
+        self.rc = float(contact_distance)
+        self.track_overlap = bool(track_overlap)
+        self.max_overlap_seen = ti.field(state.dtype, ())
+        self.stats = ti.field(state.dtype, 2)  # (max overlap, contacts) from overlap_stats
+
+    @ti.kernel
+    def compute(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+        for i in range(n):
+            f = ti.Vector.zero(self.state.dtype, 3)
+            if i < n_act:
+                xi = self.state.position[i]
+                vi = self.state.velocity[i]
+                dmax = ti.cast(0.0, self.state.dtype)
+                for k in range(self.nl.nbr_count[i]):
+                    j = nbr[i * K + k]
+                    fij, delta = pair_contact_force(
+                        self.nl.min_image(xi - self.state.position[j]),
+                        vi - self.state.velocity[j],
+                        ti.static(self.rc), ti.static(self.kn), ti.static(self.gn))
+                    f += fij
+                    if ti.static(self.track_overlap):
+                        dmax = ti.max(dmax, delta)
+                if ti.static(self.track_overlap):
+                    if dmax > 0:
+                        ti.atomic_max(self.max_overlap_seen[None], dmax)
+            self.state.force[i] = f
+            if ti.static(self.state.force_components):
+                self.state.f_contact[i] = f
+
+    @ti.kernel
+    def overlap_stats(self, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+        """stats[0] = largest overlap now, stats[1] = number of touching pairs (i < j)."""
+        self.stats[0] = 0.0
+        self.stats[1] = 0.0
+        for i in range(n_act):
+            xi = self.state.position[i]
+            for k in range(self.nl.nbr_count[i]):
+                j = nbr[i * K + k]
+                if j > i:
+                    d = self.nl.min_image(xi - self.state.position[j])
+                    delta = self.rc - d.norm()
+                    if delta > 0:
+                        ti.atomic_max(self.stats[0], delta)
+                        ti.atomic_add(self.stats[1], 1.0)

@@ -1,0 +1,172 @@
+"""``taichi-shock bench``: the standard DEM throughput workload.
+
+Fully periodic cube, volume fraction phi (0.30), N Table-I aluminium spheres (d = 100 um,
+Y = 70 GPa, nu = 0.35, rho = 2700 kg/m^3), e = 0.7, Gaussian velocities of 1 m/s per
+component (zero total momentum), dt = 1e-8 s, non-overlapping random start (random
+sequential addition). :func:`bench_workload` builds it; ``tools/liggghts_bench.py`` feeds
+the very same arrays to LIGGGHTS.
+
+Units inside: length d, mass m_p, velocity 1 m/s (time d / (1 m/s) = 1e-4 s).
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+DIAMETER_M = 100e-6
+YOUNGS_PA = 70e9
+POISSON = 0.35
+DENSITY = 2700.0
+MASS_KG = DENSITY * math.pi / 6.0 * DIAMETER_M**3
+VELOCITY_UNIT = 1.0  # m/s
+TIME_UNIT_S = DIAMETER_M / VELOCITY_UNIT
+STRESS_UNIT_PA = MASS_KG * VELOCITY_UNIT**2 / DIAMETER_M**3
+
+
+@dataclass
+class Workload:
+    positions_d: np.ndarray  # (N, 3) in d, inside [0, L)
+    velocities_m_s: np.ndarray  # (N, 3)
+    box_d: float
+    phi: float
+    restitution: float
+    dt_s: float
+    skin_d: float
+
+
+def random_packing(n: int, box: float, seed: int = 0) -> np.ndarray:
+    """n non-overlapping unit spheres in a periodic cube (random sequential addition)."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    acc = np.zeros((0, 3))
+    while len(acc) < n:
+        need = n - len(acc)
+        cand = rng.uniform(0.0, box, (int(need * 1.3) + 16, 3))
+        if len(acc):
+            dist, _ = cKDTree(acc, boxsize=box).query(cand, k=1, distance_upper_bound=1.0)
+            cand = cand[~np.isfinite(dist)]
+        pairs = cKDTree(cand, boxsize=box).query_pairs(1.0, output_type="ndarray")
+        bad = np.zeros(len(cand), bool)
+        # greedy: drop the later of each overlapping pair
+        if len(pairs):
+            bad[pairs.max(axis=1)] = True
+        cand = cand[~bad][:need]
+        acc = np.concatenate([acc, cand])
+    return np.mod(acc, box)
+
+
+def bench_workload(n: int = 50_000, phi: float = 0.30, restitution: float = 0.7,
+                   dt_s: float = 1e-8, skin_d: float = 0.1, seed: int = 0) -> Workload:
+    box = (n * math.pi / 6.0 / phi) ** (1.0 / 3.0)
+    x = random_packing(n, box, seed)
+    rng = np.random.default_rng(seed + 1)
+    v = rng.normal(0.0, 1.0, (n, 3))
+    v -= v.mean(axis=0)
+    return Workload(x, v, box, phi, restitution, dt_s, skin_d)
+
+
+def table1_contact(restitution: float):
+    from .contact import HertzContact
+
+    return HertzContact.for_spheres(0.5, 1.0, YOUNGS_PA / STRESS_UNIT_PA, POISSON, restitution)
+
+
+def state_bytes_per_slot(state) -> int:
+    import taichi as ti
+
+    per = 0
+    for f in state.per_particle_fields().values():
+        k = f.n if isinstance(f, ti.MatrixField) else 1
+        per += k * (8 if f.dtype in (ti.f64, ti.i64) else 4)
+    return per
+
+
+def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str = "auto",
+              precision: str = "f64", warmup: int = 20, seed: int = 0,
+              skin_d: float = 0.1, workload: Workload | None = None) -> dict:
+    """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict."""
+    from .backend import init_taichi
+    from .dem import Box, DEMEngine
+    from .state import ParticleState
+
+    concrete = init_taichi(arch, precision)
+    import taichi as ti
+
+    w = workload or bench_workload(n, phi, skin_d=skin_d, seed=seed)
+    n = len(w.positions_d)
+    state = ParticleState(n, dtype=ti.f64 if precision == "f64" else ti.f32)
+    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
+    engine = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
+                       dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+    engine.compute_forces()
+    engine.run(warmup)
+    ti.sync()
+    r0 = engine.rebuilds
+    t0 = time.perf_counter()
+    engine.run(steps)
+    ti.sync()
+    wall = time.perf_counter() - t0
+    contacts = engine.contact_count()
+    return {
+        "arch": concrete,
+        "precision": precision,
+        "particles": n,
+        "phi": w.phi,
+        "steps": steps,
+        "warmup_steps": warmup,
+        "dt_s": w.dt_s,
+        "skin_d": w.skin_d,
+        "wall_s": wall,
+        "particle_steps_per_s": n * steps / wall,
+        "ns_per_particle_step": wall / (n * steps) * 1e9,
+        "rebuilds": engine.rebuilds - r0,
+        "contacts_per_particle": 2.0 * contacts / n,
+        "max_overlap_d": engine.max_overlap(),
+        "bytes_per_particle": engine.bytes_per_particle(),
+        "state_bytes_per_particle": state_bytes_per_slot(state),
+    }
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("bench", help="DEM throughput on the standard granular-gas workload")
+    p.add_argument("--particles", type=int, default=50_000, help="particle count (50000)")
+    p.add_argument("--phi", type=float, default=0.30, help="volume fraction (0.30)")
+    p.add_argument("--steps", type=int, default=1000, help="timed steps (1000)")
+    p.add_argument("--warmup", type=int, default=20, help="untimed steps first (20)")
+    p.add_argument("--arch", default="auto", choices=("auto", "cpu", "cuda"))
+    p.add_argument("--precision", default="f64", choices=("f64", "f32"))
+    p.add_argument("--skin", type=float, default=0.1, help="Verlet skin in d (0.1)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    if args.particles < 8 or not 0.0 < args.phi < 0.5 or args.steps < 1:
+        print("taichi-shock bench: need --particles >= 8, 0 < --phi < 0.5, --steps >= 1",
+              file=sys.stderr)
+        return 2
+    try:
+        r = run_bench(args.particles, args.phi, args.steps, args.arch, args.precision,
+                      args.warmup, args.seed, args.skin)
+    except (RuntimeError, ValueError) as exc:
+        print(f"taichi-shock bench: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(r))
+        return 0
+    print(f"bench: {r['particles']} particles, phi = {r['phi']:g}, {r['steps']} steps, "
+          f"arch {r['arch']} {r['precision']}")
+    print(f"  particle_steps_per_s   {r['particle_steps_per_s']:.4g}")
+    print(f"  ns_per_particle_step   {r['ns_per_particle_step']:.3f}")
+    print(f"  contacts_per_particle  {r['contacts_per_particle']:.4f}")
+    print(f"  rebuilds               {r['rebuilds']}")
+    print(f"  bytes_per_particle     {r['bytes_per_particle']:.0f}")
+    print(f"  wall_s                 {r['wall_s']:.3f}")
+    return 0

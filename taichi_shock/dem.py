@@ -1,0 +1,144 @@
+"""DEMEngine: neighbour list + Hertz contacts + velocity Verlet over a ParticleState.
+
+The simulation calls, each step (docs/HELPERS.md step order)::
+
+    engine.first_half()       # v += dt/2 f; x += dt v; wrap periodic axes
+    ... boundaries: delete / insert / compact, then engine.invalidate() if slots changed
+    engine.compute_forces()   # list check / rebuild; state.force = contact forces
+    ... state.force += gas forces
+    engine.second_half()      # v += dt/2 f
+
+Before the first step the forces must be current (``engine.compute_forces()`` plus the gas
+forces), as LIGGGHTS' setup does. ``step()`` is the three calls for pure-DEM use, ``run(k)``
+does k pure-DEM steps with the kicks of consecutive steps fused.
+
+Rebuilds sort the state by cell: every per-particle field of the state is permuted together
+(see :mod:`taichi_shock.neighbors`), so slot numbers change at a rebuild; ``pid`` does not.
+Anything that moves particles other than :meth:`first_half` (loading a checkpoint, an
+external displacement) must call :meth:`invalidate`.
+"""
+
+import taichi as ti
+
+from .contact import ContactForces, HertzContact
+from .integrate import VelocityVerlet
+from .neighbors import Box, NeighborOverflowError, VerletList
+
+__all__ = ["Box", "DEMEngine", "NeighborOverflowError"]
+
+
+class DEMEngine:
+    """Soft-sphere DEM of identical frictionless spheres (mass 1, contact distance 1)."""
+
+    def __init__(self, state, contact: HertzContact, box: Box, dt: float, skin: float = 0.1,
+                 contact_distance: float = 1.0, max_neighbors: int = 16, slab_cells: int = 4,
+                 track_overlap: bool = False):
+        self.state = state
+        self.contact = contact
+        self.box = box
+        self.dt = float(dt)
+        self.skin = float(skin)
+        self.nlist = VerletList(state, box, cutoff=contact_distance, skin=skin,
+                                max_neighbors=max_neighbors, slab_cells=slab_cells)
+        self.forces = ContactForces(state, self.nlist, contact, contact_distance,
+                                    track_overlap=track_overlap)
+        self.integrator = VelocityVerlet(state, box)
+        self._valid = False
+        self._tracked = False  # the last drift accumulated displacement bounds
+        self._n_built = -1
+        self.steps = 0
+
+    # ------------------------------------------------------------------ step parts
+    def first_half(self) -> None:
+        """v += dt/2 f; x += dt v; wrap periodic axes."""
+        n = self.state.n
+        if self._valid and n == self._n_built:
+            self.integrator.kick_drift_tracked(self.nlist, 0.5 * self.dt, self.dt)
+            self._tracked = True
+        else:
+            self.integrator.kick_drift(n, 0.5 * self.dt, self.dt)
+            self._tracked = False
+            self._valid = False
+
+    def invalidate(self) -> None:
+        """Slots changed (insertion, deletion, compaction) or particles were moved outside
+        :meth:`first_half`: the next :meth:`compute_forces` rebuilds."""
+        self._valid = False
+
+    def compute_forces(self) -> None:
+        """Rebuild the list if needed, then ``state.force = contact forces`` (and
+        ``state.f_contact`` when the state keeps components)."""
+        self._update_list()
+        nl = self.nlist
+        self.forces.compute(self.state.n, nl.n_active, nl.nbr, nl.K)
+
+    def second_half(self) -> None:
+        """v += dt/2 f."""
+        self.integrator.kick(self.state.n, 0.5 * self.dt)
+        self.steps += 1
+
+    def step(self) -> None:
+        self.first_half()
+        self.compute_forces()
+        self.second_half()
+
+    def run(self, steps: int) -> None:
+        """``steps`` pure-DEM steps (forces must be current on entry, as after step())."""
+        if steps <= 0:
+            return
+        self.first_half()
+        self.compute_forces()
+        for _ in range(steps - 1):
+            if self._valid and self.state.n == self._n_built:
+                self.integrator.kick_drift_tracked(self.nlist, self.dt, self.dt)
+                self._tracked = True
+            else:  # pragma: no cover - run() never changes slots itself
+                self.integrator.kick(self.state.n, 0.5 * self.dt)
+                self.first_half()
+            self.compute_forces()
+            self.steps += 1
+        self.second_half()
+
+    # ------------------------------------------------------------------ internals
+    def _update_list(self) -> None:
+        stale = not self._valid or self.state.n != self._n_built
+        if not stale and self._tracked:
+            stale = self.nlist.needs_rebuild()
+            self._tracked = False
+        if stale:
+            self.nlist.rebuild()
+            self._valid = True
+            self._tracked = False
+            self._n_built = self.state.n
+
+    # ------------------------------------------------------------------ counters
+    @property
+    def rebuilds(self) -> int:
+        return self.nlist.rebuilds
+
+    def _stats(self):
+        if not self._valid or self.state.n != self._n_built:
+            self._update_list()
+        nl = self.nlist
+        self.forces.overlap_stats(nl.n_active, nl.nbr, nl.K)
+        return self.forces.stats.to_numpy()
+
+    def max_overlap(self) -> float:
+        """Largest overlap (in length units, d = 1) among the current contacts."""
+        return float(self._stats()[0])
+
+    def contact_count(self) -> int:
+        """Number of touching pairs now."""
+        return int(round(float(self._stats()[1])))
+
+    def max_overlap_seen(self) -> float:
+        """Largest overlap met in any force evaluation (needs ``track_overlap=True``)."""
+        return float(self.forces.max_overlap_seen[None])
+
+    def bytes_per_particle(self) -> float:
+        """Device memory per particle slot: the state's fields plus the neighbour structures."""
+        per = 0
+        for f in self.state.per_particle_fields().values():
+            n = f.n if isinstance(f, ti.MatrixField) else 1
+            per += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
+        return per + self.nlist.bytes_per_particle()

@@ -1,0 +1,71 @@
+"""Velocity Verlet exactly as LIGGGHTS ``fix nve/sphere`` (frictionless: no rotation).
+
+One step, with f the force per unit mass (the engine's force is the acceleration, m = 1;
+any consistent units work as long as ``state.force`` holds accelerations)::
+
+    v += dt/2 f            (first half: initial_integrate)
+    x += dt v, wrap periodic axes
+    f = f(x, v)            (forces see the half-step velocity, as LIGGGHTS' damping does)
+    v += dt/2 f            (second half: final_integrate)
+
+For pure-DEM loops the second half of one step and the first half of the next are fused into
+one pass (``v += dt f; x += dt v``), which is the same arithmetic up to rounding.
+"""
+
+import taichi as ti
+
+
+@ti.data_oriented
+class VelocityVerlet:
+    """Kick and drift kernels over ``state``; ``box`` supplies the periodic wrap."""
+
+    def __init__(self, state, box):
+        self.state = state
+        self.lo = box.lower
+        self.length = box.lengths
+        self.periodic = box.periodic
+
+    @ti.func
+    def wrap(self, x):
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                x[a] -= self.length[a] * ti.floor((x[a] - self.lo[a]) *
+                                                  ti.static(1.0 / self.length[a]))
+        return x
+
+    @ti.kernel
+    def kick(self, n: ti.i32, h: ti.template()):
+        """v += h f on active slots [0, n)."""
+        for i in range(n):
+            if self.state.active[i] == 1:
+                self.state.velocity[i] += h * self.state.force[i]
+
+    @ti.kernel
+    def kick_drift(self, n: ti.i32, h: ti.template(), dt: ti.template()):
+        """v += h f; x += dt v; wrap. No displacement tracking (the list is invalid anyway)."""
+        for i in range(n):
+            if self.state.active[i] == 1:
+                v = self.state.velocity[i] + h * self.state.force[i]
+                self.state.velocity[i] = v
+                self.state.position[i] = self.wrap(self.state.position[i] + dt * v)
+
+    @ti.kernel
+    def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
+        """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
+        bounds of each slab of ``nl`` (a :class:`~taichi_shock.neighbors.VerletList`)."""
+        for c in range(nl.nchunks[None]):
+            s = nl.chunk_slab[c]
+            lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
+            hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
+            m2 = ti.cast(0.0, self.state.dtype)
+            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+                if self.state.active[i] == 1:
+                    v = self.state.velocity[i] + h * self.state.force[i]
+                    self.state.velocity[i] = v
+                    x = self.wrap(self.state.position[i] + dt * v)
+                    self.state.position[i] = x
+                    d = nl.min_image(x - nl.x_ref[i])
+                    lo = ti.min(lo, d)
+                    hi = ti.max(hi, d)
+                    m2 = ti.max(m2, d.dot(d))
+            nl.track_chunk(s, lo, hi, m2)

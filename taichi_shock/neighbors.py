@@ -1,0 +1,484 @@
+"""Neighbour search: a cell list (counting sort into cells) feeding a Verlet list with a skin.
+
+Layout
+------
+At every rebuild the particles are binned into cells of side >= ``cutoff + skin`` (cell
+index x-major: ``c = (ix * ny + iy) * nz + iz``), counting-sorted by cell (deterministic:
+ties inside a cell are ordered by old slot), and *every per-particle field of the state is
+permuted into that order* on the device. After a rebuild slots ``[0, n_active)`` hold the
+active particles in cell order and ``[n_active, n)`` the holes (inactive slots). Anything that
+holds slot numbers across a rebuild must therefore use ``state.pid`` instead.
+
+The Verlet list is a *full* list (each pair appears for both partners): each particle sums
+its own force, so the force kernel needs no atomics and no zeroing pass. Row ``i`` is
+``nbr[i * K : i * K + nbr_count[i]]``; ``K`` grows on the host when some row overflows
+(the build is then redone), so no neighbour is ever dropped.
+
+Axes are periodic (minimum image; the box must hold >= 3 cells on such an axis) or open:
+positions outside ``[lower, upper]`` of an open axis are clamped into the edge cells (correct,
+only slower when many particles are out there).
+
+Rebuild criterion (rigorous)
+----------------------------
+Let ``dx_i`` be the displacement of particle i since the last build and ``r_c`` the contact
+distance (1 d). A pair missing from the list had ``r_ij > r_c + s`` (s = skin) at the build,
+and ``r_ij(t) >= r_ij(t0) - |dx_i - dx_j|``, so it cannot touch while ``|dx_i - dx_j| < s``.
+For *any* common vector ``c``, ``|dx_i - dx_j| <= |dx_i - c| + |dx_j - c|``; bounding the
+displacements of a set of particles by their axis-aligned box B, every pair inside the set
+has ``|dx_i - dx_j| <= diag(B)``, and with ``c = 0`` also ``<= 2 max |dx|``. ``diag(B)`` is
+blind to a common translation: in the shock-attached frame, where every particle streams at
+up to u0 (~0.03 d per step), ``max |dx| > s/2`` would trigger a rebuild every ~2 steps, while
+``diag(B)`` only grows with velocity *differences*.
+
+To keep the large velocity difference between the free stream (u0) and the relaxed particles
+(u_e ~ 0.2 u0) far behind the shock from counting, the x range is cut into slabs of
+``slab_cells`` cells (width w >= r_c + s; slab membership from the build-time position,
+edge slabs open-ended). Per slab we track the box B_s of displacements and ``m_s = max|dx|``.
+Then the list is still valid when
+
+1. for every slab s and every adjacent pair (s, s+1) (cyclic if x is periodic):
+   ``min(diag(B_s u B_{s+1}), m_s + m_{s+1}) < s``   (pairs in the same or adjacent slabs);
+2. ``min(diag(B_all), 2 max_s m_s) < w - r_c``          (pairs two or more slabs apart: their
+   x separation at the build exceeded the full slab between them, w, so they need a relative
+   displacement of at least w - r_c to touch).
+
+Both bounds are rigorous for every pair, so taking the minimum of two of them is too. The
+check costs one reduction fused into the drift (one chunk of contiguous sorted slots lies in
+one slab, so the reduction is a per-chunk register reduction plus 7 atomics per chunk) and
+one tiny kernel per step.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import taichi as ti
+
+
+class NeighborOverflowError(RuntimeError):
+    """A neighbour structure could not hold every neighbour and could not grow."""
+
+
+@dataclass(frozen=True)
+class Box:
+    """Simulation box: bounds per axis and which axes are periodic.
+
+    Open axes use the bounds only to lay out the cells (particles outside are clamped into
+    the edge cells).
+    """
+
+    lower: tuple[float, float, float]
+    upper: tuple[float, float, float]
+    periodic: tuple[bool, bool, bool]
+
+    def __post_init__(self):
+        object.__setattr__(self, "lower", tuple(float(v) for v in self.lower))
+        object.__setattr__(self, "upper", tuple(float(v) for v in self.upper))
+        object.__setattr__(self, "periodic", tuple(bool(v) for v in self.periodic))
+        if len(self.lower) != 3 or len(self.upper) != 3 or len(self.periodic) != 3:
+            raise ValueError("Box needs 3 lower bounds, 3 upper bounds and 3 periodic flags")
+        for a in range(3):
+            if not self.upper[a] > self.lower[a]:
+                raise ValueError(f"Box axis {a}: upper {self.upper[a]} <= lower {self.lower[a]}")
+
+    @property
+    def lengths(self) -> tuple[float, float, float]:
+        return tuple(u - lo for u, lo in zip(self.upper, self.lower, strict=True))
+
+    @classmethod
+    def periodic_cube(cls, length: float) -> "Box":
+        return cls((0.0, 0.0, 0.0), (length,) * 3, (True, True, True))
+
+    @classmethod
+    def channel(cls, x_lo: float, x_hi: float, width: float) -> "Box":
+        """The shock runs' box: open x over [x_lo, x_hi], periodic y and z over [0, width)."""
+        return cls((x_lo, 0.0, 0.0), (x_hi, width, width), (False, True, True))
+
+
+def minimum_image(d: np.ndarray, box: Box) -> np.ndarray:
+    """NumPy minimum-image correction of separation vectors ``d`` (..., 3)."""
+    d = np.array(d, dtype=np.float64, copy=True)
+    for a in range(3):
+        if box.periodic[a]:
+            L = box.lengths[a]
+            d[..., a] -= L * np.round(d[..., a] / L)
+    return d
+
+
+def brute_force_pairs(positions: np.ndarray, box: Box, cutoff: float) -> set[tuple[int, int]]:
+    """All pairs i < j closer than ``cutoff`` (minimum image), O(N^2); the reference for tests."""
+    x = np.asarray(positions, dtype=np.float64)
+    d = minimum_image(x[:, None, :] - x[None, :, :], box)
+    r2 = np.einsum("ijk,ijk->ij", d, d)
+    i, j = np.nonzero(np.triu(r2 < cutoff * cutoff, k=1))
+    return set(zip(i.tolist(), j.tolist(), strict=True))
+
+
+@ti.data_oriented
+class VerletList:
+    """Cell list + full Verlet list with skin over a :class:`~taichi_shock.state.ParticleState`.
+
+    ``cutoff`` is the contact distance (1 d for unit spheres), ``skin`` the Verlet skin.
+    Call :meth:`rebuild` (which also sorts the state by cell); :meth:`needs_rebuild` after
+    positions moved (the drift kernel fills the displacement bounds, see module docstring).
+    """
+
+    SCAN_BLOCK = 256
+
+    def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
+                 max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None,
+                 sort: bool = True):
+        if skin <= 0:
+            raise ValueError(f"skin must be > 0, got {skin}")
+        self.state = state
+        self.box = box
+        self.cutoff = float(cutoff)
+        self.skin = float(skin)
+        self.list_cutoff = self.cutoff + self.skin
+        self.sort = bool(sort)
+        L = box.lengths
+        nc = []
+        for a in range(3):
+            k = max(1, int(math.floor(L[a] / self.list_cutoff)))
+            if box.periodic[a] and k < 3:
+                raise ValueError(
+                    f"periodic axis {a} of length {L[a]:g} holds {k} cells of side "
+                    f"cutoff + skin = {self.list_cutoff:g}; at least 3 are needed "
+                    f"(length >= {3 * self.list_cutoff:g})")
+            nc.append(k)
+        self.nc = tuple(nc)
+        self.ncell = nc[0] * nc[1] * nc[2]
+        if self.ncell >= 2**31 - 2:
+            raise ValueError(f"{self.ncell} cells: box too large for the cell list")
+        self.h = tuple(L[a] / nc[a] for a in range(3))
+        self.inv_h = tuple(1.0 / h for h in self.h)
+        self.lo = box.lower
+        self.length = L
+        self.periodic = box.periodic
+        self.slab_cells = max(1, min(int(slab_cells), nc[0]))
+        self.nslab = (nc[0] + self.slab_cells - 1) // self.slab_cells
+        # narrowest slab that can lie *between* two others (the last one may be short, and
+        # with periodic x it can sit between slab nslab-2 and slab 0)
+        last = nc[0] - (self.nslab - 1) * self.slab_cells
+        narrow = min(self.slab_cells, last) if box.periodic[0] else self.slab_cells
+        self.slab_width = narrow * self.h[0]
+        if chunk is None:
+            chunk = 16 if ti.lang.impl.current_cfg().arch == ti.cuda else 512
+        self.chunk = int(chunk)
+        cap = state.capacity
+        dt = state.dtype
+        self.capacity = cap
+        self.max_chunks = cap // self.chunk + self.nslab + 2
+
+        self.cell_count = ti.field(ti.i32, self.ncell + 1)
+        self.cell_start = ti.field(ti.i32, self.ncell + 2)
+        nblocks = (self.ncell + 1 + self.SCAN_BLOCK - 1) // self.SCAN_BLOCK
+        self.nblocks = nblocks
+        self.block_sum = ti.field(ti.i32, nblocks + 1)
+        self.cell_of = ti.field(ti.i32, cap)
+        self.order = ti.field(ti.i32, cap)
+        self.nbr_count = ti.field(ti.i32, cap)
+        self.x_ref = ti.Vector.field(3, dt, cap)
+        self.max_count = ti.field(ti.i32, ())
+        self.slab_start = ti.field(ti.i32, self.nslab + 1)
+        self.chunk_start = ti.field(ti.i32, self.max_chunks + 1)
+        self.chunk_slab = ti.field(ti.i32, self.max_chunks)
+        self.nchunks = ti.field(ti.i32, ())
+        # displacement bounds per slab: lo (3), hi (3), max |dx|^2
+        self.disp_lo = ti.Vector.field(3, dt, self.nslab)
+        self.disp_hi = ti.Vector.field(3, dt, self.nslab)
+        self.disp_max2 = ti.field(dt, self.nslab)
+        self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
+        # one scratch buffer per permuted field
+        self._pairs = []
+        if self.sort:
+            for f in state.per_particle_fields().values():
+                if isinstance(f, ti.MatrixField):
+                    tmp = ti.Vector.field(f.n, f.dtype, cap)
+                else:
+                    tmp = ti.field(f.dtype, cap)
+                self._pairs.append((f, tmp))
+        self.K = 0
+        self._fb = None
+        self.nbr = None
+        self._allocate_rows(max(1, int(max_neighbors)))
+        self.n_active = 0
+        self.rebuilds = 0
+        self.grows = 0
+        self._reset_bounds()
+
+    # ------------------------------------------------------------------ memory
+    def _allocate_rows(self, K: int) -> None:
+        if self.capacity * K >= 2**31:
+            raise NeighborOverflowError(
+                f"a neighbour table of {self.capacity} x {K} entries exceeds int32 indexing")
+        if self._fb is not None:
+            self._fb.destroy()
+        fb = ti.FieldsBuilder()
+        nbr = ti.field(ti.i32)
+        fb.dense(ti.i, self.capacity * K).place(nbr)
+        self._fb = fb.finalize()
+        self.nbr = nbr
+        self.K = K
+
+    def bytes_per_particle(self) -> float:
+        """Device bytes of this structure per particle slot (cells amortised over capacity)."""
+        # cell_of, order, nbr_count (+ slack) ints, the row, x_ref; scratch = permuted fields
+        fb = 8 if self.state.dtype == ti.f64 else 4
+        per_slot = 4 * 4 + self.K * 4 + 3 * fb
+        for f, _ in self._pairs:
+            n = f.n if isinstance(f, ti.MatrixField) else 1
+            per_slot += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
+        cells = (2 * (self.ncell + 2) * 4) / self.capacity
+        return per_slot + cells
+
+    # ------------------------------------------------------------------ host API
+    def rebuild(self) -> None:
+        """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list."""
+        n = self.state.n
+        self._bin(n)
+        self._scan()
+        self._scatter(n)
+        if self.sort and n > 0:
+            self._permute(n)
+        self.n_active = int(self.cell_start[self.ncell])
+        while True:
+            self._build(n, self.n_active, self.nbr, self.K)
+            m = int(self.max_count[None])
+            if m <= self.K:
+                break
+            self.grows += 1
+            self._allocate_rows(int(m * 1.25) + 2)
+        self._finish(n)
+        self.rebuilds += 1
+
+    def needs_rebuild(self) -> bool:
+        """Evaluate the rigorous criterion on the bounds the drift accumulated; resets them."""
+        return bool(self._check())
+
+    def neighbor_counts(self) -> np.ndarray:
+        return self.nbr_count.to_numpy()[: self.state.n]
+
+    def pairs(self) -> set[tuple[int, int]]:
+        """The list as a set of slot pairs (i < j) in the current slot order (for tests)."""
+        n = self.state.n
+        cnt = self.nbr_count.to_numpy()[:n]
+        tab = self.nbr.to_numpy()[: n * self.K].reshape(n, self.K)
+        out = set()
+        for i in range(n):
+            for j in tab[i, : cnt[i]]:
+                out.add((min(i, int(j)), max(i, int(j))))
+        return out
+
+    # ------------------------------------------------------------------ Taichi funcs
+    @ti.func
+    def cell_coords(self, x):
+        c = ti.Vector([0, 0, 0])
+        for a in ti.static(range(3)):
+            t = (x[a] - self.lo[a]) * self.inv_h[a]
+            t = ti.min(ti.max(t, -1.0), ti.static(float(self.nc[a])))
+            k = ti.cast(ti.floor(t), ti.i32)
+            if ti.static(self.periodic[a]):
+                k = (k % self.nc[a] + self.nc[a]) % self.nc[a]
+            else:
+                k = ti.min(ti.max(k, 0), self.nc[a] - 1)
+            c[a] = k
+        return c
+
+    @ti.func
+    def cell_index(self, c):
+        return (c[0] * self.nc[1] + c[1]) * self.nc[2] + c[2]
+
+    @ti.func
+    def min_image(self, d):
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                d[a] -= self.length[a] * ti.round(d[a] * ti.static(1.0 / self.length[a]))
+        return d
+
+    # ------------------------------------------------------------------ kernels
+    @ti.kernel
+    def _bin(self, n: ti.i32):
+        for c in range(self.ncell + 1):
+            self.cell_count[c] = 0
+        for i in range(n):
+            c = self.ncell
+            if self.state.active[i] == 1:
+                c = self.cell_index(self.cell_coords(self.state.position[i]))
+            self.cell_of[i] = c
+            ti.atomic_add(self.cell_count[c], 1)
+
+    @ti.kernel
+    def _scan(self):
+        B = ti.static(self.SCAN_BLOCK)
+        m = ti.static(self.ncell + 1)
+        for b in range(self.nblocks):
+            s = 0
+            for k in range(b * B, ti.min((b + 1) * B, m)):
+                s += self.cell_count[k]
+            self.block_sum[b] = s
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            acc = 0
+            for b in range(self.nblocks):
+                v = self.block_sum[b]
+                self.block_sum[b] = acc
+                acc += v
+            self.cell_start[m] = acc
+        for b in range(self.nblocks):
+            acc = self.block_sum[b]
+            for k in range(b * B, ti.min((b + 1) * B, m)):
+                self.cell_start[k] = acc
+                acc += self.cell_count[k]
+
+    @ti.kernel
+    def _scatter(self, n: ti.i32):
+        for c in range(self.ncell + 1):
+            self.cell_count[c] = 0
+        for i in range(n):
+            c = self.cell_of[i]
+            k = ti.atomic_add(self.cell_count[c], 1)
+            self.order[self.cell_start[c] + k] = i
+        # deterministic order inside a cell: by old slot (cells hold a few particles)
+        for c in range(self.ncell):
+            s = self.cell_start[c]
+            e = self.cell_start[c + 1]
+            for a in range(s + 1, e):
+                v = self.order[a]
+                b = a - 1
+                while b >= s and self.order[b] > v:
+                    self.order[b + 1] = self.order[b]
+                    b -= 1
+                self.order[b + 1] = v
+        # holes (inactive slots) in slot order, after the active particles
+        if self.cell_count[self.ncell] > 0:
+            w = self.cell_start[self.ncell]
+            for i in range(n):
+                if self.cell_of[i] == self.ncell:
+                    self.order[w] = i
+                    w += 1
+
+    @ti.kernel
+    def _permute(self, n: ti.i32):
+        for pair in ti.static(self._pairs):
+            for k in range(n):
+                pair[1][k] = pair[0][self.order[k]]
+        for pair in ti.static(self._pairs):
+            for k in range(n):
+                pair[0][k] = pair[1][k]
+
+    @ti.kernel
+    def _build(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+        self.max_count[None] = 0
+        rl2 = ti.static(self.list_cutoff * self.list_cutoff)
+        for i in range(n):
+            cnt = 0
+            if i < n_act:
+                xi = self.state.position[i]
+                ci = self.cell_coords(xi)
+                for ox, oy, oz in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
+                    cj = ci + ti.Vector([ox, oy, oz])
+                    ok = True
+                    for a in ti.static(range(3)):
+                        if ti.static(self.periodic[a]):
+                            cj[a] = (cj[a] + self.nc[a]) % self.nc[a]
+                        else:
+                            if cj[a] < 0 or cj[a] >= self.nc[a]:
+                                ok = False
+                    if ok:
+                        c = self.cell_index(cj)
+                        for j in range(self.cell_start[c], self.cell_start[c + 1]):
+                            if j != i:
+                                d = self.min_image(xi - self.state.position[j])
+                                if d.dot(d) < rl2:
+                                    if cnt < K:
+                                        nbr[i * K + cnt] = j
+                                    cnt += 1
+                ti.atomic_max(self.max_count[None], cnt)
+            self.nbr_count[i] = ti.min(cnt, K)
+
+    @ti.kernel
+    def _finish(self, n: ti.i32):
+        for i in range(n):
+            self.x_ref[i] = self.state.position[i]
+        # slabs = contiguous ranges of sorted slots; chunks never straddle a slab
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            per = self.slab_cells * self.nc[1] * self.nc[2]
+            w = 0
+            for s in range(self.nslab):
+                a = self.cell_start[ti.min(s * per, self.ncell)]
+                b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
+                self.slab_start[s] = a
+                k = a
+                while k < b:
+                    self.chunk_start[w] = k
+                    self.chunk_slab[w] = s
+                    w += 1
+                    k = ti.min(k + self.chunk, b)
+            self.slab_start[self.nslab] = self.cell_start[self.ncell]
+            self.chunk_start[w] = self.cell_start[self.ncell]
+            self.nchunks[None] = w
+        for s in range(self.nslab):
+            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+            self.disp_max2[s] = 0.0
+
+    @ti.kernel
+    def _reset_bounds(self):
+        for s in range(self.nslab):
+            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+            self.disp_max2[s] = 0.0
+
+    @ti.func
+    def _pair_bound(self, s, t):
+        lo = ti.min(self.disp_lo[s], self.disp_lo[t])
+        hi = ti.max(self.disp_hi[s], self.disp_hi[t])
+        b = 0.0
+        if lo[0] <= hi[0]:  # not both empty
+            diag = (hi - lo).norm()
+            b = ti.min(diag, ti.sqrt(self.disp_max2[s]) + ti.sqrt(self.disp_max2[t]))
+        return b
+
+    @ti.kernel
+    def _check(self) -> ti.i32:
+        ti.loop_config(serialize=True)
+        flag = 0
+        for _ in range(1):
+            local = 0.0
+            glo = ti.Vector([1e30, 1e30, 1e30])
+            ghi = ti.Vector([-1e30, -1e30, -1e30])
+            gm2 = 0.0
+            for s in range(self.nslab):
+                local = ti.max(local, self._pair_bound(s, s))
+                if s + 1 < self.nslab:
+                    local = ti.max(local, self._pair_bound(s, s + 1))
+                glo = ti.min(glo, self.disp_lo[s])
+                ghi = ti.max(ghi, self.disp_hi[s])
+                gm2 = ti.max(gm2, self.disp_max2[s])
+            if ti.static(self.periodic[0] and self.nslab >= 2):
+                local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
+            glob = 0.0
+            if glo[0] <= ghi[0]:
+                glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
+            margin = ti.static(self.slab_width - self.cutoff)
+            self.last_bound[0] = local / self.skin
+            self.last_bound[1] = glob / margin
+            if local >= self.skin:
+                flag = 1
+            if ti.static(self.nslab >= 3) and glob >= margin:
+                flag = 1
+            for s in range(self.nslab):
+                self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+                self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+                self.disp_max2[s] = 0.0
+        return flag
+
+    @ti.func
+    def track_chunk(self, s, lo, hi, m2):
+        """Merge one chunk's displacement bounds into slab ``s`` (called by the drift)."""
+        for a in ti.static(range(3)):
+            ti.atomic_min(self.disp_lo[s][a], lo[a])
+            ti.atomic_max(self.disp_hi[s][a], hi[a])
+        ti.atomic_max(self.disp_max2[s], m2)

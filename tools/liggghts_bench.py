@@ -1,0 +1,156 @@
+#!/usr/bin/env python3
+"""Run the `taichi-shock bench` workload in taichi_shock and in LIGGGHTS 3.8, in one run.
+
+Same positions, velocities, dt, steps, skin (LIGGGHTS reads the arrays from a data file
+written here). LIGGGHTS runs ``--warmup`` steps then ``--steps`` timed steps; its "Loop time"
+of the second run is used. taichi_shock's timed loop likewise follows ``--warmup`` steps
+(which also absorb the JIT compilation). Prints one table and the throughput ratios.
+
+    python tools/liggghts_bench.py [--particles 50000] [--steps 1000] [--ranks 1 2] [--json]
+"""
+
+import argparse
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from taichi_shock.bench import (  # noqa: E402
+    DENSITY,
+    DIAMETER_M,
+    POISSON,
+    YOUNGS_PA,
+    bench_workload,
+    run_bench,
+)
+
+HERE = Path(__file__).resolve().parent
+TEMPLATE = HERE / "liggghts_bench.in"
+
+
+def write_data(path: Path, w) -> None:
+    d = DIAMETER_M
+    L = w.box_d * d
+    x = w.positions_d * d
+    v = w.velocities_m_s
+    n = len(x)
+    with open(path, "w") as f:
+        f.write("taichi_shock bench workload\n\n")
+        f.write(f"{n} atoms\n1 atom types\n\n")
+        f.write(f"0 {L!r} xlo xhi\n0 {L!r} ylo yhi\n0 {L!r} zlo zhi\n\nAtoms\n\n")
+        ids = np.arange(1, n + 1)
+        np.savetxt(f, np.column_stack([ids, np.ones(n), np.full(n, d), np.full(n, DENSITY), x]),
+                   fmt=["%d", "%d", "%.17g", "%.17g", "%.17g", "%.17g", "%.17g"])
+        f.write("\nVelocities\n\n")
+        np.savetxt(f, np.column_stack([ids, v, np.zeros((n, 3))]),
+                   fmt=["%d"] + ["%.17g"] * 6)
+
+
+def liggghts_input(w, steps: int, warmup: int, newton: str) -> str:
+    text = TEMPLATE.read_text()
+    subs = {
+        "NEWTON": newton,
+        "SKIN": repr(w.skin_d * DIAMETER_M),
+        "YOUNG": repr(YOUNGS_PA),
+        "POISSON": repr(POISSON),
+        "REST": repr(w.restitution),
+        "DT": repr(w.dt_s),
+        "WARMUP": str(warmup),
+        "STEPS": str(steps),
+    }
+    for k, v in subs.items():
+        text = text.replace("${" + k + "}", v)
+    return text
+
+
+LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps")
+
+
+def run_liggghts(workdir: Path, ranks: int, w, steps: int, warmup: int, newton: str,
+                 binary: str) -> dict:
+    inp = workdir / f"in.bench.{ranks}.{newton}"
+    log = workdir / f"log.bench.{ranks}.{newton}"
+    inp.write_text(liggghts_input(w, steps, warmup, newton))
+    cmd = [binary, "-in", inp.name, "-log", log.name, "-echo", "none", "-screen", "none"]
+    if ranks > 1 or shutil.which("mpirun"):
+        cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(ranks),
+               "--bind-to", "none"] + cmd
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    p = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, env=env)
+    text = log.read_text() if log.exists() else ""
+    loops = LOOP_RE.findall(text)
+    if p.returncode != 0 or len(loops) < 2:
+        raise RuntimeError(f"LIGGGHTS failed (rc {p.returncode}); log tail:\n{text[-2000:]}\n"
+                           f"{p.stderr[-2000:]}")
+    t, procs, k = float(loops[-1][0]), int(loops[-1][1]), int(loops[-1][2])
+    builds = re.findall(r"Neighbor list builds = (\d+)", text)
+    dangerous = re.findall(r"Dangerous builds = (\d+)", text)
+    n = len(w.positions_d)
+    return {"code": f"LIGGGHTS {ranks} rank{'s' if ranks > 1 else ''} (newton {newton})",
+            "ranks": procs, "wall_s": t, "particle_steps_per_s": n * k / t,
+            "rebuilds": int(builds[-1]) if builds else None,
+            "dangerous_builds": int(dangerous[-1]) if dangerous else None}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--particles", type=int, default=50_000)
+    ap.add_argument("--phi", type=float, default=0.30)
+    ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--warmup", type=int, default=20)
+    ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--newton", default="off", choices=("on", "off"),
+                    help="LIGGGHTS newton setting for pairs (off: the granular default)")
+    ap.add_argument("--arch", default="cpu")
+    ap.add_argument("--precision", default="f64")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--keep", help="keep the LIGGGHTS files in this folder")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    binary = shutil.which(os.environ.get("LIGGGHTS", "liggghts"))
+    if binary is None:
+        print("liggghts_bench: no LIGGGHTS binary on PATH", file=sys.stderr)
+        return 1
+    w = bench_workload(args.particles, args.phi, seed=args.seed)
+    rows = []
+    tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="liggghts_bench_"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    write_data(tmp / "bench.data", w)
+    ours = run_bench(steps=args.steps, warmup=args.warmup, arch=args.arch,
+                     precision=args.precision, workload=w)
+    rows.append({"code": f"taichi_shock {ours['arch']} {ours['precision']}",
+                 "wall_s": ours["wall_s"], "particle_steps_per_s": ours["particle_steps_per_s"],
+                 "rebuilds": ours["rebuilds"]})
+    for r in args.ranks:
+        rows.append(run_liggghts(tmp, r, w, args.steps, args.warmup, args.newton, binary))
+    if not args.keep:
+        shutil.rmtree(tmp, ignore_errors=True)
+    ratios = {row["code"]: ours["particle_steps_per_s"] / row["particle_steps_per_s"]
+              for row in rows[1:]}
+    out = {"particles": len(w.positions_d), "steps": args.steps, "taichi_shock": ours,
+           "rows": rows, "ratio_taichi_over": ratios}
+    if args.json:
+        print(json.dumps(out))
+        return 0
+    print(f"workload: {out['particles']} particles, phi {args.phi}, {args.steps} steps, "
+          f"dt {w.dt_s:g} s, skin {w.skin_d} d, e {w.restitution}")
+    print(f"{'code':<36} {'wall_s':>9} {'particle-steps/s':>17} {'rebuilds':>9}")
+    for row in rows:
+        print(f"{row['code']:<36} {row['wall_s']:>9.3f} {row['particle_steps_per_s']:>17.4g} "
+              f"{str(row['rebuilds']):>9}")
+    for k, v in ratios.items():
+        print(f"taichi_shock / {k}: {v:.2f}")
+    print(f"contacts per particle (taichi_shock, end): {ours['contacts_per_particle']:.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
