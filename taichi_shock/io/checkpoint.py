@@ -96,10 +96,10 @@ def encode_checkpoint(step: int, arrays: dict[str, np.ndarray], meta: dict[str, 
     chunks = []
     offset = 0
     for name, a in arrays.items():
-        a = np.ascontiguousarray(a)
+        a = np.asarray(a)
         if a.dtype.hasobject:
             raise TypeError(f"checkpoint array {name!r} has dtype object; store plain numbers")
-        b = a.tobytes()
+        b = a.tobytes(order="C")
         table[str(name)] = [a.dtype.str, list(a.shape), offset, len(b)]
         chunks.append(b)
         offset += len(b)

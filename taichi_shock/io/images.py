@@ -84,9 +84,7 @@ def render_snapshot(arrays: dict[str, np.ndarray], domain: Any, path: str | os.P
 def _cmap(name: str):
     import matplotlib
 
-    cm = matplotlib.colormaps[name].copy()
-    cm.set_bad("white")  # empty bins
-    return cm
+    return matplotlib.colormaps[name].with_extremes(bad="white")  # white: empty bins
 
 
 class ImageWriter:
