@@ -1,0 +1,125 @@
+"""Kill and resume: ``taichi-shock run`` killed with SIGKILL at two different moments and
+resumed with ``--resume`` ends in the same particle state as an uninterrupted run (bitwise,
+CPU, f64, same thread count), and its run file has no duplicated and no missing records."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+for _mod in ("taichi_shock.simulation", "taichi_shock.runner", "taichi_shock.boundaries",
+             "taichi_shock.dem", "taichi_shock.forces"):
+    pytest.importorskip(_mod, reason=f"{_mod} is not there yet")
+
+from taichi_shock.io.checkpoint import list_checkpoints  # noqa: E402
+from taichi_shock.io.hdf5 import read_run  # noqa: E402
+
+STEPS = 300
+CHECKPOINT_EVERY = 60
+
+SCENE = f"""
+[scene]
+name = "resume-tiny"
+[domain]
+upstream_d = 4.0
+downstream_d = 8.0
+width_d = 4.0
+[numerics]
+steps = {STEPS}
+arch = "cpu"
+precision = "f64"
+seed = 7
+[voronoi]
+interval = 20
+backend = "voro++"
+[inflow]
+batch_width_d = 2.0
+mc_sweeps = 2
+[output]
+stats_interval = 20
+snapshot_interval = 100
+checkpoint_interval = {CHECKPOINT_EVERY}
+progress = false
+"""
+
+
+def _env():
+    env = dict(os.environ)
+    env["TAICHI_SHOCK_THREADS"] = "2"  # the same thread count for every run
+    env.pop("DISPLAY", None)
+    return env
+
+
+def _cmd(scene, out, *extra):
+    return [sys.executable, "-m", "taichi_shock.cli", "run", str(scene), "--out", str(out),
+            "--no-analyze", "--no-progress", *extra]
+
+
+def _run_to_end(scene, out, *extra):
+    r = subprocess.run(_cmd(scene, out, *extra), env=_env(), capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+
+
+def _kill_after_checkpoint(scene, out, min_step, delay_s, *extra):
+    """Start a run, SIGKILL it ``delay_s`` after a checkpoint at >= ``min_step`` appears."""
+    proc = subprocess.Popen(_cmd(scene, out, *extra), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    t0 = time.monotonic()
+    try:
+        while True:
+            steps = [s for s, _ in list_checkpoints(out / "checkpoints")]
+            if steps and steps[-1] >= min_step:
+                break
+            if proc.poll() is not None:
+                pytest.fail(f"run ended (rc {proc.returncode}) before its checkpoint at step "
+                            f">= {min_step}: {proc.stderr.read()[-3000:]}")
+            if time.monotonic() - t0 > 600:
+                pytest.fail("no checkpoint after 600 s")
+            time.sleep(0.005)
+        time.sleep(delay_s)
+        still_running = proc.poll() is None
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        proc.stderr.close()
+    assert still_running, "the run had finished before it could be killed; lengthen STEPS"
+    assert not (out / "summary.json").exists()
+    return steps[-1]
+
+
+def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(SCENE)
+    ref_dir, cut_dir = tmp_path / "reference", tmp_path / "killed"
+    _run_to_end(scene, ref_dir)
+    first = _kill_after_checkpoint(scene, cut_dir, CHECKPOINT_EVERY, 0.0)
+    second = _kill_after_checkpoint(scene, cut_dir, first + 2 * CHECKPOINT_EVERY, 0.05,
+                                    "--resume")
+    assert second > first
+    _run_to_end(scene, cut_dir, "--resume")
+
+    ref, cut = read_run(ref_dir), read_run(cut_dir)
+    # the final particle state, bit for bit
+    last = ref.snapshot_steps[-1]
+    assert last == STEPS and cut.snapshot_steps == ref.snapshot_steps
+    for step in ref.snapshot_steps:
+        for k in ("position", "velocity", "phi_v", "pid"):
+            a, b = ref.snapshots[step][k], cut.snapshots[step][k]
+            assert a.shape == b.shape and a.tobytes() == b.tobytes(), (step, k)
+        assert ref.snapshots[step]["time"] == cut.snapshots[step]["time"]
+    # every sample once, in order, equal to the uninterrupted run's
+    steps = list(cut.samples.step)
+    assert steps == list(ref.samples.step) and len(set(steps)) == len(steps)
+    assert steps == sorted(steps) and len(steps) > 0
+    np.testing.assert_array_equal(cut.samples.offset, ref.samples.offset)
+    for k in ("position", "velocity", "phi_v"):
+        assert getattr(cut.samples, k).tobytes() == getattr(ref.samples, k).tobytes(), k
+    for k in ("step", "inserted", "deleted", "active"):
+        np.testing.assert_array_equal(cut.ledger[k], ref.ledger[k])
