@@ -272,3 +272,31 @@ def test_phi_field_is_mean_over_y_in_bins():
                 assert np.isnan(f.phi[iz, ix])
     inside = (pos[:, 0] >= -5) & (pos[:, 0] <= 5)
     assert f.count.sum() == inside.sum()
+
+
+def test_truncate_outputs_and_foreign_file(tmp_path, scene_params):
+    from taichi_shock.io import truncate_outputs
+    from taichi_shock.io.images import ImageWriter
+
+    scene, params = scene_params
+    rng = np.random.default_rng(5)
+    a = {"position": rng.uniform([-20, -4, -4], [40, 4, 4], (300, 3)),
+         "velocity": np.zeros((300, 3)), "phi_v": rng.uniform(0, 0.5, 300),
+         "pid": np.arange(300)}
+    vw, iw = VTKWriter(tmp_path, params), ImageWriter(tmp_path, params, size=(200, 80))
+    for step in (10, 20, 30):
+        vw.write_snapshot(step, step, a)
+        iw.write_snapshot(step, step, a)
+    truncate_outputs(tmp_path, 15)
+    assert sorted(read_pvd(tmp_path / "vtk" / "particles.pvd")) == [10]
+    assert sorted(read_pvd(tmp_path / "vtk" / "phi_xz.pvd")) == [10]
+    assert sorted(p.name for p in (tmp_path / "vtk").glob("*_*.vt?")) == \
+        ["particles_0000000010.vtp", "phi_xz_0000000010.vti"]
+    assert [p.name for p in (tmp_path / "images").glob("*.png")] == ["phi_xz_0000000010.png"]
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["format"] = "something else"
+    with pytest.raises(RunFileError, match="not a taichi_shock-run file"):
+        HDF5Writer(other, scene, params, resume=True)
+    with pytest.raises(RunFileError, match="not a taichi_shock-run file"):
+        read_run(other)

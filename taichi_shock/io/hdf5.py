@@ -121,10 +121,10 @@ class HDF5Writer:
         self.x_out = float(params.x_out)
         if resume and self.path.exists():
             self._f = h5py.File(self.path, "r+")
-            _disable_metadata_evictions(self._f)
             if self._f.attrs.get("format") != FORMAT:
                 self._f.close()
                 raise RunFileError(f"{self.path}: not a {FORMAT} file")
+            _disable_metadata_evictions(self._f)
             self._init_appendables()  # a file from an older writer may lack a group
         else:
             self._f = h5py.File(self.path, "w", fs_strategy="none", track_order=False)
@@ -421,10 +421,10 @@ def _open(path: str | os.PathLike) -> h5py.File:
         f = h5py.File(p, "r")
     except OSError as exc:
         raise RunFileError(f"{p}: cannot open as HDF5: {exc}") from None
-    if f.attrs.get("format") != FORMAT:
+    fmt = f.attrs.get("format")
+    if fmt != FORMAT:
         f.close()
-        raise RunFileError(f"{p}: not a {FORMAT} file (format attr "
-                           f"{f.attrs.get('format')!r})")
+        raise RunFileError(f"{p}: not a {FORMAT} file (format attr {fmt!r})")
     return f
 
 
