@@ -57,17 +57,21 @@ def surface_fraction(x):
 @ti.func
 def surface_slip(v, psi, u0, u1):
     """w = (u1 - v) psi + (u0 - v)(1 - psi); ``v`` a 3-vector, gas velocities along x."""
-    w = -v
-    w[0] += u1 * psi + u0 * (1.0 - psi)
-    return w
+    d1 = -v
+    d1[0] += u1  # u1 - v
+    d0 = -v
+    d0[0] += u0  # u0 - v
+    return d1 * psi + d0 * (1.0 - psi)
 
 
 @ti.func
 def momentum_slip(v, psi, u0, u1, rho0, rho1):
     """m = rho1 (u1 - v) psi + rho0 (u0 - v)(1 - psi)."""
-    m = -(rho1 * psi + rho0 * (1.0 - psi)) * v
-    m[0] += rho1 * u1 * psi + rho0 * u0 * (1.0 - psi)
-    return m
+    d1 = -v
+    d1[0] += u1
+    d0 = -v
+    d0[0] += u0
+    return (rho1 * psi) * d1 + (rho0 * (1.0 - psi)) * d0
 
 
 # ----------------------------------------------------------------------------- NumPy twins
@@ -78,14 +82,16 @@ def surface_fraction_np(x):
 def surface_slip_np(v, psi, u0, u1):
     v = np.asarray(v, dtype=np.float64)
     psi = np.asarray(psi, dtype=np.float64)
-    w = -v.copy()
-    w[..., 0] += u1 * psi + u0 * (1.0 - psi)
-    return w
+    d1, d0 = -v.copy(), -v.copy()
+    d1[..., 0] += u1
+    d0[..., 0] += u0
+    return d1 * psi[..., None] + d0 * (1.0 - psi)[..., None]
 
 
 def momentum_slip_np(v, psi, u0, u1, rho0, rho1):
     v = np.asarray(v, dtype=np.float64)
     psi = np.asarray(psi, dtype=np.float64)
-    m = -(rho1 * psi + rho0 * (1.0 - psi))[..., None] * v
-    m[..., 0] += rho1 * u1 * psi + rho0 * u0 * (1.0 - psi)
-    return m
+    d1, d0 = -v.copy(), -v.copy()
+    d1[..., 0] += u1
+    d0[..., 0] += u0
+    return (rho1 * psi)[..., None] * d1 + (rho0 * (1.0 - psi))[..., None] * d0

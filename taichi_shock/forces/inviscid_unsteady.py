@@ -168,6 +168,8 @@ def convolution_quadrature(t: float, source, rate: float, rho_p: float, t_start:
     edges = [t_start, *pts, t]
     total = 0.0
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        if hi - lo <= 1e-13 * max(1.0, abs(hi)):
+            continue  # a rounding-size sliver: its contribution is below rounding too
         val, _ = quad(lambda xi: math.exp(-rate * (t - xi)) * math.cos(rate * (t - xi))
                       * source(xi), lo, hi, epsabs=epsabs, epsrel=1e-12, limit=200)
         total += val
