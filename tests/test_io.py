@@ -300,3 +300,15 @@ def test_truncate_outputs_and_foreign_file(tmp_path, scene_params):
         HDF5Writer(other, scene, params, resume=True)
     with pytest.raises(RunFileError, match="not a taichi_shock-run file"):
         read_run(other)
+
+
+def test_live_run_file_readable_from_another_process(tmp_path, scene_params):
+    scene, params = scene_params
+    code = ("import sys; from taichi_shock.io.hdf5 import read_run; "
+            "r = read_run(sys.argv[1]); print(len(r.samples), r.snapshot_steps)")
+    with HDF5Writer(tmp_path, scene, params) as w:
+        w.append_sample(5, 0.5, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3))
+        r = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True,
+                           text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split("\n")[-2] == "1 []"  # the writer's lock does not block readers

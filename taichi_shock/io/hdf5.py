@@ -120,7 +120,10 @@ class HDF5Writer:
         self.x_in = float(params.x_in)
         self.x_out = float(params.x_out)
         if resume and self.path.exists():
-            self._f = h5py.File(self.path, "r+")
+            try:
+                self._f = h5py.File(self.path, "r+")
+            except OSError as exc:
+                raise RunFileError(f"{self.path}: cannot open to resume: {exc}") from None
             if self._f.attrs.get("format") != FORMAT:
                 self._f.close()
                 raise RunFileError(f"{self.path}: not a {FORMAT} file")
@@ -419,6 +422,13 @@ def _open(path: str | os.PathLike) -> h5py.File:
         raise RunFileError(f"{p}: no run file")
     try:
         f = h5py.File(p, "r")
+    except BlockingIOError:
+        # A run is writing it (HDF5 file lock). The writer keeps the file on disk equal to its
+        # last flush, so reading without the lock sees that state.
+        try:
+            f = h5py.File(p, "r", locking=False)
+        except OSError as exc:
+            raise RunFileError(f"{p}: cannot open as HDF5 (being written?): {exc}") from None
     except OSError as exc:
         raise RunFileError(f"{p}: cannot open as HDF5: {exc}") from None
     fmt = f.attrs.get("format")
