@@ -10,7 +10,11 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import os
 import sys
+
+# Taichi prints a banner on stdout when imported; keep stdout machine-readable (--json).
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")
 
 # (command, module that registers it)
 COMMANDS: list[tuple[str, str]] = [

@@ -21,6 +21,7 @@ inviscid forces die out (the kernel decays as exp(-2 t): below 1e-15 of its peak
 """
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -274,7 +275,8 @@ def cmd_particle(args: argparse.Namespace) -> int:
         print("taichi-shock particle: --duration / --dt exceeds 5e7 steps", file=sys.stderr)
         return 2
     try:
-        arch = init_taichi(args.arch, "f64")
+        with contextlib.redirect_stdout(sys.stderr):  # ti.init's "Starting on arch" line
+            arch = init_taichi(args.arch, "f64")
     except RuntimeError as exc:
         print(f"taichi-shock particle: {exc}", file=sys.stderr)
         return 2
