@@ -192,18 +192,27 @@ class ContactForces:
                  track_overlap: bool = False):
         self.state = state
         self.nl = nlist
-        self.kn = float(contact.kn_coefficient)
-        self.gn = float(contact.gn_coefficient)
         self.rc = float(contact_distance)
+        self.coefficients = ti.field(state.dtype, 2)  # (kn, gn): runtime, no recompiling
+        self.set_contact(contact)
         self.track_overlap = bool(track_overlap)
         self.max_overlap_seen = ti.field(state.dtype, ())
         self.stats = ti.field(state.dtype, 2)  # (max overlap, contacts) from overlap_stats
+
+    def set_contact(self, contact: HertzContact) -> None:
+        """Use another contact's coefficients (same kernels)."""
+        self.contact = contact
+        np_dtype = np.float64 if self.state.dtype == ti.f64 else np.float32
+        self.coefficients.from_numpy(np.array([contact.kn_coefficient,
+                                               contact.gn_coefficient], dtype=np_dtype))
 
     @ti.kernel
     def compute(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
         for i in range(n):
             f = ti.Vector.zero(self.state.dtype, 3)
             if i < n_act:
+                kn = self.coefficients[0]
+                gn = self.coefficients[1]
                 xi = self.state.position[i]
                 vi = self.state.velocity[i]
                 dmax = ti.cast(0.0, self.state.dtype)
@@ -212,7 +221,7 @@ class ContactForces:
                     fij, delta = pair_contact_force(
                         self.nl.min_image(xi - self.state.position[j]),
                         vi - self.state.velocity[j],
-                        ti.static(self.rc), ti.static(self.kn), ti.static(self.gn))
+                        ti.static(self.rc), kn, gn)
                     f += fij
                     if ti.static(self.track_overlap):
                         dmax = ti.max(dmax, delta)

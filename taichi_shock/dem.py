@@ -48,6 +48,11 @@ class DEMEngine:
         self._n_built = -1
         self.steps = 0
 
+    def set_contact(self, contact: HertzContact) -> None:
+        """Switch the contact coefficients (e.g. another restitution) without recompiling."""
+        self.contact = contact
+        self.forces.set_contact(contact)
+
     # ------------------------------------------------------------------ step parts
     def first_half(self) -> None:
         """v += dt/2 f; x += dt v; wrap periodic axes."""

@@ -1,0 +1,81 @@
+"""Cell list + Verlet list against brute force (periodic y/z, open x with clamping)."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_shock.dem import Box
+from taichi_shock.neighbors import VerletList, brute_force_pairs
+from taichi_shock.state import ParticleState
+
+
+def _config(rng, box: Box, n: int) -> np.ndarray:
+    lo, hi = np.array(box.lower), np.array(box.upper)
+    x = rng.uniform(lo, hi, (n, 3))
+    k = n // 8
+    # pairs straddling the periodic y and z faces (both wrapped copies inside the box)
+    x[:k, 1] = rng.uniform(hi[1] - 0.3, hi[1], k)
+    x[k:2 * k, 1] = rng.uniform(lo[1], lo[1] + 0.3, k)
+    x[2 * k:3 * k, 2] = rng.uniform(hi[2] - 0.3, hi[2], k)
+    x[3 * k:4 * k, 2] = rng.uniform(lo[2], lo[2] + 0.3, k)
+    # particles at and beyond the open x bounds (clamped into the edge cells)
+    x[4 * k:5 * k, 0] = rng.uniform(lo[0] - 2.5, lo[0] + 0.3, k)
+    x[5 * k:6 * k, 0] = rng.uniform(hi[0] - 0.3, hi[0] + 2.5, k)
+    x[6 * k] = [lo[0], lo[1], lo[2]]
+    x[6 * k + 1] = [hi[0], np.nextafter(hi[1], lo[1]), lo[2] + 0.5]
+    return x
+
+
+def _list_pairs_by_pid(nl, state):
+    pid = state.pid.to_numpy()
+    return {tuple(sorted((int(pid[i]), int(pid[j])))) for i, j in nl.pairs()}
+
+
+def test_cell_list_equals_brute_force_channel(arch):
+    box = Box.channel(-5.0, 7.3, 4.4)  # 11 x 4 x 4 cells of 1.1 d
+    state = ParticleState(450)
+    nl = VerletList(state, box, cutoff=1.0, skin=0.1, max_neighbors=4)
+    for seed in range(4):  # one list, several random configurations (no recompilation)
+        rng = np.random.default_rng(seed)
+        x = _config(rng, box, 400 - 10 * seed)
+        state.load_numpy({"position": x})
+        nl.rebuild()
+        ref = brute_force_pairs(x, box, 1.1)  # pid == index in x
+        assert _list_pairs_by_pid(nl, state) == ref
+        # the sort moved every field together
+        d = state.to_numpy()
+        np.testing.assert_array_equal(d["position"], x[d["pid"]])
+    assert nl.grows >= 1  # 4 slots are too few at this density: the rows grew, none lost
+
+
+def test_cell_list_periodic_cube_with_holes(arch):
+    rng = np.random.default_rng(5)
+    box = Box.periodic_cube(5.0)
+    x = rng.uniform(0, 5.0, (300, 3))
+    x[:20, 0] = rng.uniform(4.8, 5.0, 20)
+    x[20:40, 0] = rng.uniform(0.0, 0.2, 20)
+    state = ParticleState(300)
+    state.add(x, np.zeros_like(x))
+    act = state.active.to_numpy()
+    act[::7] = 0  # holes
+    state.active.from_numpy(act)
+    nl = VerletList(state, box, cutoff=0.8, skin=0.2)
+    nl.rebuild()
+    keep = np.nonzero(act[:300])[0]
+    ref = {(int(keep[i]), int(keep[j])) for i, j in brute_force_pairs(x[keep], box, 1.0)}
+    assert _list_pairs_by_pid(nl, state) == ref
+    a = state.active.to_numpy()[:300]
+    assert nl.n_active == len(keep)
+    assert a[: len(keep)].all() and not a[len(keep):].any()  # holes sorted to the end
+
+
+def test_periodic_axis_needs_three_cells(arch):
+    state = ParticleState(4)
+    with pytest.raises(ValueError, match="at least 3"):
+        VerletList(state, Box.channel(0.0, 10.0, 3.0), cutoff=1.0, skin=0.1)
+
+
+def test_bytes_per_particle_below_1kib(arch):
+    state = ParticleState(1000, dtype=ti.f64, force_components=True)
+    nl = VerletList(state, Box.periodic_cube(12.0), cutoff=1.0, skin=0.1)
+    assert nl.bytes_per_particle() < 700
