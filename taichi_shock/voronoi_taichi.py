@@ -1,0 +1,685 @@
+"""Voronoi cell volumes as Taichi kernels (CPU and CUDA): one cell per thread, by clipping.
+
+Each particle's cell is built on its own, the way "meshless" GPU Voronoi codes do it:
+
+1. Start from a box: the walls on a non-periodic axis, and on a periodic axis the two planes
+   at +-L/2 around the particle (the bisectors with its own periodic images, so those images
+   need not be visited).
+2. Take neighbours nearest first from a uniform cell grid built over the given positions
+   (periodic images across y and z come from the grid's wrap), ring of grid cells by ring of
+   grid cells, and clip the cell with each bisector plane.
+3. Stop once the next neighbour lies beyond twice the cell's farthest vertex (the security
+   radius): its bisector, and every later one, cannot touch the cell any more.
+4. Take the volume from the planes and vertices (a sum of signed orthoschemes, see
+   :func:`_cell_volume` below), in f64.
+
+The cell is stored in the dual form: a list of planes and a list of triangles of plane
+indices, one per cell vertex (three planes meet there), with the vertex position cached.
+Clipping by a plane removes the triangles whose vertex lies beyond it, and fans the boundary
+of the removed patch (one closed cycle of directed edges) to the new plane. All storage per
+cell is of fixed size (``max_planes``, ``max_triangles``, ``max_candidates``); a cell that
+would overflow, whose neighbour search ends before the security radius, whose removed patch
+is not one disc (numerical trouble), or whose volume is not positive gets a non-zero status.
+Those particles are recomputed with four times larger storage and a wider search, and any
+still failing are taken from the host backend (Voro++): a particle never gets a wrong volume
+silently. The sum of all volumes is checked against the domain volume as a final guard.
+
+Degeneracy (exact lattices, co-spherical neighbours, four or more planes through a vertex):
+a vertex counts as beyond a plane only when it lies more than ``tol`` (relative to the grid
+spacing) past it; a plane that touches the cell only within that tolerance is skipped. The
+volume error this allows is of order tol^2 to tol^3 of the cell volume. Zero-length edges that
+degeneracy leaves are harmless to the volume sum.
+
+Precision: positions are converted to f64 on the host and every kernel quantity is f64,
+whatever the scene precision (``default_fp``) Taichi was initialised with.
+"""
+
+import math
+import time
+
+import numpy as np
+import taichi as ti
+
+from .voronoi import Bounds, HostVoronoi, wrap_into
+
+F64 = ti.f64
+I32 = ti.i32
+
+# status codes per particle (0 = ok)
+OK = 0
+PLANE_OVERFLOW = 1
+TRIANGLE_OVERFLOW = 2
+CANDIDATE_OVERFLOW = 3
+NOT_CONVERGED = 4
+TOPOLOGY = 5
+DEGENERATE = 6
+NONPOSITIVE = 7
+STATUS_NAMES = {OK: "ok", PLANE_OVERFLOW: "plane overflow", TRIANGLE_OVERFLOW: "triangle overflow",
+                CANDIDATE_OVERFLOW: "candidate overflow", NOT_CONVERGED: "search not converged",
+                TOPOLOGY: "topology", DEGENERATE: "degenerate", NONPOSITIVE: "non-positive volume"}
+
+_INF = 1.0e300
+
+# index of the float and int parameters passed to the kernel
+_FP = dict(x0=0, y0=1, z0=2, hx=3, hy=4, hz=5, lx=6, ly=7, lz=8,
+           bx0=9, bx1=10, by0=11, by1=12, bz0=13, bz1=14, tol=15, box=16)
+# corners of the starting box: (x side, y side, z side, orientation sign)
+_CORNERS = [(c & 1, (c >> 1) & 1, (c >> 2) & 1,
+             (2 * (c & 1) - 1) * (2 * ((c >> 1) & 1) - 1) * (2 * ((c >> 2) & 1) - 1))
+            for c in range(8)]
+_IP = dict(gx=0, gy=1, gz=2, px=3, py=4, pz=5, kmax=6, subset=7)
+
+
+@ti.func
+def _cross(a, b):
+    return ti.Vector([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
+                      a[0] * b[1] - a[1] * b[0]], dt=F64)
+
+
+@ti.func
+def _det3(a, b, c):
+    return a.dot(_cross(b, c))
+
+
+@ti.func
+def _plane(planes: ti.template(), b, k):
+    """Plane k of slot b as (nx, ny, nz, d): the half-space n.x <= d."""
+    return ti.Vector([planes[b, k, 0], planes[b, k, 1], planes[b, k, 2], planes[b, k, 3]],
+                     dt=F64)
+
+
+@ti.func
+def _foot(n, d):
+    """Point of the plane n.x = d nearest the origin (the cell's site)."""
+    return n * (d / n.dot(n))
+
+
+@ti.func
+def _edge_foot(n1, d1, n2, d2):
+    """Point of the line (n1.x = d1) & (n2.x = d2) nearest the origin."""
+    a11 = n1.dot(n1)
+    a12 = n1.dot(n2)
+    a22 = n2.dot(n2)
+    det = a11 * a22 - a12 * a12
+    al = (d1 * a22 - d2 * a12) / det
+    be = (d2 * a11 - d1 * a12) / det
+    return n1 * al + n2 * be
+
+
+@ti.func
+def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
+          tris: ti.template(), verts: ti.template(), edges: ti.template(),
+          nxt: ti.template(), rml: ti.template()):
+    """Clip cell slot b by the half-space nrm.x <= dd.
+
+    Returns (n_tris, n_planes, status, r2max, clipped) as an f64 5-vector.
+    """
+    max_p = planes.shape[1]
+    max_t = tris.shape[1]
+    max_e = edges.shape[1]
+    st = 0
+    clipped = 0
+    n_rm = 0
+    for t in range(n_tris):
+        if nrm[0] * verts[b, t, 0] + nrm[1] * verts[b, t, 1] + nrm[2] * verts[b, t, 2] \
+                - dd > tolp:
+            rml[b, n_rm] = t
+            n_rm += 1
+    if n_rm > 0:
+        clipped = 1
+        if n_planes >= max_p:
+            st = PLANE_OVERFLOW
+        else:
+            # boundary of the removed patch: edges whose twin is kept
+            n_e = 0
+            for u in range(n_rm):
+                tu = rml[b, u]
+                for e in ti.static(range(3)):
+                    ea = tris[b, tu, e]
+                    eb = tris[b, tu, (e + 1) % 3]
+                    found = 0
+                    for w2 in range(n_rm):
+                        tw = rml[b, w2]
+                        for f in ti.static(range(3)):
+                            if tris[b, tw, f] == eb and tris[b, tw, (f + 1) % 3] == ea:
+                                found = 1
+                    if found == 0:
+                        if n_e < max_e:
+                            edges[b, n_e, 0] = ea
+                            edges[b, n_e, 1] = eb
+                        n_e += 1
+            if n_e > max_e or n_tris - n_rm + n_e > max_t:
+                st = TRIANGLE_OVERFLOW
+            elif n_e < 3:
+                st = TOPOLOGY
+            else:
+                # the boundary must be a single simple cycle
+                for e in range(n_e):
+                    ea = edges[b, e, 0]
+                    if nxt[b, ea] != -1:
+                        st = TOPOLOGY
+                    nxt[b, ea] = edges[b, e, 1]
+                start = edges[b, 0, 0]
+                cur = start
+                steps = 0
+                while steps <= n_e:
+                    cur = nxt[b, cur]
+                    steps += 1
+                    if cur == start or cur < 0:
+                        break
+                if cur != start or steps != n_e:
+                    st = TOPOLOGY
+                for e in range(n_e):
+                    nxt[b, edges[b, e, 0]] = -1
+            if st == 0:
+                newp = n_planes
+                planes[b, newp, 0] = nrm[0]
+                planes[b, newp, 1] = nrm[1]
+                planes[b, newp, 2] = nrm[2]
+                planes[b, newp, 3] = dd
+                n_planes += 1
+                # new triangles go into the removed slots first, then past the end
+                m = n_tris - n_rm + n_e
+                for e in range(n_e):
+                    j = n_tris + e - n_rm
+                    if e < n_rm:
+                        j = rml[b, e]
+                    ea = edges[b, e, 0]
+                    eb = edges[b, e, 1]
+                    tris[b, j, 0] = ea
+                    tris[b, j, 1] = eb
+                    tris[b, j, 2] = newp
+                    e1 = _plane(planes, b, ea)
+                    e2 = _plane(planes, b, eb)
+                    n1 = e1.xyz
+                    n2 = e2.xyz
+                    c23 = _cross(n2, nrm)
+                    c31 = _cross(nrm, n1)
+                    c12 = _cross(n1, n2)
+                    det = n1.dot(c23)
+                    scale = ti.sqrt(n1.dot(n1) * n2.dot(n2) * nrm.dot(nrm))
+                    if ti.abs(det) <= 1.0e-13 * scale:
+                        st = DEGENERATE
+                        det = 1.0
+                    v = (c23 * e1[3] + c31 * e2[3] + c12 * dd) / det
+                    verts[b, j, 0] = v[0]
+                    verts[b, j, 1] = v[1]
+                    verts[b, j, 2] = v[2]
+                    verts[b, j, 3] = v.dot(v)
+                # fewer new than removed: move triangles from the top into the holes below m
+                if n_e < n_rm:
+                    for u in range(n_e, n_rm):
+                        tris[b, rml[b, u], 0] = -1
+                    top = n_tris - 1
+                    for u in range(n_e, n_rm):
+                        hs = rml[b, u]
+                        if hs < m:
+                            while tris[b, top, 0] == -1:
+                                top -= 1
+                            for q in ti.static(range(3)):
+                                tris[b, hs, q] = tris[b, top, q]
+                            for q in ti.static(range(4)):
+                                verts[b, hs, q] = verts[b, top, q]
+                            tris[b, top, 0] = -1
+                            top -= 1
+                n_tris = m
+                r2max = 0.0
+                for t in range(n_tris):
+                    r2max = ti.max(r2max, verts[b, t, 3])
+    return ti.Vector([n_tris, n_planes, st, r2max, clipped], dt=F64)
+
+
+@ti.func
+def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template(),
+          ip: ti.template(), planes: ti.template(), tris: ti.template(),
+          verts: ti.template(), cand: ti.template(), edges: ti.template(),
+          nxt: ti.template(), rml: ti.template()):
+    """Voronoi cell of particle i in scratch slot b.
+
+    Returns (volume, status, buffered, tested, clipped, rings) as an f64 6-vector.
+    """
+    max_p = planes.shape[1]
+    max_k = cand.shape[1]
+    p = ti.Vector([pos[i, 0], pos[i, 1], pos[i, 2]], dt=F64)
+    org = ti.Vector([fp[0], fp[1], fp[2]], dt=F64)
+    hh = ti.Vector([fp[3], fp[4], fp[5]], dt=F64)
+    ll = ti.Vector([fp[6], fp[7], fp[8]], dt=F64)
+    blo = ti.Vector([fp[9], fp[11], fp[13]], dt=F64)
+    bhi = ti.Vector([fp[10], fp[12], fp[14]], dt=F64)
+    tol = fp[15]
+    gg = ti.Vector([ip[0], ip[1], ip[2]])
+    per = ti.Vector([ip[3], ip[4], ip[5]])
+    kmax = ip[6]
+    st = 0
+
+    # ---- starting box, relative to the site -------------------------------------------
+    # a plane of the starting box is "artificial" when it is neither a wall nor the
+    # bisector with the particle's own periodic image; a final cell still touching one
+    # is not converged (retried without the artificial box).
+    lo = blo - p
+    hi = bhi - p
+    hbox = fp[16]
+    art = 0
+    for a in ti.static(range(3)):
+        if per[a] != 0:
+            lo[a] = -0.5 * ll[a]
+            hi[a] = 0.5 * ll[a]
+        if lo[a] < -hbox:
+            lo[a] = -hbox
+            art |= 1 << (2 * a)
+        if hi[a] > hbox:
+            hi[a] = hbox
+            art |= 1 << (2 * a + 1)
+    for a in ti.static(range(3)):
+        for q in ti.static(range(4)):
+            planes[b, 2 * a, q] = 0.0
+            planes[b, 2 * a + 1, q] = 0.0
+        planes[b, 2 * a, a] = -1.0
+        planes[b, 2 * a, 3] = -lo[a]
+        planes[b, 2 * a + 1, a] = 1.0
+        planes[b, 2 * a + 1, 3] = hi[a]
+    for kk in range(max_p):
+        nxt[b, kk] = -1
+    n_planes = 6
+    r2max = 0.0
+    for c in ti.static(range(8)):
+        sx = ti.static(_CORNERS[c][0])
+        sy = ti.static(_CORNERS[c][1])
+        sz = ti.static(_CORNERS[c][2])
+        tris[b, c, 0] = sx
+        if ti.static(_CORNERS[c][3] > 0):
+            tris[b, c, 1] = 2 + sy
+            tris[b, c, 2] = 4 + sz
+        else:
+            tris[b, c, 1] = 4 + sz
+            tris[b, c, 2] = 2 + sy
+        v = ti.Vector([lo[0] if ti.static(sx == 0) else hi[0],
+                       lo[1] if ti.static(sy == 0) else hi[1],
+                       lo[2] if ti.static(sz == 0) else hi[2]], dt=F64)
+        verts[b, c, 0] = v[0]
+        verts[b, c, 1] = v[1]
+        verts[b, c, 2] = v[2]
+        verts[b, c, 3] = v.dot(v)
+        r2max = ti.max(r2max, v.dot(v))
+    n_tris = 8
+
+    # ---- home grid cell ------------------------------------------------------------------
+    home = ti.Vector([0, 0, 0])
+    for a in ti.static(range(3)):
+        home[a] = ti.min(ti.max(int(ti.floor((p[a] - org[a]) / hh[a])), 0), gg[a] - 1)
+
+    n_cand = 0
+    n_test = 0
+    n_clip = 0
+    done = 0
+    ring = 1
+    while ring <= kmax and done == 0 and st == 0:
+        # ---- ring `ring` of grid cells (ring 1: the whole 3x3x3 block) ------------------
+        # Block 1 goes through a buffer sorted by distance and is clipped nearest first;
+        # later rings are streamed (the cell is nearly final by then). Clipping with any
+        # subset of the neighbours gives a superset of the cell, so the order only costs
+        # time, never correctness; a point farther than twice the farthest vertex can
+        # never cut the cell (the farthest vertex only comes closer) and is skipped.
+        for dx in range(-ring, ring + 1):
+            for dy in range(-ring, ring + 1):
+                for dz in range(-ring, ring + 1):
+                    if ring == 1 or ti.max(ti.abs(dx), ti.abs(dy), ti.abs(dz)) == ring:
+                        jc = home + ti.Vector([dx, dy, dz])
+                        shift = ti.Vector([0.0, 0.0, 0.0], dt=F64)
+                        valid = 1
+                        for a in ti.static(range(3)):
+                            if per[a] != 0:
+                                w = jc[a] // gg[a]
+                                jc[a] -= w * gg[a]
+                                shift[a] = w * ll[a]
+                            elif jc[a] < 0 or jc[a] >= gg[a]:
+                                valid = 0
+                        if valid == 1:
+                            # skip a grid cell that lies wholly beyond the security radius
+                            dc2 = 0.0
+                            for a in ti.static(range(3)):
+                                cl = org[a] + jc[a] * hh[a] + shift[a] - p[a]
+                                ch = cl + hh[a]
+                                g = ti.max(ti.max(cl, -ch), 0.0)
+                                dc2 += g * g
+                            if dc2 > 4.0 * r2max:
+                                valid = 0
+                        if valid == 1:
+                            cid = (jc[0] * gg[1] + jc[1]) * gg[2] + jc[2]
+                            for s in range(cell_start[cid], cell_start[cid + 1]):
+                                if s != i and st == 0:
+                                    r = ti.Vector([pos[s, 0], pos[s, 1], pos[s, 2]],
+                                                  dt=F64) + shift - p
+                                    r2 = r.dot(r)
+                                    if r2 <= 4.0 * r2max:
+                                        if ring == 1 and n_cand < max_k:
+                                            slot = n_cand
+                                            n_cand += 1
+                                            while slot > 0 and cand[b, slot - 1, 3] > r2:
+                                                for q in ti.static(range(4)):
+                                                    cand[b, slot, q] = cand[b, slot - 1, q]
+                                                slot -= 1
+                                            cand[b, slot, 0] = r[0]
+                                            cand[b, slot, 1] = r[1]
+                                            cand[b, slot, 2] = r[2]
+                                            cand[b, slot, 3] = r2
+                                        else:
+                                            n_test += 1
+                                            res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
+                                                        n_tris, n_planes, r2max, planes,
+                                                        tris, verts, edges, nxt, rml)
+                                            n_tris = int(res[0])
+                                            n_planes = int(res[1])
+                                            st = int(res[2])
+                                            r2max = res[3]
+                                            n_clip += int(res[4])
+        if ring == 1:
+            for h in range(n_cand):
+                r2 = cand[b, h, 3]
+                if st == 0 and r2 <= 4.0 * r2max:
+                    n_test += 1
+                    r = ti.Vector([cand[b, h, 0], cand[b, h, 1], cand[b, h, 2]], dt=F64)
+                    res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2), n_tris, n_planes, r2max,
+                                planes, tris, verts, edges, nxt, rml)
+                    n_tris = int(res[0])
+                    n_planes = int(res[1])
+                    st = int(res[2])
+                    r2max = res[3]
+                    n_clip += int(res[4])
+
+        # ---- every point within `guar` of the site has now been considered ---------------
+        guar = _INF
+        for a in ti.static(range(3)):
+            cl = org[a] + (home[a] - ring) * hh[a]
+            ch = org[a] + (home[a] + 1 + ring) * hh[a]
+            dl = p[a] - cl
+            dh = ch - p[a]
+            if per[a] == 0:
+                if cl <= blo[a]:
+                    dl = _INF
+                if ch >= bhi[a]:
+                    dh = _INF
+            guar = ti.min(guar, ti.min(dl, dh))
+        if guar >= 1.0e150 or 4.0 * r2max < guar * guar:
+            done = 1
+        ring += 1
+    if done == 0 and st == 0:
+        st = NOT_CONVERGED
+
+    # ---- volume: signed orthoschemes (site, face foot, edge foot, vertex) -----------------
+    acc = 0.0
+    if st == 0 and art != 0:
+        for t in range(n_tris):
+            for q in ti.static(range(3)):
+                k3 = tris[b, t, q]
+                if k3 < 6:
+                    if (art >> k3) & 1:
+                        st = NOT_CONVERGED
+    if st == 0:
+        for t in range(n_tris):
+            v = ti.Vector([verts[b, t, 0], verts[b, t, 1], verts[b, t, 2]], dt=F64)
+            ea4 = _plane(planes, b, tris[b, t, 0])
+            eb4 = _plane(planes, b, tris[b, t, 1])
+            ec4 = _plane(planes, b, tris[b, t, 2])
+            na = ea4.xyz
+            da = ea4[3]
+            nb = eb4.xyz
+            db = eb4[3]
+            nc = ec4.xyz
+            dc = ec4[3]
+            pa = _foot(na, da)
+            pb = _foot(nb, db)
+            pc = _foot(nc, dc)
+            qab = _edge_foot(na, da, nb, db)
+            qbc = _edge_foot(nb, db, nc, dc)
+            qca = _edge_foot(nc, dc, na, da)
+            acc += _det3(pa - pc, qca, v) + _det3(pb - pa, qab, v) + _det3(pc - pb, qbc, v)
+        acc = -acc / 6.0  # the orientation of the starting triangles makes the sum negative
+        if not acc > 0.0:
+            st = NONPOSITIVE
+    return ti.Vector([acc, st, n_cand, n_test, n_clip, ring], dt=F64)
+
+
+@ti.kernel
+def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
+                  cell_start: ti.types.ndarray(dtype=I32, ndim=1),
+                  subset: ti.types.ndarray(dtype=I32, ndim=1),
+                  count: I32, nw: I32, chunk: I32,
+                  fp: ti.types.ndarray(dtype=F64, ndim=1),
+                  ip: ti.types.ndarray(dtype=I32, ndim=1),
+                  planes: ti.template(),
+                  tris: ti.template(),
+                  verts: ti.template(),
+                  cand: ti.template(),
+                  edges: ti.template(),
+                  nxt: ti.template(),
+                  rml: ti.template(),
+                  vol: ti.types.ndarray(dtype=F64, ndim=1),
+                  status: ti.types.ndarray(dtype=I32, ndim=1),
+                  diag: ti.types.ndarray(dtype=I32, ndim=2)):
+    for b in range(nw):
+        # worker b owns scratch slot b and a contiguous run of items (cache friendly)
+        for kc0 in range(chunk):
+            it = b * chunk + kc0
+            if it < count:
+                i = it
+                if ip[7] != 0:
+                    i = subset[it]
+                res = _cell(i, b, pos, cell_start, fp, ip, planes, tris, verts, cand, edges,
+                            nxt, rml)
+                vol[i] = res[0]
+                status[i] = int(res[1])
+                for q in ti.static(range(4)):
+                    diag[i, q] = int(res[2 + q])
+
+
+class _Scratch:
+    """Per-thread-slot storage for one batch of cells (device resident)."""
+
+    def __init__(self, batch: int, max_planes: int, max_triangles: int, max_candidates: int):
+        self.shape = (batch, max_planes, max_triangles, max_candidates)
+        self.planes = ti.field(F64, shape=(batch, max_planes, 4))
+        self.tris = ti.field(I32, shape=(batch, max_triangles, 3))
+        self.verts = ti.field(F64, shape=(batch, max_triangles, 4))
+        self.cand = ti.field(F64, shape=(batch, max_candidates, 4))
+        self.edges = ti.field(I32, shape=(batch, max_triangles, 2))
+        self.nxt = ti.field(I32, shape=(batch, max_planes))
+        self.rml = ti.field(I32, shape=(batch, max_triangles))
+
+
+class TaichiVoronoi:
+    """Per-particle Voronoi volumes by independent cell clipping in Taichi kernels.
+
+    Same interface as :class:`taichi_shock.voronoi.HostVoronoi`. Taichi must already be
+    initialised (``backend.init_taichi``); the arch is whatever it was initialised with.
+
+    ``stats`` after each call: particles computed on the first pass, retried with larger
+    storage, and taken from the host, and the status counts of the first pass.
+    """
+
+    name = "taichi"
+
+    def __init__(self, max_planes: int = 64, max_triangles: int = 128,
+                 max_candidates: int = 128, max_rings: int = 8,
+                 points_per_cell: float = 1.5, tol: float = 1e-11,
+                 start_box: float | None = 3.0,
+                 workers: int | None = None, retry_factor: int = 4,
+                 host_fallback: bool = True, check_sum: bool = True):
+        self.max_planes = int(max_planes)
+        self.max_triangles = int(max_triangles)
+        self.max_candidates = int(max_candidates)
+        self.max_rings = int(max_rings)
+        self.points_per_cell = float(points_per_cell)
+        self.tol = float(tol)
+        self.start_box = start_box
+        self.workers = workers
+        self.retry_factor = int(retry_factor)
+        self.host_fallback = host_fallback
+        self.check_sum = check_sum
+        self._scratch: dict[tuple, _Scratch] = {}
+        self.stats: dict[str, object] = {}
+        self.last_status: np.ndarray | None = None
+
+    # -- helpers ------------------------------------------------------------------------------
+    def _workers(self, n: int) -> int:
+        """Number of scratch slots (workers); each takes a contiguous run of particles."""
+        if self.workers is not None:
+            w = int(self.workers)
+        else:
+            arch = ti.lang.impl.current_cfg().arch
+            w = 1 << 15 if arch == ti.cuda else 256
+        return max(1, min(w, n))
+
+    def _get_scratch(self, batch: int, p: int, t: int, k: int) -> _Scratch:
+        key = (batch, p, t, k)
+        if key not in self._scratch:
+            if len(self._scratch) > 3:
+                self._scratch.clear()
+            self._scratch[key] = _Scratch(batch, p, t, k)
+        return self._scratch[key]
+
+    def _grid(self, p: np.ndarray, bounds: Bounds, periodic) -> tuple:
+        n = len(p)
+        lengths = np.array([hi - lo for lo, hi in bounds], dtype=np.float64)
+        h_target = (float(np.prod(lengths)) * self.points_per_cell / max(n, 1)) ** (1.0 / 3.0)
+        g = np.maximum(1, np.floor(lengths / h_target)).astype(np.int64)
+        g = np.minimum(g, 1024)
+        h = lengths / g
+        org = np.array([lo for lo, _ in bounds], dtype=np.float64)
+        idx = np.floor((p - org) / h).astype(np.int64)
+        idx = np.clip(idx, 0, g - 1)
+        cid = (idx[:, 0] * g[1] + idx[:, 1]) * g[2] + idx[:, 2]
+        order = np.argsort(cid, kind="stable")
+        counts = np.bincount(cid, minlength=int(np.prod(g)))
+        start = np.zeros(len(counts) + 1, dtype=np.int32)
+        np.cumsum(counts, out=start[1:])
+        fp = np.zeros(17, dtype=np.float64)
+        fp[0:3] = org
+        fp[3:6] = h
+        fp[6:9] = lengths
+        fp[9:15] = np.array(bounds, dtype=np.float64).ravel()
+        fp[15] = self.tol * float(h.min())
+        spacing = (float(np.prod(lengths)) / max(n, 1)) ** (1.0 / 3.0)
+        fp[16] = self.start_box * spacing if self.start_box else _INF
+        ip = np.zeros(8, dtype=np.int32)
+        ip[0:3] = g
+        ip[3:6] = [1 if x else 0 for x in periodic]
+        return order, start, fp, ip
+
+    def _run(self, pos, start, subset, fp, ip, n_items, p, t, k, rings, vol, status, diag):
+        ip = ip.copy()
+        ip[6] = rings
+        ip[7] = 1 if subset is not None else 0
+        sub = subset if subset is not None else np.zeros(1, dtype=np.int32)
+        nw = self._workers(n_items)
+        chunk = -(-n_items // nw)
+        s = self._get_scratch(nw, p, t, k)
+        _cells_kernel(pos, start, sub, n_items, nw, chunk, fp, ip, s.planes, s.tris, s.verts,
+                      s.cand, s.edges, s.nxt, s.rml, vol, status, diag)
+
+    # -- interface ----------------------------------------------------------------------------
+    def volumes(self, positions: np.ndarray, bounds: Bounds,
+                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray:
+        t0 = time.perf_counter()
+        p = wrap_into(positions, bounds, periodic)
+        n = len(p)
+        if n == 0:
+            return np.zeros(0)
+        for a in range(3):
+            if not periodic[a]:
+                lo, hi = bounds[a]
+                if p[:, a].min() < lo or p[:, a].max() > hi:
+                    raise ValueError(f"positions outside the walls on axis {'xyz'[a]}")
+        order, start, fp, ip = self._grid(p, bounds, periodic)
+        pos = np.ascontiguousarray(p[order])
+        vol = np.zeros(n, dtype=np.float64)
+        status = np.zeros(n, dtype=np.int32)
+        diag = np.zeros((n, 4), dtype=np.int32)
+        self._run(pos, start, None, fp, ip, n, self.max_planes, self.max_triangles,
+                  self.max_candidates, self.max_rings, vol, status, diag)
+        self.last_diag = diag
+        if ti.lang.impl.current_cfg().arch != ti.cpu:
+            ti.sync()
+        first_status = status.copy()
+        bad = np.flatnonzero(status != OK).astype(np.int32)
+        n_retry = len(bad)
+        n_host = 0
+        if n_retry:
+            f = self.retry_factor
+            fp = fp.copy()
+            fp[16] = _INF
+            self._run(pos, start, bad, fp, ip, len(bad), self.max_planes * f,
+                      self.max_triangles * f, self.max_candidates * f,
+                      self.max_rings * f, vol, status, diag)
+            still = bad[status[bad] != OK]
+            n_host = len(still)
+            if n_host:
+                if not self.host_fallback:
+                    raise RuntimeError(f"{n_host} Voronoi cells failed in the Taichi backend "
+                                       f"(statuses {np.unique(status[still])})")
+                host = HostVoronoi().volumes(pos, bounds, periodic)
+                vol[still] = host[still]
+                status[still] = OK
+        out = np.empty(n)
+        out[order] = vol
+        st_out = np.empty(n, dtype=np.int32)
+        st_out[order] = first_status
+        self.last_status = st_out
+        codes, cnt = np.unique(first_status, return_counts=True)
+        self.stats = {"n": n, "retried": n_retry, "host": n_host,
+                      "first_pass_status": {STATUS_NAMES[int(c)]: int(m)
+                                            for c, m in zip(codes, cnt, strict=True)},
+                      "seconds": time.perf_counter() - t0}
+        if self.check_sum:
+            total = float(np.prod([hi - lo for lo, hi in bounds]))
+            if abs(out.sum() - total) > 1e-9 * total:
+                if not self.host_fallback:
+                    raise RuntimeError("Taichi Voronoi volumes do not sum to the domain volume")
+                self.stats["host"] = n
+                out = HostVoronoi().volumes(p, bounds, periodic)
+        return out
+
+
+# -- choosing a backend ----------------------------------------------------------------------
+_VERDICT: dict[tuple, object] = {}
+
+
+def self_check(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
+               rtol: float = 1e-10) -> bool:
+    """True when ``backend`` matches the host on a small random y/z-periodic configuration."""
+    rng = np.random.default_rng(seed)
+    bounds = ((-6.0, 6.0), (-3.5, 3.5), (-3.0, 3.0))
+    lo = np.array([b[0] for b in bounds])
+    hi = np.array([b[1] for b in bounds])
+    pts = lo + (hi - lo) * rng.random((n, 3))
+    try:
+        ref = HostVoronoi().volumes(pts, bounds)
+        got = backend.volumes(pts, bounds)
+    except Exception:  # noqa: BLE001 - any failure means "not usable"
+        return False
+    return bool(np.all(np.abs(got - ref) <= rtol * np.abs(ref)))
+
+
+def auto_backend():
+    """The Taichi backend when it passes its self-check on this arch, else the host one.
+
+    The Taichi backend is the faster one wherever it runs (see docs/performance.md), so the
+    choice is its self-check; the verdict is cached per Taichi arch.
+    """
+    try:
+        arch = str(ti.lang.impl.current_cfg().arch)
+    except Exception:  # noqa: BLE001
+        arch = "uninitialised"
+    if arch not in _VERDICT:
+        tb = TaichiVoronoi()
+        ok = False
+        try:
+            ok = self_check(tb)
+        except Exception:  # noqa: BLE001
+            ok = False
+        _VERDICT[arch] = tb if ok else HostVoronoi()
+    return _VERDICT[arch]
+
+
+def domain_volume(bounds: Bounds) -> float:
+    return math.prod(hi - lo for lo, hi in bounds)
