@@ -32,8 +32,11 @@ from .gas import (
 RE_SWITCH = 1000.0
 """Reynolds number where Rowe's correction switches to the linear (Newton) branch."""
 WEN_YU_EXPONENT = -3.7
-PHI_CAP = 0.9
-"""Largest volume fraction fed to the Wen-Yu factor ((1 - 0.9)^-3.7 = 5012)."""
+PHI_CAP = 0.8
+"""Largest volume fraction fed to the Wen-Yu factor ((1 - 0.8)^-3.7 = 387). Above the densest
+Voronoi cell of hard spheres (phi_v <= 0.755, the dodecahedral cell), so it binds only for
+overlapping soft spheres, and it keeps the explicit drag stable (dt / tau_p < 0.5 at the
+engine dt, docs/model.md)."""
 
 RE_SWITCH_JUMP = 0.01833 * RE_SWITCH - (1.0 + 0.15 * RE_SWITCH**0.687)
 """Phi(1000+) - Phi(1000-) at phi = 0: 18.330 - 18.262 = +0.0680 (relative +0.37 %)."""
