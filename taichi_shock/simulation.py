@@ -125,6 +125,8 @@ class Simulation:
             return
         pos, vel = self.inflow.initial_fill(self.params.x_in, self.params.x_out)
         self.state.add(pos, vel)
+        if self.gas is not None:
+            self.gas.prime()  # iu history starts now, also for particles placed behind the shock
         self.ledger.record_inserted(len(pos))
         self.dem.invalidate()
         self.refresh_voronoi()
