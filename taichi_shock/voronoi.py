@@ -74,10 +74,11 @@ class HostVoronoi:
                     raise ValueError(f"positions outside the walls on axis {'xyz'[a]}: "
                                      f"[{p[:, a].min():.6g}, {p[:, a].max():.6g}] not in "
                                      f"[{lo}, {hi}]")
-                # Voro++ wants [lo, hi): a particle exactly on the outflow wall moves in by
-                # one ulp (a volume change of order 1e-16 of its cell)
-                at_hi = p[:, a] >= hi
-                p[at_hi, a] = np.nextafter(hi, lo)
+                # Voro++ wants [lo, hi) (and drops a point within rounding of hi): a particle
+                # on the far wall moves in by 1e-12 of the box length (its cell volume
+                # changes by about that relative amount)
+                edge = hi - 1e-12 * (hi - lo)
+                p[p[:, a] > edge, a] = edge
         bnd = tuple(tuple(map(float, b)) for b in bounds)
         per = tuple(bool(x) for x in periodic)
         if self.fast:

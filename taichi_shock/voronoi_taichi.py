@@ -447,13 +447,13 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                   count: I32, nw: I32, chunk: I32,
                   fp: ti.types.ndarray(dtype=F64, ndim=1),
                   ip: ti.types.ndarray(dtype=I32, ndim=1),
-                  planes: ti.template(),
-                  tris: ti.template(),
-                  verts: ti.template(),
-                  cand: ti.template(),
-                  edges: ti.template(),
-                  nxt: ti.template(),
-                  rml: ti.template(),
+                  planes: ti.types.ndarray(dtype=F64, ndim=3),
+                  tris: ti.types.ndarray(dtype=I32, ndim=3),
+                  verts: ti.types.ndarray(dtype=F64, ndim=3),
+                  cand: ti.types.ndarray(dtype=F64, ndim=3),
+                  edges: ti.types.ndarray(dtype=I32, ndim=3),
+                  nxt: ti.types.ndarray(dtype=I32, ndim=2),
+                  rml: ti.types.ndarray(dtype=I32, ndim=2),
                   vol: ti.types.ndarray(dtype=F64, ndim=1),
                   status: ti.types.ndarray(dtype=I32, ndim=1),
                   diag: ti.types.ndarray(dtype=I32, ndim=2)):
@@ -478,13 +478,13 @@ class _Scratch:
 
     def __init__(self, batch: int, max_planes: int, max_triangles: int, max_candidates: int):
         self.shape = (batch, max_planes, max_triangles, max_candidates)
-        self.planes = ti.field(F64, shape=(batch, max_planes, 4))
-        self.tris = ti.field(I32, shape=(batch, max_triangles, 3))
-        self.verts = ti.field(F64, shape=(batch, max_triangles, 4))
-        self.cand = ti.field(F64, shape=(batch, max_candidates, 4))
-        self.edges = ti.field(I32, shape=(batch, max_triangles, 2))
-        self.nxt = ti.field(I32, shape=(batch, max_planes))
-        self.rml = ti.field(I32, shape=(batch, max_triangles))
+        self.planes = ti.ndarray(F64, shape=(batch, max_planes, 4))
+        self.tris = ti.ndarray(I32, shape=(batch, max_triangles, 3))
+        self.verts = ti.ndarray(F64, shape=(batch, max_triangles, 4))
+        self.cand = ti.ndarray(F64, shape=(batch, max_candidates, 4))
+        self.edges = ti.ndarray(I32, shape=(batch, max_triangles, 2))
+        self.nxt = ti.ndarray(I32, shape=(batch, max_planes))
+        self.rml = ti.ndarray(I32, shape=(batch, max_triangles))
 
 
 class TaichiVoronoi:
