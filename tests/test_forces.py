@@ -287,7 +287,7 @@ def test_iu_impulse_exact_at_any_dt(arch, gas):
         assert np.sum(f) * dt == pytest.approx(expect, rel=1e-12)
 
 
-def test_prime_starts_history_without_a_kick(cpu64, params):
+def test_prime_starts_history_without_a_kick(arch, params):
     st = ParticleState(4, force_components=True)
     st.add(np.array([[5.0, 0, 0], [0.2, 0, 0], [-5.0, 0, 0]]), np.full((3, 3), [1.0, 0, 0]))
     gf = GasForces(st, params, ForcesConfig(quasi_steady=False, pressure_gradient=False))
@@ -296,3 +296,32 @@ def test_prime_starts_history_without_a_kick(cpu64, params):
     np.testing.assert_array_equal(st.f_iu.to_numpy()[:3], 0.0)
     np.testing.assert_allclose(st.iu_psi.to_numpy()[:3], [1.0, 0.7, 0.0])
 
+
+
+def test_gas_forces_in_single_precision(params, gas):
+    """An f32 state (numerics.precision = 'f32') gets the same forces to f32 accuracy."""
+    from taichi_shock.backend import init_taichi
+
+    init_taichi("cpu", "f32")
+    try:
+        rng = np.random.default_rng(3)
+        n = 32
+        pos, vel, phi = _random_particles(rng, n)
+        st = ParticleState(n, dtype=ti.f32, force_components=True)
+        st.load_numpy({"position": pos, "velocity": vel, "phi_v": phi})
+        GasForces(st, params, ForcesConfig()).apply()
+        out = st.to_numpy()
+        p32 = out["position"].astype(np.float64)
+        v32 = out["velocity"].astype(np.float64)
+        psi = surface_fraction_np(p32[:, 0])
+        phi_eff = effective_volume_fraction_np(out["phi_v"].astype(np.float64), v32[:, 0],
+                                               gas.phi0, gas.u0, gas.u1)
+        f_qs = quasi_steady_force_np(v32, psi, phi_eff, gas.u0, gas.u1, gas.rho0, gas.rho1,
+                                     gas.rho_p, gas.nu_g)
+        f_pg = pressure_gradient_force_np(psi, gas.p0, gas.p1, gas.rho_p)
+        scale = np.abs(f_qs).max()
+        np.testing.assert_allclose(out["f_qs"], f_qs, rtol=1e-4, atol=1e-5 * scale)
+        np.testing.assert_allclose(out["f_pg"][:, 0], f_pg, rtol=1e-4, atol=1e-6)
+        assert np.all(np.isfinite(out["force"]))
+    finally:
+        init_taichi("cpu", "f64")

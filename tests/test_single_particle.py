@@ -54,7 +54,7 @@ def test_free_particle_relaxes_to_u1(arch):
     assert hist.impulse("f_total") == pytest.approx(g.u1 - g.u0, rel=1e-7)
 
 
-def test_free_particle_real_viscosity_decelerates_toward_u1(cpu64):
+def test_free_particle_real_viscosity_decelerates_toward_u1(arch):
     """Paper parameters, isolated (phi_v = 0): the inviscid kick happens within a few d/a0,
     after which the quasi-steady drag alone keeps slowing the particle toward u1."""
     hist = simulate(1, duration=20.0, dt=0.01)
