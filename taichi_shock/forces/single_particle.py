@@ -215,7 +215,9 @@ def plot_force_history(hist: ForceHistory, path: Path) -> None:
                               ("f_iu", "inviscid unsteady", "C1-."),
                               ("f_qs", "quasi-steady", "C2:")):
         ax1.plot(tt, hist[key], style, lw=1.4, label=label)
-    ax1.axvspan(0.0, 1.0 / hist.params.gas.u0, color="0.9", zorder=0, label="shock over particle")
+    over = (hist["psi"] > 0.0) & (hist["psi"] < 1.0)
+    if over.any():
+        ax1.axvspan(tt[over][0], tt[over][-1], color="0.9", zorder=0, label="shock over particle")
     ax1.set_ylabel(r"$f_x$  [$m_p a_0^2 / d$]")
     case = hist.meta.get("case", "?")
     ax1.set_title(f"Shock over an isolated particle, case {case}"
