@@ -1,0 +1,177 @@
+"""DEMEngine: conservation, stability, a rebuild criterion that never misses a contact."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from taichi_shock.backend import init_taichi
+from taichi_shock.bench import TIME_UNIT_S, table1_contact
+from taichi_shock.contact import HertzContact
+from taichi_shock.dem import Box, DEMEngine
+from taichi_shock.neighbors import brute_force_pairs, minimum_image
+from taichi_shock.state import ParticleState
+
+DT = 1e-8 / TIME_UNIT_S  # 1e-8 s in bench units (d, m_p, 1 m/s)
+
+
+def _lattice_gas(side: int, spacing: float, speed: float, seed: int):
+    rng = np.random.default_rng(seed)
+    g = (np.arange(side) + 0.5) * spacing
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    x += rng.uniform(-0.1, 0.1, x.shape) * (spacing - 1.0)
+    v = rng.normal(0.0, speed, x.shape)
+    v -= v.mean(axis=0)
+    return x, v, side * spacing
+
+
+def test_momentum_conserved_periodic_gas(arch):
+    x, v, L = _lattice_gas(4, 1.25, 10.0, seed=3)  # 64 particles, phi ~ 0.27, 10 m/s
+    state = ParticleState(len(x))
+    state.add(x, v)
+    eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT, skin=0.1)
+    eng.compute_forces()
+    p0 = state.velocity.to_numpy().sum(axis=0)
+    scale = np.linalg.norm(v, axis=1).sum()
+    eng.run(10_000)
+    vel = state.velocity.to_numpy()
+    assert np.isfinite(vel).all()
+    assert np.abs(vel.sum(axis=0) - p0).max() < 1e-12 * scale
+    assert eng.rebuilds > 1
+    # there were collisions: the gas lost energy (e = 0.7)
+    assert (vel**2).sum() < 0.999 * (v**2).sum()
+
+
+def test_dense_fcc_stable(arch):
+    """FCC at phi = 0.55, random 10 m/s velocities, e = 0.4, 1e4 steps."""
+    cells = 3
+    a = (4 * np.pi / 6 / 0.55) ** (1 / 3)
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    g = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = ((g[:, None, :] + base[None]) * a).reshape(-1, 3) + 0.25 * a
+    rng = np.random.default_rng(7)
+    u = rng.normal(size=x.shape)
+    v = 10.0 * u / np.linalg.norm(u, axis=1, keepdims=True)
+    v -= v.mean(axis=0)
+    n = len(x)
+    state = ParticleState(n)
+    state.add(x, v)
+    eng = DEMEngine(state, table1_contact(0.4), Box.periodic_cube(cells * a), dt=DT,
+                    skin=0.1, track_overlap=True)
+    eng.compute_forces()
+    eng.run(10_000)
+    d = state.to_numpy()
+    assert state.n_active == n
+    assert sorted(d["pid"].tolist()) == list(range(n))
+    assert np.isfinite(d["position"]).all() and np.isfinite(d["velocity"]).all()
+    assert ((d["position"] >= 0) & (d["position"] <= cells * a)).all()
+    assert 0.0 < eng.max_overlap_seen() < 0.01
+    assert eng.max_overlap() < 0.01
+
+
+def _random_spheres(rng, n, lo, hi, box):
+    out = np.zeros((0, 3))
+    while len(out) < n:
+        p = rng.uniform(lo, hi)
+        d = minimum_image(out - p, box)
+        if (np.einsum("ij,ij->i", d, d) > 1.0).all():
+            out = np.vstack([out, p])
+    return out
+
+
+def test_rebuild_criterion_never_misses_a_contact_in_streaming_flow(arch):
+    """Shock-frame-like flow: a rigid stream at u0 = 0.03 d/step runs into slow particles.
+    Every step, every touching pair must be in the list."""
+    rng = np.random.default_rng(11)
+    box = Box.channel(-14.0, 14.0, 4.4)
+    x = _random_spheres(rng, 120, np.array([-13.0, 0, 0]), np.array([6.0, 4.4, 4.4]), box)
+    u0 = 0.03
+    v = np.zeros_like(x)
+    up = x[:, 0] < -4.0
+    v[up, 0] = u0  # upstream: rigid free stream
+    v[~up] = rng.normal(0, 0.003, ((~up).sum(), 3)) + [0.3 * u0, 0, 0]
+    contact = HertzContact.for_spheres(0.5, 1.0, 0.029, 0.35, 0.7)  # t_c ~ 30 steps
+    state = ParticleState(len(x))
+    state.add(x, v)
+    eng = DEMEngine(state, contact, box, dt=1.0, skin=0.1)
+    eng.compute_forces()
+    touched = 0
+    for _ in range(300):
+        eng.step()
+        pos = state.position.to_numpy()[: state.n]
+        contacts = brute_force_pairs(pos, box, 1.0)
+        touched += len(contacts)
+        assert contacts <= eng.nlist.pairs()
+    assert touched > 0
+    assert eng.rebuilds < 300 / 2  # max|dx| > skin/2 would rebuild every ~2 steps
+
+    # a common stream with small fluctuations: the translation does not count at all
+    v2 = rng.normal(0, 0.001, x.shape) + [u0, 0, 0]
+    state.load_numpy({"position": x, "velocity": v2})
+    eng.invalidate()
+    eng.compute_forces()
+    r0 = eng.rebuilds
+    for _ in range(300):
+        eng.step()
+        assert brute_force_pairs(state.position.to_numpy()[: state.n], box, 1.0) \
+            <= eng.nlist.pairs()
+    assert eng.rebuilds - r0 < 300 / 10
+
+
+def test_step_parts_equal_step_and_run(arch):
+    x, v, L = _lattice_gas(4, 1.2, 10.0, seed=5)
+    results = []
+    for mode in ("parts", "step", "run"):
+        state = ParticleState(len(x), force_components=True)
+        state.add(x, v)
+        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+        eng.compute_forces()
+        if mode == "run":
+            eng.run(400)
+        else:
+            for _ in range(400):
+                if mode == "step":
+                    eng.step()
+                else:
+                    eng.first_half()
+                    eng.compute_forces()
+                    eng.second_half()
+        d = state.to_numpy()
+        o = np.argsort(d["pid"])
+        np.testing.assert_array_equal(d["f_contact"], d["force"])
+        results.append((d["position"][o], d["velocity"][o]))
+    for xr, vr in results[1:]:
+        np.testing.assert_allclose(xr, results[0][0], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(vr, results[0][1], rtol=0, atol=1e-9)
+
+
+def test_insertion_invalidate(arch):
+    box = Box.channel(-5.0, 5.0, 4.0)
+    state = ParticleState(10)
+    state.add(np.array([[0.0, 2.0, 2.0]]), np.zeros((1, 3)))
+    eng = DEMEngine(state, table1_contact(0.7), box, dt=DT)
+    eng.compute_forces()
+    assert eng.contact_count() == 0
+    state.add(np.array([[0.999, 2.0, 2.0]]), np.zeros((1, 3)))
+    eng.invalidate()
+    eng.compute_forces()
+    assert eng.contact_count() == 1
+    f = state.force.to_numpy()[:2]
+    pid = state.pid.to_numpy()[:2]
+    assert f[pid == 1][0, 0] > 0 > f[pid == 0][0, 0]
+
+
+@pytest.mark.parametrize("precision", ["f32"])
+def test_single_precision_runs(arch, precision):
+    init_taichi(arch, precision)
+    try:
+        x, v, L = _lattice_gas(4, 1.25, 10.0, seed=3)
+        state = ParticleState(len(x), dtype=ti.f32)
+        state.add(x, v)
+        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+        eng.compute_forces()
+        eng.run(2000)
+        vel = state.velocity.to_numpy()
+        assert vel.dtype == np.float32 and np.isfinite(vel).all()
+        assert eng.rebuilds >= 1
+    finally:
+        init_taichi(arch, "f64")
