@@ -325,3 +325,35 @@ def test_gas_forces_in_single_precision(params, gas):
         assert np.all(np.isfinite(out["force"]))
     finally:
         init_taichi("cpu", "f64")
+
+
+def test_history_follows_particles_through_compaction(arch, params):
+    """Holes are skipped and each particle's iu history moves with it when slots compact."""
+    rng = np.random.default_rng(4)
+    n = 12
+    x0 = rng.uniform(-1.2, 0.2, n)
+    vel = np.column_stack([rng.uniform(0.6, 1.0, n), np.zeros(n), np.zeros(n)])
+    states = []
+    for _ in range(2):
+        st = ParticleState(n, force_components=True)
+        st.add(np.column_stack([x0, np.zeros(n), np.zeros(n)]), vel)
+        states.append((st, GasForces(st, params, ForcesConfig())))
+    dead = [2, 7]
+    for step in range(16):
+        for k, (st, gf) in enumerate(states):
+            p = st.position.to_numpy()
+            p[: st.n, 0] += params.dt * st.velocity.to_numpy()[: st.n, 0]
+            st.position.from_numpy(p)
+            st.force.fill(0.0)
+            if step == 8:
+                a = st.active.to_numpy()
+                a[dead] = 0
+                st.active.from_numpy(a)
+                if k == 1:
+                    st.compact()
+            gf.apply()
+    ref, comp = states[0][0].to_numpy(), states[1][0].to_numpy()
+    assert len(comp["pid"]) == n - len(dead)
+    np.testing.assert_array_equal(ref["pid"], comp["pid"])
+    for key in ("iu_history", "iu_psi", "f_iu", "f_qs", "force"):
+        np.testing.assert_array_equal(ref[key], comp[key], err_msg=key)
