@@ -1,0 +1,281 @@
+"""``taichi-shock analyze RUN_DIR``: the paper's statistics from a run's ``/samples``.
+
+Reads ``RUN_DIR/run.h5`` (layout: docs/HELPERS.md, "Run file layout contract"), computes
+
+* <phi> by counting (eq 27) and one plane average, <phi> from Voronoi volumes (eq 28),
+* <v> and one plane average of v_x, the smooth <v_x>(x) fit,
+* <phi_v> and its variance (eqs 29-30), scaled by the upstream variance, beside the 3Gamma
+  variance at the local <phi> scaled by its value at the upstream <phi>,
+* granular temperature T, its components and shares, the peak (T_peak, x_peak),
+* Voronoi volume histograms upstream and downstream with the 3Gamma at each window's <phi>
+  and the KS distance between them,
+
+writes them to the ``/statistics`` group of run.h5 (replacing an older one) and draws PNGs
+(matplotlib, Agg) into RUN_DIR (or --out). docs/analysis.md lists every dataset.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .averages import (
+    PARTICLE_VOLUME,
+    SLAB_WIDTH,
+    Slabs,
+    ensemble_average,
+    ensemble_volume_fraction,
+    harmonic_volume_fraction,
+    plane_average,
+    plane_volume_fraction,
+    slab_counts,
+    voronoi_statistics,
+)
+from .temperature import granular_temperature, temperature_peak
+from .three_gamma import FCC_VOLUME, PhiOutOfRange, ThreeGammaTable, ks_distance, load_table
+
+
+class RunFileError(ValueError):
+    """The run file is missing or does not follow the layout."""
+
+
+@dataclass
+class Samples:
+    step: np.ndarray
+    time: np.ndarray
+    offset: np.ndarray
+    position: np.ndarray
+    velocity: np.ndarray
+    phi_v: np.ndarray
+    x_in: float
+    x_out: float
+    width: float
+    phi0: float | None = None
+    attrs: dict = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.offset) - 1
+
+
+def read_samples(path: Path) -> Samples:
+    """The ``/samples`` group and the domain of a run file."""
+    import h5py
+
+    path = Path(path)
+    if not path.is_file():
+        raise RunFileError(f"{path}: no such run file")
+    try:
+        with h5py.File(path, "r") as f:
+            if "samples" not in f:
+                raise RunFileError(f"{path}: no /samples group (was statistics sampling on?)")
+            g = f["samples"]
+            missing = [k for k in ("offset", "position", "velocity", "phi_v") if k not in g]
+            if missing:
+                raise RunFileError(f"{path}: /samples lacks {', '.join(missing)}")
+            if "domain" not in f:
+                raise RunFileError(f"{path}: no /domain group")
+            dom = f["domain"].attrs
+            try:
+                x_in, x_out, width = (float(dom[k]) for k in ("x_in", "x_out", "width"))
+            except KeyError as exc:
+                raise RunFileError(f"{path}: /domain lacks attribute {exc}") from None
+            offset = np.asarray(g["offset"][...], dtype=np.int64)
+            L = len(offset) - 1
+            s = Samples(
+                step=np.asarray(g["step"][...]) if "step" in g else np.arange(L),
+                time=np.asarray(g["time"][...]) if "time" in g else np.arange(L, dtype=float),
+                offset=offset,
+                position=np.asarray(g["position"][...], dtype=np.float64),
+                velocity=np.asarray(g["velocity"][...], dtype=np.float64),
+                phi_v=np.asarray(g["phi_v"][...], dtype=np.float64),
+                x_in=x_in, x_out=x_out, width=width)
+            if "shock" in f and "phi0" in f["shock"].attrs:
+                s.phi0 = float(f["shock"].attrs["phi0"])
+    except OSError as exc:
+        raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
+    m = len(s.phi_v)
+    if L < 1 or offset[0] != 0 or offset[-1] != m or np.any(np.diff(offset) < 0):
+        raise RunFileError(f"{path}: /samples/offset is not 0 .. {m} non-decreasing")
+    if s.position.shape != (m, 3) or s.velocity.shape != (m, 3):
+        raise RunFileError(f"{path}: /samples position/velocity are not ({m}, 3)")
+    return s
+
+
+def default_windows(x_in: float, x_out: float, slab: float) -> tuple[tuple, tuple]:
+    """Upstream [x_in + 2 slabs, -slab] (clear of the inflow wall and of the shock) and
+    downstream: the last 40 d (or last quarter) before x_out, less one slab at the wall."""
+    up = (x_in + 2 * slab, -slab)
+    if up[1] <= up[0]:
+        up = (x_in, min(0.0, x_out))
+    length = min(40.0, 0.25 * (x_out - max(0.0, x_in)))
+    down = (x_out - slab - length, x_out - slab)
+    if down[0] < 0:
+        down = (max(0.0, x_in), x_out)
+    return up, down
+
+
+def _window_phi(x: np.ndarray, n_samples: int, window, area: float) -> float:
+    sel = (x >= window[0]) & (x < window[1])
+    return float(sel.sum() * PARTICLE_VOLUME / (n_samples * area * (window[1] - window[0])))
+
+
+def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample: int = -1,
+                       upstream=None, downstream=None, table: ThreeGammaTable | None = None,
+                       bins: int = 60) -> dict:
+    """Every statistic ``analyze`` writes, as a dict of NumPy arrays and scalars."""
+    area = s.width * s.width
+    slabs = Slabs.uniform(s.x_in, s.x_out, area, slab_width)
+    x = s.position[:, 0]
+    L = s.n_samples
+    ip = plane_sample if plane_sample >= 0 else L + plane_sample
+    if not 0 <= ip < L:
+        raise ValueError(f"plane sample {plane_sample} not in 0..{L - 1}")
+    up_default, down_default = default_windows(s.x_in, s.x_out, slab_width)
+    up = tuple(upstream) if upstream else up_default
+    down = tuple(downstream) if downstream else down_default
+
+    out: dict = {}
+    out["slab_edges"] = slabs.edges
+    out["slab_centre"] = slabs.centres
+    out["slab_volume"] = slabs.volumes
+    out["count"] = slab_counts(x, s.offset, slabs)
+    out["phi"] = ensemble_volume_fraction(x, s.offset, slabs)
+    out["phi_plane"] = plane_volume_fraction(x, s.offset, slabs)
+    out["phi_harmonic"] = harmonic_volume_fraction(s.phi_v, x, slabs)
+    out["velocity_mean"] = ensemble_average(s.velocity, x, slabs)
+    out["vx_plane"] = plane_average(s.velocity[:, 0], x, s.offset, slabs)
+    mean_v, var_v = voronoi_statistics(s.phi_v, x, slabs)
+    out["phi_v_mean"] = mean_v
+    out["phi_v_var"] = var_v
+    temp = granular_temperature(x, s.velocity, slabs)
+    out["vx_fit"] = temp.mean_fits[0](slabs.centres)
+    out["T"] = temp.total
+    out["T_components"] = temp.components
+    out["T_shares"] = temp.shares
+    t_peak, x_peak = temperature_peak(temp.total, slabs.centres)
+
+    # Voronoi variance, scaled by the upstream value, and the 3Gamma at the local <phi>
+    sel_up = (x >= up[0]) & (x < up[1])
+    sel_down = (x >= down[0]) & (x < down[1])
+    var_up = float(np.var(s.phi_v[sel_up])) if sel_up.sum() > 1 else float("nan")
+    phi_up = _window_phi(x, L, up, area)
+    phi_down = _window_phi(x, L, down, area)
+    phi_ref = s.phi0 if s.phi0 is not None else phi_up
+    out["phi_v_var_scaled"] = var_v / var_up
+    table = table if table is not None else load_table()
+    tg_var = np.full(slabs.n, np.nan)
+    for i, p in enumerate(out["phi"]):
+        if np.isfinite(p) and 0 < p <= table.phi_max:
+            tg_var[i] = table.distribution(float(p)).phi_v_var
+    out["phi_v_var_3gamma"] = tg_var
+    try:
+        tg_ref = table.distribution(phi_ref).phi_v_var
+    except PhiOutOfRange:
+        tg_ref = float("nan")
+    out["phi_v_var_3gamma_scaled"] = tg_var / tg_ref
+
+    attrs = {"format": "taichi_shock-statistics", "version": 1, "slab_width": slab_width,
+             "n_samples": L, "n_rows": int(len(x)), "plane_sample": ip,
+             "plane_sample_step": int(s.step[ip]), "plane_sample_time": float(s.time[ip]),
+             "T_peak": t_peak, "x_peak": x_peak, "upstream_window": up,
+             "downstream_window": down, "phi_upstream": phi_up, "phi_downstream": phi_down,
+             "phi_reference": phi_ref, "phi_v_var_upstream": var_up,
+             "phi_v_var_3gamma_reference": tg_ref,
+             "three_gamma_table_created": table.data.get("generator", {}).get("created", "")}
+
+    # Voronoi volume histograms (V / V_p) against the 3Gamma at each window's <phi>
+    for name, sel, phi_w in (("upstream", sel_up, phi_up), ("downstream", sel_down, phi_down)):
+        v = 1.0 / s.phi_v[sel]
+        v = v[np.isfinite(v)]
+        if v.size < 2:
+            continue
+        hi = float(np.quantile(v, 0.999)) * 1.1
+        edges = np.linspace(FCC_VOLUME * 0.95, max(hi, FCC_VOLUME * 1.5), bins + 1)
+        dens, _ = np.histogram(v, bins=edges, density=True)
+        out[f"hist_{name}_edges"] = edges
+        out[f"hist_{name}_density"] = dens
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        try:
+            dist = table.distribution(phi_w)
+            out[f"hist_{name}_3gamma"] = dist.volume_pdf(centres)
+            attrs[f"ks_{name}"] = ks_distance(v - FCC_VOLUME, dist)
+        except PhiOutOfRange:
+            out[f"hist_{name}_3gamma"] = np.full(centres.shape, np.nan)
+            attrs[f"ks_{name}"] = float("nan")
+        attrs[f"n_{name}"] = int(v.size)
+    out["attrs"] = attrs
+    return out
+
+
+def write_statistics(path: Path, stats: dict) -> None:
+    """Replace ``/statistics`` in the run file with ``stats``."""
+    import h5py
+
+    with h5py.File(path, "a") as f:
+        if "statistics" in f:
+            del f["statistics"]
+        g = f.create_group("statistics")
+        for k, v in stats.items():
+            if k == "attrs":
+                continue
+            g.create_dataset(k, data=np.asarray(v))
+        for k, v in stats["attrs"].items():
+            g.attrs[k] = np.asarray(v) if isinstance(v, tuple) else v
+
+
+def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw) -> dict:
+    """Read, compute, write /statistics and the figures. Returns the statistics."""
+    run_dir = Path(run_dir)
+    path = run_dir / "run.h5"
+    s = read_samples(path)
+    stats = compute_statistics(s, **kw)
+    write_statistics(path, stats)
+    if plots:
+        from .plots import write_figures
+
+        stats["figures"] = write_figures(stats, Path(out_dir) if out_dir else run_dir)
+    return stats
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "analyze", help="statistics of a run's samples: /statistics in run.h5 and PNG figures")
+    p.add_argument("run_dir", help="run directory holding run.h5")
+    p.add_argument("--out", default=None, help="directory for the PNGs (default RUN_DIR)")
+    p.add_argument("--slab-width", type=float, default=SLAB_WIDTH, help="slab width in d (5)")
+    p.add_argument("--plane-sample", type=int, default=-1,
+                   help="sample index for the plane averages (default -1: the last)")
+    p.add_argument("--upstream", type=float, nargs=2, metavar=("X0", "X1"), default=None,
+                   help="upstream histogram window in d (default [x_in + 10, -5])")
+    p.add_argument("--downstream", type=float, nargs=2, metavar=("X0", "X1"), default=None,
+                   help="downstream histogram window in d (default the last 40 d less 5)")
+    p.add_argument("--no-plots", action="store_true", help="write /statistics only")
+    p.set_defaults(func=cmd_analyze)
+
+
+def cmd_analyze(args) -> int:
+    if args.slab_width <= 0:
+        print("taichi-shock analyze: --slab-width must be positive", file=sys.stderr)
+        return 2
+    try:
+        stats = analyze(Path(args.run_dir), args.out, plots=not args.no_plots,
+                        slab_width=args.slab_width, plane_sample=args.plane_sample,
+                        upstream=args.upstream, downstream=args.downstream)
+    except (RunFileError, ValueError) as exc:
+        print(f"taichi-shock analyze: {exc}", file=sys.stderr)
+        return 2
+    a = stats["attrs"]
+    print(f"{args.run_dir}: {a['n_samples']} samples, {a['n_rows']} particle rows, "
+          f"{len(stats['slab_centre'])} slabs of {a['slab_width']:g} d")
+    print(f"  <phi> upstream {a['phi_upstream']:.4f}, downstream {a['phi_downstream']:.4f}; "
+          f"T_peak {a['T_peak']:.4g} at x = {a['x_peak']:.4g} d")
+    print(f"  KS(Voronoi volumes vs 3Gamma): upstream {a.get('ks_upstream', float('nan')):.4f}"
+          f", downstream {a.get('ks_downstream', float('nan')):.4f}")
+    for fig in stats.get("figures", []):
+        print(f"  wrote {fig}")
+    print(f"  wrote /statistics in {Path(args.run_dir) / 'run.h5'}")
+    return 0

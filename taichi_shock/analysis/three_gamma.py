@@ -1,0 +1,371 @@
+"""The 3Gamma distribution of Voronoi free volumes (paper eqs 34-39, physics-notes section 6).
+
+Free volume: V_f = V - V_p 3 sqrt(2)/pi, the Voronoi volume in excess of the FCC cell. Here
+free volumes are measured in units of the particle volume V_p, x = V_f / V_p, so that
+
+    <x> = 1/phi - 3 sqrt(2)/pi                                        (eq 34, exact: the
+                                                                        cells tile the box)
+    f(x) = delta alpha^(m/delta^2) / Gamma(m/delta^2) x^(m/delta - 1) exp(-alpha x^delta)  (35)
+    alpha = [Gamma((m + delta)/delta^2) / (Gamma(m/delta^2) <x>)]^delta                    (36)
+    <x^n> = Gamma((m + n delta)/delta^2) / (Gamma(m/delta^2) alpha^(n/delta))              (37)
+    <phi_v^n> = int_0^inf (x + 3 sqrt(2)/pi)^-n f(x) dx                                    (39)
+
+With k = m/delta^2, T = alpha x^delta is Gamma(k, 1) distributed; the cdf is the regularised
+incomplete gamma P(k, alpha x^delta) and eq 39 is integrated numerically over T.
+
+delta(phi) and m(phi) come from the project's own equilibrium hard-sphere fluids (the Kumar &
+Kumaran 2005 table is not at hand): ``tools/fit_three_gamma.py`` generates them
+(:mod:`.hard_spheres`), fits by maximum likelihood with alpha fixed by the mean
+(:func:`fit_three_gamma`), and writes ``taichi_shock/data/three_gamma_fit.json``, read by
+:class:`ThreeGammaTable`. :func:`wave_average_pdf` is the travelling-wave model (eq 38,
+Fig. 13). ``taichi-shock threegamma --phi PHI`` prints the parameters at one phi.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+
+import numpy as np
+from scipy import integrate, optimize, special, stats
+
+FCC_VOLUME = 3.0 * math.sqrt(2.0) / math.pi
+"""Smallest (FCC) Voronoi volume in units of V_p: 3 sqrt(2)/pi = 1.3505."""
+
+TABLE_RESOURCE = "three_gamma_fit.json"
+
+
+def mean_free_volume(phi: float | np.ndarray) -> float | np.ndarray:
+    """<V_f>/V_p at mean volume fraction phi (eq 34 with <V> = V_p/phi)."""
+    return 1.0 / np.asarray(phi, dtype=float) - FCC_VOLUME
+
+
+def free_volume(volume_over_vp: np.ndarray) -> np.ndarray:
+    """V_f / V_p from Voronoi volumes in units of V_p."""
+    return np.asarray(volume_over_vp, dtype=float) - FCC_VOLUME
+
+
+def alpha_from_mean(delta: float, m: float, mean: float) -> float:
+    """Eq 36: the alpha that gives the 3Gamma the mean ``mean``."""
+    k = m / delta ** 2
+    return float(np.exp(delta * (special.gammaln(k + 1.0 / delta) - special.gammaln(k)
+                                 - np.log(mean))))
+
+
+@dataclass(frozen=True)
+class ThreeGamma:
+    """The 3Gamma density of x = V_f / V_p (or of any positive variable, for the shape)."""
+
+    delta: float
+    m: float
+    alpha: float
+
+    @classmethod
+    def from_mean(cls, delta: float, m: float, mean: float) -> ThreeGamma:
+        """delta, m and the mean <x> (alpha by eq 36)."""
+        return cls(float(delta), float(m), alpha_from_mean(delta, m, mean))
+
+    @classmethod
+    def at_phi(cls, delta: float, m: float, phi: float) -> ThreeGamma:
+        """delta, m and the mean volume fraction (alpha from <V_f> = V_p (1/phi - 3 sqrt2/pi))."""
+        return cls.from_mean(delta, m, float(mean_free_volume(phi)))
+
+    @property
+    def k(self) -> float:
+        """Shape of the Gamma variable alpha x^delta: m / delta^2."""
+        return self.m / self.delta ** 2
+
+    # density ------------------------------------------------------------------------------
+    def logpdf(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        out = np.full(x.shape, -np.inf)
+        pos = x > 0
+        lx = np.log(x[pos])
+        out[pos] = (np.log(self.delta) + self.k * np.log(self.alpha) - special.gammaln(self.k)
+                    + (self.m / self.delta - 1.0) * lx - self.alpha * np.exp(self.delta * lx))
+        return out
+
+    def pdf(self, x: np.ndarray) -> np.ndarray:
+        """Eq 35."""
+        return np.exp(self.logpdf(x))
+
+    def cdf(self, x: np.ndarray) -> np.ndarray:
+        x = np.clip(np.asarray(x, dtype=float), 0.0, None)
+        return special.gammainc(self.k, self.alpha * x ** self.delta)
+
+    def ppf(self, q: np.ndarray) -> np.ndarray:
+        t = special.gammaincinv(self.k, np.asarray(q, dtype=float))
+        return (t / self.alpha) ** (1.0 / self.delta)
+
+    def rvs(self, size, rng: np.random.Generator) -> np.ndarray:
+        return (rng.gamma(self.k, 1.0, size=size) / self.alpha) ** (1.0 / self.delta)
+
+    # moments ------------------------------------------------------------------------------
+    def moment(self, n: float) -> float:
+        """Eq 37: <x^n>."""
+        k = self.k
+        return float(np.exp(special.gammaln(k + n / self.delta) - special.gammaln(k)
+                            - (n / self.delta) * np.log(self.alpha)))
+
+    @property
+    def mean(self) -> float:
+        return self.moment(1)
+
+    @property
+    def var(self) -> float:
+        return self.moment(2) - self.moment(1) ** 2
+
+    def expect(self, func) -> float:
+        """<func(x)> by quadrature over the Gamma variable T = alpha x^delta."""
+        k = self.k
+        lo = special.gammaincinv(k, 1e-15)
+        hi = special.gammainccinv(k, 1e-15)
+        mode = max(k - 1.0, lo)
+
+        def integrand(t):
+            return func((t / self.alpha) ** (1.0 / self.delta)) * stats.gamma.pdf(t, k)
+
+        pts = [p for p in (mode, k) if lo < p < hi]
+        val, _ = integrate.quad(integrand, lo, hi, points=pts or None, limit=200,
+                                epsabs=0.0, epsrel=1e-11)
+        return float(val)
+
+    def phi_v_moment(self, n: int) -> float:
+        """Eq 39: <phi_v^n> = <(x + 3 sqrt2/pi)^-n>, x in units of V_p."""
+        return self.expect(lambda x: (x + FCC_VOLUME) ** (-n))
+
+    @property
+    def phi_v_mean(self) -> float:
+        return self.phi_v_moment(1)
+
+    @property
+    def phi_v_var(self) -> float:
+        m1 = self.phi_v_moment(1)
+        return self.phi_v_moment(2) - m1 * m1
+
+    def volume_pdf(self, v_over_vp: np.ndarray) -> np.ndarray:
+        """Density of the Voronoi volume V/V_p (shifted by the FCC volume)."""
+        return self.pdf(np.asarray(v_over_vp, dtype=float) - FCC_VOLUME)
+
+
+# ---------------------------------------------------------------------------------------------
+# maximum-likelihood fit with alpha tied to the mean
+
+
+@dataclass(frozen=True)
+class Fit:
+    dist: ThreeGamma
+    n: int
+    dropped: int
+    """Samples with x <= 0 (cells below the FCC volume: possible, since the regular
+    dodecahedron is smaller, but very rare) left out of the likelihood."""
+    loglike: float
+    on_bound: bool = False
+
+
+FIT_BOUNDS = [(math.log(0.1), math.log(20.0)), (math.log(0.1), math.log(1e4))]
+"""Bounds on (ln delta, ln m): delta -> 0 is the log-normal limit (k = m/delta^2 -> inf), an
+edge a noisy small sample can run into; a fit on a bound is flagged by ``Fit.on_bound``."""
+
+
+def fit_three_gamma(x: np.ndarray, mean: float | None = None) -> Fit:
+    """Maximum-likelihood delta, m with alpha fixed by eq 36 to ``mean`` (default: the sample
+    mean, which for Voronoi cells of a periodic box is exact, the cells tile the box).
+
+    The likelihood is scale-free in delta and m, so the fit runs on x / mean.
+    """
+    x = np.asarray(x, dtype=float).ravel()
+    mean = float(x.mean()) if mean is None else float(mean)
+    keep = x > 0
+    ly = np.log(x[keep] / mean)
+    mly = float(ly.mean())
+    y = x[keep] / mean
+    v = float(y.var())
+
+    def nll(theta):
+        d, m = np.exp(theta)
+        k = m / (d * d)
+        lna = d * (special.gammaln(k + 1.0 / d) - special.gammaln(k))
+        ll = (np.log(d) + k * lna - special.gammaln(k) + (k * d - 1.0) * mly
+              - np.exp(lna) * np.mean(np.exp(d * ly)))
+        return -ll if np.isfinite(ll) else 1e300
+
+    k0 = 1.0 / max(v, 1e-6)  # delta = 1: a Gamma with the sample's variance
+    best = None
+    for d0 in (1.0, 1.5, 0.7):
+        res = optimize.minimize(nll, np.log([d0, k0 * d0 * d0]), method="Nelder-Mead",
+                                bounds=FIT_BOUNDS,
+                                options={"xatol": 1e-8, "fatol": 1e-12, "maxiter": 4000})
+        if best is None or res.fun < best.fun:
+            best = res
+    d, m = np.exp(best.x)
+    on_bound = any(min(abs(t - lo), abs(t - hi)) < 1e-6
+                   for t, (lo, hi) in zip(best.x, FIT_BOUNDS, strict=True))
+    return Fit(ThreeGamma.from_mean(d, m, mean), int(keep.sum()), int((~keep).sum()),
+               float(-best.fun * keep.sum()), bool(on_bound))
+
+
+def ks_distance(x: np.ndarray, dist: ThreeGamma) -> float:
+    """Kolmogorov-Smirnov distance between the sample's cdf and the 3Gamma's."""
+    xs = np.sort(np.asarray(x, dtype=float))
+    n = xs.size
+    f = dist.cdf(xs)
+    i = np.arange(1, n + 1)
+    return float(max(np.max(i / n - f), np.max(f - (i - 1) / n)))
+
+
+# ---------------------------------------------------------------------------------------------
+# the fitted table (package data)
+
+
+class PhiOutOfRange(ValueError):
+    pass
+
+
+class ThreeGammaTable:
+    """delta(phi), m(phi) from the shipped fit; interpolated by PCHIP (in delta and ln m).
+
+    The phi = 0 row is the Poisson-Voronoi fit (the phi -> 0 limit, where V_f -> V); rows at
+    phi > 0 are equilibrium hard-sphere fluids. Valid for 0 < phi <= the largest tabulated phi.
+    """
+
+    def __init__(self, data: dict):
+        from scipy.interpolate import PchipInterpolator
+
+        self.data = data
+        rows = sorted(data["rows"], key=lambda r: r["phi"])
+        poisson = data.get("poisson")
+        phis = [r["phi"] for r in rows]
+        deltas = [r["delta"] for r in rows]
+        ms = [r["m"] for r in rows]
+        if poisson is not None and phis[0] > 0:
+            phis.insert(0, 0.0)
+            deltas.insert(0, poisson["delta"])
+            ms.insert(0, poisson["m"])
+        self.phi = np.array(phis)
+        self.delta_values = np.array(deltas)
+        self.m_values = np.array(ms)
+        self.rows = rows
+        self.phi_max = float(self.phi[-1])
+        self._delta = PchipInterpolator(self.phi, self.delta_values)
+        self._lnm = PchipInterpolator(self.phi, np.log(self.m_values))
+
+    @classmethod
+    def from_file(cls, path) -> ThreeGammaTable:
+        with open(path) as fh:
+            return cls(json.load(fh))
+
+    def check_phi(self, phi: float) -> float:
+        phi = float(phi)
+        if not math.isfinite(phi) or phi <= 0.0 or phi > self.phi_max + 1e-12:
+            raise PhiOutOfRange(f"phi = {phi:g} is outside the fitted range 0 < phi <= "
+                                f"{self.phi_max:g} (equilibrium hard-sphere fluid)")
+        return phi
+
+    def delta(self, phi):
+        return self._delta(phi)
+
+    def m(self, phi):
+        return np.exp(self._lnm(phi))
+
+    def distribution(self, phi: float) -> ThreeGamma:
+        """The 3Gamma of V_f / V_p at mean volume fraction phi."""
+        phi = self.check_phi(phi)
+        return ThreeGamma.at_phi(float(self.delta(phi)), float(self.m(phi)), phi)
+
+    def var_phi_v(self, phi) -> np.ndarray:
+        """Variance of phi_v (eq 39) at each phi."""
+        phi = np.atleast_1d(np.asarray(phi, dtype=float))
+        return np.array([self.distribution(p).phi_v_var for p in phi])
+
+
+@lru_cache(maxsize=1)
+def load_table() -> ThreeGammaTable:
+    """The shipped table (``taichi_shock/data/three_gamma_fit.json``)."""
+    text = resources.files("taichi_shock").joinpath("data", TABLE_RESOURCE).read_text()
+    return ThreeGammaTable(json.loads(text))
+
+
+# ---------------------------------------------------------------------------------------------
+# travelling-wave model (eq 38, Fig. 13)
+
+
+def wave_average_pdf(x: np.ndarray, phi_mean: float, amplitude: float,
+                     table: ThreeGammaTable | None = None, weighting: str = "particles",
+                     phases: int = 128) -> np.ndarray:
+    """3Gamma density of x = V_f/V_p averaged over one wavelength of
+    phi(xi) = phi_mean + A sin(2 pi xi) (eq 38), each phase with its own delta, m, alpha.
+
+    ``weighting="particles"`` (default) weights each phase by its number of particles
+    (proportional to phi(xi)): that is the histogram of all particles' cells, the quantity the
+    DEM histograms measure, and its mean Voronoi volume stays V_p/phi_mean exactly.
+    ``weighting="uniform"`` is the plain average over x that the paper's text describes.
+    """
+    table = table or load_table()
+    if amplitude < 0 or phi_mean - amplitude <= 0 or phi_mean + amplitude > table.phi_max:
+        raise PhiOutOfRange(f"phi_mean +- A = {phi_mean:g} +- {amplitude:g} leaves "
+                            f"(0, {table.phi_max:g}]")
+    xi = (np.arange(phases) + 0.5) / phases  # midpoint rule: exact for trigonometric sums
+    phis = phi_mean + amplitude * np.sin(2.0 * np.pi * xi)
+    if weighting == "particles":
+        w = phis / phis.sum()
+    elif weighting == "uniform":
+        w = np.full(phases, 1.0 / phases)
+    else:
+        raise ValueError("weighting must be 'particles' or 'uniform'")
+    x = np.asarray(x, dtype=float)
+    out = np.zeros(x.shape)
+    for p, wi in zip(phis, w, strict=True):
+        out += wi * table.distribution(float(p)).pdf(x)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# CLI: taichi-shock threegamma --phi PHI [--json]
+
+
+def summary(phi: float, table: ThreeGammaTable | None = None) -> dict:
+    table = table or load_table()
+    g = table.distribution(phi)
+    return {"phi": float(phi), "delta": g.delta, "m": g.m, "alpha": g.alpha,
+            "mean_vf": g.mean, "var_vf": g.var, "mean_phi_v": g.phi_v_mean,
+            "var_phi_v": g.phi_v_var}
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "threegamma", help="3Gamma Voronoi free-volume parameters at a mean volume fraction")
+    p.add_argument("--phi", type=float, required=True,
+                   help="mean volume fraction (0 < phi <= largest tabulated, 0.55)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_threegamma)
+
+
+def cmd_threegamma(args) -> int:
+    try:
+        table = load_table()
+        d = summary(table.check_phi(args.phi), table)
+    except PhiOutOfRange as exc:
+        print(f"taichi-shock threegamma: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, KeyError, ValueError) as exc:
+        print(f"taichi-shock threegamma: cannot read the 3Gamma table: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    print(f"3Gamma Voronoi free volume at phi = {d['phi']:g} "
+          "(V_f = V - 3 sqrt(2)/pi V_p, in units of V_p)")
+    rows = [("delta", "shape exponent delta"), ("m", "shape parameter m"),
+            ("alpha", "scale alpha (eq 36, V_f in units of V_p)"),
+            ("mean_vf", "mean free volume <V_f>/V_p = 1/phi - 3 sqrt(2)/pi"),
+            ("var_vf", "variance of V_f/V_p (eq 37)"),
+            ("mean_phi_v", "mean Voronoi volume fraction <phi_v> (eq 39)"),
+            ("var_phi_v", "variance of phi_v (eq 39)")]
+    for key, label in rows:
+        print(f"  {key:<11} {d[key]:.6g}   {label}")
+    return 0
