@@ -105,13 +105,15 @@ def _py_c_hat(k: np.ndarray, phi: float) -> np.ndarray:
     return out
 
 
-def percus_yevick_rdf(r, phi: float, k_max: float = 400.0, dk: float = 0.01) -> np.ndarray:
+def percus_yevick_rdf(r, phi: float, k_max: float = 200.0, dk: float = 0.03) -> np.ndarray:
     """Percus-Yevick radial distribution g(r) of hard spheres (d = 1) at volume fraction phi.
 
     Solved numerically from the analytic PY direct correlation function: the indirect
     correlation gamma = h - c is continuous, gamma^(k) = rho c^2 / (1 - rho c), inverted by a
-    sine transform; g = 1 + gamma for r > d (c = 0 there), g = 0 inside the core. Accurate to
-    ~1e-4 for r in (1, 10) at phi <= 0.4; g(1+) = -c(1-) equals the PY contact value.
+    sine transform (midpoint rule on k in (0, k_max)); g = 1 + gamma for r > d (c = 0 there),
+    g = 0 inside the core. With the defaults, within 1e-4 of the converged transform for
+    r in [1, 6] at phi <= 0.4 (2e-6 at phi = 0.05); g(1+) = -c(1-) is the PY contact value
+    (1 + phi/2)/(1 - phi)^2 to 1e-6.
     """
     if not 0.0 <= phi < 0.5:
         raise ValueError(f"phi must be in [0, 0.5), got {phi}")

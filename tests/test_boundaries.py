@@ -326,3 +326,38 @@ def test_phi030_is_supported_without_layering():
     contact, c_err = contact_value_fit(g, err, edges)
     assert abs(contact / carnahan_starling_contact(phi0) - 1) < 3 * c_err / contact + 0.005, (
         contact, c_err)
+
+
+# ---------------------------------------------------------------------------------------------
+# the same boundaries inside the engine
+
+
+def test_force_free_simulation_keeps_ledger_and_phi0():
+    """Default scene, every gas force off: the bed streams through the whole domain at u0.
+    One flow-through time: the ledger holds at every step (Simulation checks it each step),
+    no contact ever fires (velocities stay exactly u0 e_x: no overlaps in the engine either),
+    and the domain holds phi0."""
+    from taichi_shock.simulation import Simulation
+
+    scene = default_scene().with_overrides({
+        "forces.quasi_steady": False, "forces.pressure_gradient": False,
+        "forces.inviscid_unsteady": False})
+    sim = Simulation(scene, arch="cpu")
+    sim.initialise()
+    p = sim.params
+    steps = int(math.ceil((p.x_out - p.x_in) / p.gas.u0 / p.dt))
+    counts = []
+    for k in range(steps):
+        sim.step()
+        if k % 30 == 0:
+            counts.append(int(sim.in_domain(sim.snapshot()).sum()))
+    led = sim.ledger.as_dict()
+    assert led["checks"] == steps + 1
+    assert led["inserted"] - led["deleted"] == sim.state.n_active == led["active"]
+    assert led["deleted"] > 0.8 * np.mean(counts)  # a whole domain's worth left and came in
+    v = sim.snapshot()["velocity"]
+    np.testing.assert_array_equal(v, np.tile([p.gas.u0, 0.0, 0.0], (len(v), 1)))
+    phi0, area, length = p.phi0, p.width**2, p.x_out - p.x_in
+    n0 = phi0 / SPHERE_VOLUME * area * length
+    sigma = math.sqrt(cs_structure_factor_zero(phi0) / (2 * n0))  # 2 domains' worth passed
+    assert abs(np.mean(counts) / n0 - 1) < 4 * sigma, (np.mean(counts), n0, sigma)
