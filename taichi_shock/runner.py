@@ -133,7 +133,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         writer.truncate_after(sim.step_count)
     else:
         sim.initialise()
-        writer.append_ledger(0, **sim.ledger.counts())
+        writer.append_ledger(0, **_counts(sim.ledger))
         writer.flush()
 
     o = scene.output
@@ -148,7 +148,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         keep = s.in_domain(a)
         writer.append_sample(s.step_count, s.time, a["position"][keep], a["velocity"][keep],
                              a["phi_v"][keep])
-        writer.append_ledger(s.step_count, **s.ledger.counts())
+        writer.append_ledger(s.step_count, **_counts(s.ledger))
         writer.flush()
 
     def snapshot(s: Simulation) -> None:
@@ -200,7 +200,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
         snapshot(sim)  # the final state is always in the run file
     writer.close()
-    counts = sim.ledger.counts()
+    counts = _counts(sim.ledger)
     timings = sim.timings()
     summary: dict[str, Any] = {
         "scene": scene.name,
@@ -231,6 +231,11 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             summary["analyzed"] = False
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
+
+
+def _counts(ledger) -> dict[str, int]:
+    d = ledger.as_dict()
+    return {k: int(d[k]) for k in ("inserted", "deleted", "active")}
 
 
 def _json_default(o):
