@@ -109,7 +109,7 @@ def _edge_foot(n1, d1, n2, d2):
 @ti.func
 def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
           tris: ti.template(), verts: ti.template(), edges: ti.template(),
-          nxt: ti.template(), rml: ti.template()):
+          nxt: ti.template(), rml: ti.template(), emark: ti.template()):
     """Clip cell slot b by the half-space nrm.x <= dd.
 
     Returns (n_tris, n_planes, status, r2max, clipped) as an f64 5-vector.
@@ -130,24 +130,27 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
         if n_planes >= max_p:
             st = PLANE_OVERFLOW
         else:
-            # boundary of the removed patch: edges whose twin is kept
+            # boundary of the removed patch: edges whose twin is not in the patch (the
+            # directed edges of the patch are marked in a planes x planes table)
+            for u in range(n_rm):
+                tu = rml[b, u]
+                for e in ti.static(range(3)):
+                    emark[b, tris[b, tu, e] * max_p + tris[b, tu, (e + 1) % 3]] = ti.i8(1)
             n_e = 0
             for u in range(n_rm):
                 tu = rml[b, u]
                 for e in ti.static(range(3)):
                     ea = tris[b, tu, e]
                     eb = tris[b, tu, (e + 1) % 3]
-                    found = 0
-                    for w2 in range(n_rm):
-                        tw = rml[b, w2]
-                        for f in ti.static(range(3)):
-                            if tris[b, tw, f] == eb and tris[b, tw, (f + 1) % 3] == ea:
-                                found = 1
-                    if found == 0:
+                    if emark[b, eb * max_p + ea] == 0:
                         if n_e < max_e:
                             edges[b, n_e, 0] = ea
                             edges[b, n_e, 1] = eb
                         n_e += 1
+            for u in range(n_rm):
+                tu = rml[b, u]
+                for e in ti.static(range(3)):
+                    emark[b, tris[b, tu, e] * max_p + tris[b, tu, (e + 1) % 3]] = ti.i8(0)
             if n_e > max_e or n_tris - n_rm + n_e > max_t:
                 st = TRIANGLE_OVERFLOW
             elif n_e < 3:
@@ -233,7 +236,7 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
 def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template(),
           ip: ti.template(), planes: ti.template(), tris: ti.template(),
           verts: ti.template(), cand: ti.template(), edges: ti.template(),
-          nxt: ti.template(), rml: ti.template()):
+          nxt: ti.template(), rml: ti.template(), emark: ti.template()):
     """Voronoi cell of particle i in scratch slot b.
 
     Returns (volume, status, buffered, tested, clipped, rings) as an f64 6-vector.
@@ -355,7 +358,10 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                         if ring == 1 and n_cand < max_k:
                                             slot = n_cand
                                             n_cand += 1
-                                            while slot > 0 and cand[b, slot - 1, 3] > r2:
+                                            # (Taichi's `and` does not short-circuit)
+                                            while slot > 0:
+                                                if cand[b, slot - 1, 3] <= r2:
+                                                    break
                                                 for q in ti.static(range(4)):
                                                     cand[b, slot, q] = cand[b, slot - 1, q]
                                                 slot -= 1
@@ -367,7 +373,8 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                             n_test += 1
                                             res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
                                                         n_tris, n_planes, r2max, planes,
-                                                        tris, verts, edges, nxt, rml)
+                                                        tris, verts, edges, nxt, rml,
+                                                        emark)
                                             n_tris = int(res[0])
                                             n_planes = int(res[1])
                                             st = int(res[2])
@@ -380,7 +387,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     n_test += 1
                     r = ti.Vector([cand[b, h, 0], cand[b, h, 1], cand[b, h, 2]], dt=F64)
                     res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2), n_tris, n_planes, r2max,
-                                planes, tris, verts, edges, nxt, rml)
+                                planes, tris, verts, edges, nxt, rml, emark)
                     n_tris = int(res[0])
                     n_planes = int(res[1])
                     st = int(res[2])
@@ -454,6 +461,7 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                   edges: ti.types.ndarray(dtype=I32, ndim=3),
                   nxt: ti.types.ndarray(dtype=I32, ndim=2),
                   rml: ti.types.ndarray(dtype=I32, ndim=2),
+                  emark: ti.types.ndarray(dtype=ti.i8, ndim=2),
                   vol: ti.types.ndarray(dtype=F64, ndim=1),
                   status: ti.types.ndarray(dtype=I32, ndim=1),
                   diag: ti.types.ndarray(dtype=I32, ndim=2)):
@@ -466,7 +474,7 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                 if ip[7] != 0:
                     i = subset[it]
                 res = _cell(i, b, pos, cell_start, fp, ip, planes, tris, verts, cand, edges,
-                            nxt, rml)
+                            nxt, rml, emark)
                 vol[i] = res[0]
                 status[i] = int(res[1])
                 for q in ti.static(range(4)):
@@ -485,6 +493,8 @@ class _Scratch:
         self.edges = ti.ndarray(I32, shape=(batch, max_triangles, 2))
         self.nxt = ti.ndarray(I32, shape=(batch, max_planes))
         self.rml = ti.ndarray(I32, shape=(batch, max_triangles))
+        self.emark = ti.ndarray(ti.i8, shape=(batch, max_planes * max_planes))
+        self.emark.from_numpy(np.zeros((batch, max_planes * max_planes), dtype=np.int8))
 
 
 class TaichiVoronoi:
@@ -498,10 +508,11 @@ class TaichiVoronoi:
     """
 
     name = "taichi"
+    SCRATCH_BYTES = 1 << 29  # at most 512 MiB of per-cell scratch (fewer workers if more)
 
     def __init__(self, max_planes: int = 64, max_triangles: int = 128,
                  max_candidates: int = 128, max_rings: int = 8,
-                 points_per_cell: float = 1.5, tol: float = 1e-11,
+                 points_per_cell: float = 1.0, tol: float = 1e-11,
                  start_box: float | None = 3.0,
                  workers: int | None = None, retry_factor: int = 4,
                  host_fallback: bool = True, check_sum: bool = True):
@@ -572,10 +583,12 @@ class TaichiVoronoi:
         ip[7] = 1 if subset is not None else 0
         sub = subset if subset is not None else np.zeros(1, dtype=np.int32)
         nw = self._workers(n_items)
+        slot_bytes = p * (32 + 4 + p) + t * (12 + 32 + 8 + 4) + k * 32
+        nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
         chunk = -(-n_items // nw)
         s = self._get_scratch(nw, p, t, k)
         _cells_kernel(pos, start, sub, n_items, nw, chunk, fp, ip, s.planes, s.tris, s.verts,
-                      s.cand, s.edges, s.nxt, s.rml, vol, status, diag)
+                      s.cand, s.edges, s.nxt, s.rml, s.emark, vol, status, diag)
 
     # -- interface ----------------------------------------------------------------------------
     def volumes(self, positions: np.ndarray, bounds: Bounds,

@@ -1,0 +1,173 @@
+"""Benchmark (not a test): host Voronoi (Voro++) against the Taichi backend, one run.
+
+    python tools/voronoi_bench.py                      # both configurations, 150,000 points
+    python tools/voronoi_bench.py --config uniform --arch cpu --repeat 3
+
+Configurations, both in the case 1 box (200 x 30 x 30 d, walls in x, periodic in y and z):
+
+* ``uniform``: 150,000 uniformly random points (Poisson: the most faces per cell);
+* ``shock``: hard-sphere-like, unit spheres that do not overlap: phi 0.1 upstream by random
+  sequential addition, phi 0.56 downstream (an fcc lattice melted by parallel hard-sphere
+  Monte Carlo sweeps), about 149,000 points.
+
+Every timed call is a complete ``volumes(positions, bounds, periodic)`` (grid build, kernels,
+retries, result extraction); Taichi is warmed up (compiled) first. Prints a table and the
+ratios measured in this one run, plus a JSON line.
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+BOUNDS = ((-100.0, 100.0), (-15.0, 15.0), (-15.0, 15.0))
+PERIODIC = (False, True, True)
+
+
+def uniform(n, seed=1):
+    rng = np.random.default_rng(seed)
+    lo = np.array([b[0] for b in BOUNDS])
+    hi = np.array([b[1] for b in BOUNDS])
+    return lo + (hi - lo) * rng.random((n, 3))
+
+
+def _rsa(n_target, lo, hi, box_y, box_z, rng):
+    length = hi - lo
+    box = np.array([length[0] + 3.0, box_y, box_z])
+    pts = np.zeros((0, 3))
+    while len(pts) < n_target:
+        cand = rng.random((max(64, n_target // 10), 3)) * length
+        if len(pts):
+            d, _ = cKDTree(pts, boxsize=box).query(cand, k=1)
+            cand = cand[d >= 1.0]
+        pairs = cKDTree(cand, boxsize=box).query_pairs(1.0, output_type="ndarray")
+        keep = np.ones(len(cand), bool)
+        if len(pairs):
+            keep[pairs.max(axis=1)] = False
+        pts = np.concatenate([pts, cand[keep]])[:n_target]
+    return pts + lo
+
+
+def _melt(p, lo, hi, periodic_len, rng, sweeps, step):
+    """Parallel hard-sphere MC: move everyone, undo the moves of overlapping particles."""
+    box = np.array([hi[0] - lo[0] + 3.0, periodic_len[0], periodic_len[1]])
+    for _ in range(sweeps):
+        trial = p + rng.uniform(-step, step, p.shape)
+        trial[:, 0] = np.clip(trial[:, 0], lo[0] + 0.5, hi[0] - 0.5)
+        moved = np.ones(len(p), bool)
+        while True:
+            q = trial - np.array([lo[0], -15.0, -15.0])
+            q[:, 1:] = np.mod(q[:, 1:], periodic_len)
+            pairs = cKDTree(q, boxsize=box).query_pairs(1.0, output_type="ndarray")
+            if not len(pairs):
+                break
+            bad = np.unique(pairs.ravel())
+            bad = bad[moved[bad]]
+            if not len(bad):
+                raise RuntimeError("overlap that no undo can remove")
+            trial[bad] = p[bad]
+            moved[bad] = False
+        p = trial
+    return p
+
+
+def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=12):
+    rng = np.random.default_rng(seed)
+    ly = BOUNDS[1][1] - BOUNDS[1][0]
+    ny = 19
+    a_yz = ly / ny
+    a_x = 4 * (np.pi / 6) / (phi_down * a_yz**2)
+    nx = 97
+    x_s = BOUNDS[0][1] - nx * a_x
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) + 0.25
+    idx = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(ny), indexing="ij"), -1)
+    cells = (idx.reshape(-1, 1, 3) + basis[None]).reshape(-1, 3)
+    down = cells * np.array([a_x, a_yz, a_yz]) + np.array([x_s, BOUNDS[1][0], BOUNDS[2][0]])
+    down = _melt(down, np.array([x_s, 0, 0]), np.array([BOUNDS[0][1], 0, 0]),
+                 np.array([ly, ly]), rng, sweeps, 0.15)
+    n_up = int(round(phi_up * (x_s - BOUNDS[0][0] - 1.0) * ly * ly / (np.pi / 6)))
+    up = _rsa(n_up, np.array([BOUNDS[0][0], BOUNDS[1][0], BOUNDS[2][0]]),
+              np.array([x_s - 1.0, BOUNDS[1][1], BOUNDS[2][1]]), ly, ly, rng)
+    p = np.concatenate([up, down])
+    q = p - np.array([BOUNDS[0][0] - 1.0, BOUNDS[1][0], BOUNDS[2][0]])
+    q[:, 1:] = np.mod(q[:, 1:], ly)
+    dmin = cKDTree(q, boxsize=[203.0, ly, ly]).query(q, k=2)[0][:, 1].min()
+    info = {"n_upstream": len(up), "n_downstream": len(down), "x_shock": float(x_s),
+            "phi_up": phi_up, "phi_down": phi_down, "min_distance": float(dmin)}
+    return p, info
+
+
+def timed(fn, repeat):
+    best, out = float("inf"), None
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        best = min(best, times[-1])
+    return best, times, out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", choices=("uniform", "shock", "both"), default="both")
+    ap.add_argument("--n", type=int, default=150_000, help="points for 'uniform'")
+    ap.add_argument("--arch", default="auto", help="Taichi arch: auto, cpu, cuda")
+    ap.add_argument("--threads", type=int, default=None, help="Taichi CPU threads")
+    ap.add_argument("--repeat", type=int, default=2, help="timed calls per backend (best kept)")
+    ap.add_argument("--no-public", action="store_true",
+                    help="skip pyvoro2's public compute route (slow Python duplicate scan)")
+    args = ap.parse_args(argv)
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from taichi_shock.backend import init_taichi
+    from taichi_shock.voronoi import HostVoronoi
+    from taichi_shock.voronoi_taichi import TaichiVoronoi
+
+    arch = init_taichi(args.arch, "f64", threads=args.threads)
+    machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "arch": arch,
+               "load_avg_start": os.getloadavg()}
+    configs = ["uniform", "shock"] if args.config == "both" else [args.config]
+    results = []
+    for name in configs:
+        if name == "uniform":
+            p, info = uniform(args.n), {"n": args.n}
+        else:
+            t0 = time.perf_counter()
+            p, info = shock_like()
+            info["generate_s"] = time.perf_counter() - t0
+        info["n"] = len(p)
+        tv = TaichiVoronoi()
+        tv.volumes(p[:2000], BOUNDS, PERIODIC)  # compile / load the kernel
+        t_taichi, tt, v_taichi = timed(lambda p=p, tv=tv: tv.volumes(p, BOUNDS, PERIODIC),
+                                       args.repeat)
+        stats = dict(tv.stats)
+        t_host, th, v_host = timed(lambda p=p: HostVoronoi().volumes(p, BOUNDS, PERIODIC),
+                                   args.repeat)
+        row = {"config": name, **info, "taichi_s": t_taichi, "taichi_all_s": tt,
+               "host_fast_s": t_host, "host_fast_all_s": th,
+               "ratio_host_fast": t_host / t_taichi,
+               "max_rel_diff": float(np.max(np.abs(v_taichi - v_host) / v_host)),
+               "taichi_stats": stats}
+        if not args.no_public:
+            t_pub, tp, _ = timed(
+                lambda p=p: HostVoronoi(fast=False).volumes(p, BOUNDS, PERIODIC), 1)
+            row.update(host_public_s=t_pub, ratio_host_public=t_pub / t_taichi)
+        results.append(row)
+        print(f"{name:8s} n={len(p):7d}  taichi({arch}) {t_taichi:7.3f} s   "
+              f"host(fast) {t_host:7.3f} s  x{t_host / t_taichi:5.1f}"
+              + (f"   host(pyvoro2.compute) {row['host_public_s']:7.3f} s  "
+                 f"x{row['ratio_host_public']:5.1f}" if "host_public_s" in row else "")
+              + f"   max rel diff {row['max_rel_diff']:.2e}", flush=True)
+    machine["load_avg_end"] = os.getloadavg()
+    print(json.dumps({"machine": machine, "results": results}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
