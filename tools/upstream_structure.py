@@ -162,6 +162,39 @@ def structure(data: dict) -> dict:
                 chi2=chi2, dof=len(g))
 
 
+def bench(args) -> int:
+    """Cost of insertion alone: the initial fill of the scene's domain, then batches."""
+    from taichi_shock.boundaries import InflowInserter
+    from taichi_shock.scene import load_scene
+
+    scene = load_scene(args.scene)
+    phi0 = args.phi0 if args.phi0 is not None else scene.gas.phi0
+    width = args.width if args.width is not None else scene.domain.width_d
+    x_in = -scene.domain.upstream_d
+    x_out = scene.domain.downstream_d if args.x_out is None else args.x_out
+    ins = InflowInserter(x_in, width, phi0, 1.0, batch_width=scene.inflow.batch_width_d,
+                         mc_sweeps=scene.inflow.mc_sweeps,
+                         rng=np.random.default_rng(args.seed))
+    w0, c0 = time.perf_counter(), time.process_time()
+    pos, _ = ins.initial_fill(x_in, x_out)
+    fill = {"fill_wall_s": time.perf_counter() - w0, "fill_cpu_s": time.process_time() - c0,
+            "fill_particles": len(pos), "fill_length_d": x_out - ins.frontier}
+    wall, cpu, sizes = [], [], []
+    while len(wall) < args.batches:
+        w0, c0 = time.perf_counter(), time.process_time()
+        p, _ = ins.advance(ins.batch_width)  # exactly one batch per call
+        wall.append(time.perf_counter() - w0)
+        cpu.append(time.process_time() - c0)
+        sizes.append(len(p))
+    print(json.dumps({"phi0": phi0, "width": width, "batch_width": ins.batch_width,
+                      "mc_sweeps": ins.mc_sweeps, **fill, "batches": len(wall),
+                      "particles_per_batch": float(np.mean(sizes)),
+                      "batch_wall_s_mean": float(np.mean(wall)),
+                      "batch_wall_s_max": float(np.max(wall)),
+                      "batch_cpu_s_mean": float(np.mean(cpu))}))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scene", default=None, help="scene file (default: the packaged one)")
@@ -172,7 +205,12 @@ def main(argv=None) -> int:
     ap.add_argument("--length", type=float, default=300.0, help="material streamed (d)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", default="upstream_structure.png")
+    ap.add_argument("--bench", action="store_true",
+                    help="only time the insertion (fill + --batches batches), no figure")
+    ap.add_argument("--batches", type=int, default=20)
     args = ap.parse_args(argv)
+    if args.bench:
+        return bench(args)
 
     data = from_run(args) if args.run else from_stream(args)
     st = structure(data)
