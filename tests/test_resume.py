@@ -33,6 +33,7 @@ steps = {STEPS}
 arch = "cpu"
 precision = "f64"
 seed = 7
+warmup_flow_throughs = 0.0
 [voronoi]
 interval = 20
 backend = "voro++"
@@ -117,7 +118,8 @@ def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
     # every sample once, in order, equal to the uninterrupted run's
     steps = list(cut.samples.step)
     assert steps == list(ref.samples.step) and len(set(steps)) == len(steps)
-    assert steps == sorted(steps) and len(steps) > 0
+    assert steps == sorted(steps) and len(steps) >= STEPS // 20 - 1
+    assert all(s % 20 == 0 for s in steps) and steps[0] < first < second < steps[-1]
     np.testing.assert_array_equal(cut.samples.offset, ref.samples.offset)
     for k in ("position", "velocity", "phi_v"):
         assert getattr(cut.samples, k).tobytes() == getattr(ref.samples, k).tobytes(), k
