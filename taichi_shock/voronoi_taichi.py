@@ -284,7 +284,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
     for kk in range(max_p):
         nxt[b, kk] = -1
     n_planes = 6
-    r2max = 0.0
+    r2max = ti.cast(0.0, F64)  # explicit f64: default_fp may be f32
     for c in ti.static(range(8)):
         sx = ti.static(_CORNERS[c][0])
         sy = ti.static(_CORNERS[c][1])
@@ -339,7 +339,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                 valid = 0
                         if valid == 1:
                             # skip a grid cell that lies wholly beyond the security radius
-                            dc2 = 0.0
+                            dc2 = ti.cast(0.0, F64)
                             for a in ti.static(range(3)):
                                 cl = org[a] + jc[a] * hh[a] + shift[a] - p[a]
                                 ch = cl + hh[a]
@@ -395,7 +395,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     n_clip += int(res[4])
 
         # ---- every point within `guar` of the site has now been considered ---------------
-        guar = _INF
+        guar = ti.cast(_INF, F64)
         for a in ti.static(range(3)):
             cl = org[a] + (home[a] - ring) * hh[a]
             ch = org[a] + (home[a] + 1 + ring) * hh[a]
@@ -414,7 +414,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         st = NOT_CONVERGED
 
     # ---- volume: signed orthoschemes (site, face foot, edge foot, vertex) -----------------
-    acc = 0.0
+    acc = ti.cast(0.0, F64)
     if st == 0 and art != 0:
         for t in range(n_tris):
             for q in ti.static(range(3)):
@@ -542,7 +542,7 @@ class TaichiVoronoi:
         return max(1, min(w, n))
 
     def _get_scratch(self, batch: int, p: int, t: int, k: int) -> _Scratch:
-        key = (batch, p, t, k)
+        key = (_runtime_id(), batch, p, t, k)
         if key not in self._scratch:
             if len(self._scratch) > 3:
                 self._scratch.clear()
@@ -657,6 +657,12 @@ class TaichiVoronoi:
 _VERDICT: dict[tuple, object] = {}
 
 
+def _runtime_id() -> tuple:
+    """Identifies the live Taichi runtime (a re-initialisation invalidates its ndarrays)."""
+    impl = ti.lang.impl
+    return (str(impl.current_cfg().arch), id(impl.get_runtime().prog))
+
+
 def self_check(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
                rtol: float = 1e-10) -> bool:
     """True when ``backend`` matches the host on a small random y/z-periodic configuration."""
@@ -677,21 +683,22 @@ def auto_backend():
     """The Taichi backend when it passes its self-check on this arch, else the host one.
 
     The Taichi backend is the faster one wherever it runs (see docs/performance.md), so the
-    choice is its self-check; the verdict is cached per Taichi arch.
+    choice is its self-check; the verdict is cached per Taichi runtime (arch and init).
     """
     try:
-        arch = str(ti.lang.impl.current_cfg().arch)
-    except Exception:  # noqa: BLE001
-        arch = "uninitialised"
-    if arch not in _VERDICT:
+        key = _runtime_id()
+    except Exception:  # noqa: BLE001 - Taichi not initialised: nothing to check
+        return HostVoronoi()
+    if key not in _VERDICT:
         tb = TaichiVoronoi()
         ok = False
         try:
             ok = self_check(tb)
         except Exception:  # noqa: BLE001
             ok = False
-        _VERDICT[arch] = tb if ok else HostVoronoi()
-    return _VERDICT[arch]
+        _VERDICT.clear()
+        _VERDICT[key] = tb if ok else HostVoronoi()
+    return _VERDICT[key]
 
 
 def domain_volume(bounds: Bounds) -> float:

@@ -210,3 +210,16 @@ def test_self_check_and_auto_backend(arch):
     assert isinstance(chosen, TaichiVoronoi)
     assert isinstance(make_backend("taichi"), TaichiVoronoi)
     assert isinstance(make_backend("auto"), TaichiVoronoi)
+
+
+def test_f32_scene_precision_still_gives_f64_volumes():
+    """Taichi initialised with default_fp = f32 (scene precision): volumes are still f64."""
+    from taichi_shock.backend import init_taichi
+
+    init_taichi("cpu", "f32")
+    try:
+        tv = auto_backend()
+        assert isinstance(tv, TaichiVoronoi)
+        assert_matches_host(uniform(1000, BOUNDS, 11), BOUNDS, backend=tv)
+    finally:
+        init_taichi("cpu", "f64")

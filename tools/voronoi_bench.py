@@ -76,7 +76,7 @@ def _melt(p, lo, hi, periodic_len, rng, sweeps, step):
     return p
 
 
-def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=12):
+def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=30):
     rng = np.random.default_rng(seed)
     ly = BOUNDS[1][1] - BOUNDS[1][0]
     ny = 19
@@ -88,8 +88,11 @@ def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=12):
     idx = np.stack(np.meshgrid(np.arange(nx), np.arange(ny), np.arange(ny), indexing="ij"), -1)
     cells = (idx.reshape(-1, 1, 3) + basis[None]).reshape(-1, 3)
     down = cells * np.array([a_x, a_yz, a_yz]) + np.array([x_s, BOUNDS[1][0], BOUNDS[2][0]])
+    start = down.copy()
     down = _melt(down, np.array([x_s, 0, 0]), np.array([BOUNDS[0][1], 0, 0]),
                  np.array([ly, ly]), rng, sweeps, 0.15)
+    # a particle that never moved keeps exact lattice neighbours (degenerate vertices)
+    unmoved = int(np.count_nonzero(np.all(down == start, axis=1)))
     n_up = int(round(phi_up * (x_s - BOUNDS[0][0] - 1.0) * ly * ly / (np.pi / 6)))
     up = _rsa(n_up, np.array([BOUNDS[0][0], BOUNDS[1][0], BOUNDS[2][0]]),
               np.array([x_s - 1.0, BOUNDS[1][1], BOUNDS[2][1]]), ly, ly, rng)
@@ -98,7 +101,8 @@ def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=12):
     q[:, 1:] = np.mod(q[:, 1:], ly)
     dmin = cKDTree(q, boxsize=[203.0, ly, ly]).query(q, k=2)[0][:, 1].min()
     info = {"n_upstream": len(up), "n_downstream": len(down), "x_shock": float(x_s),
-            "phi_up": phi_up, "phi_down": phi_down, "min_distance": float(dmin)}
+            "phi_up": phi_up, "phi_down": phi_down, "min_distance": float(dmin),
+            "mc_sweeps": sweeps, "unmoved_lattice_points": unmoved}
     return p, info
 
 
@@ -120,6 +124,8 @@ def main(argv=None):
     ap.add_argument("--arch", default="auto", help="Taichi arch: auto, cpu, cuda")
     ap.add_argument("--threads", type=int, default=None, help="Taichi CPU threads")
     ap.add_argument("--repeat", type=int, default=2, help="timed calls per backend (best kept)")
+    ap.add_argument("--cache", default=None,
+                    help="save/load the 'shock' configuration here (.npy) to skip generating")
     ap.add_argument("--no-public", action="store_true",
                     help="skip pyvoro2's public compute route (slow Python duplicate scan)")
     args = ap.parse_args(argv)
@@ -139,7 +145,12 @@ def main(argv=None):
             p, info = uniform(args.n), {"n": args.n}
         else:
             t0 = time.perf_counter()
-            p, info = shock_like()
+            if args.cache and os.path.exists(args.cache):
+                p, info = np.load(args.cache), {"cached": args.cache}
+            else:
+                p, info = shock_like()
+                if args.cache:
+                    np.save(args.cache, p)
             info["generate_s"] = time.perf_counter() - t0
         info["n"] = len(p)
         tv = TaichiVoronoi()
@@ -153,6 +164,8 @@ def main(argv=None):
                "host_fast_s": t_host, "host_fast_all_s": th,
                "ratio_host_fast": t_host / t_taichi,
                "max_rel_diff": float(np.max(np.abs(v_taichi - v_host) / v_host)),
+               "n_rel_diff_above_1e-10": int(np.count_nonzero(
+                   np.abs(v_taichi - v_host) > 1e-10 * v_host)),
                "taichi_stats": stats}
         if not args.no_public:
             t_pub, tp, _ = timed(
