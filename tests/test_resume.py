@@ -101,7 +101,7 @@ def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
     ref_dir, cut_dir = tmp_path / "reference", tmp_path / "killed"
     _run_to_end(scene, ref_dir)
     first = _kill_after_checkpoint(scene, cut_dir, CHECKPOINT_EVERY, 0.0)
-    second = _kill_after_checkpoint(scene, cut_dir, first + 2 * CHECKPOINT_EVERY, 0.05,
+    second = _kill_after_checkpoint(scene, cut_dir, first + CHECKPOINT_EVERY, 0.05,
                                     "--resume")
     assert second > first
     _run_to_end(scene, cut_dir, "--resume")
