@@ -47,7 +47,7 @@ def random_packing(n: int, box: float, seed: int = 0) -> np.ndarray:
     acc = np.zeros((0, 3))
     while len(acc) < n:
         need = n - len(acc)
-        cand = rng.uniform(0.0, box, (int(need * 1.3) + 16, 3))
+        cand = rng.uniform(0.0, box, (max(4 * need, 1024), 3))
         if len(acc):
             dist, _ = cKDTree(acc, boxsize=box).query(cand, k=1, distance_upper_bound=1.0)
             cand = cand[~np.isfinite(dist)]

@@ -218,13 +218,13 @@ class ContactForces:
                 dmax = ti.cast(0.0, self.state.dtype)
                 for k in range(self.nl.nbr_count[i]):
                     j = nbr[i * K + k]
-                    fij, delta = pair_contact_force(
-                        self.nl.min_image(xi - self.state.position[j]),
-                        vi - self.state.velocity[j],
-                        ti.static(self.rc), kn, gn)
-                    f += fij
-                    if ti.static(self.track_overlap):
-                        dmax = ti.max(dmax, delta)
+                    rij = self.nl.min_image(xi - self.state.position[j])
+                    if rij.dot(rij) < ti.static(self.rc * self.rc):  # v_j only on contact
+                        fij, delta = pair_contact_force(
+                            rij, vi - self.state.velocity[j], ti.static(self.rc), kn, gn)
+                        f += fij
+                        if ti.static(self.track_overlap):
+                            dmax = ti.max(dmax, delta)
                 if ti.static(self.track_overlap):
                     if dmax > 0:
                         ti.atomic_max(self.max_overlap_seen[None], dmax)

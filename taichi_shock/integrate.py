@@ -27,10 +27,16 @@ class VelocityVerlet:
 
     @ti.func
     def wrap(self, x):
+        """Back into [lower, upper) on periodic axes (a particle moves far less than a box
+        length per step, so one compare-and-shift suffices)."""
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                x[a] -= self.length[a] * ti.floor((x[a] - self.lo[a]) *
-                                                  ti.static(1.0 / self.length[a]))
+                lo = ti.static(self.lo[a])
+                L = ti.static(self.length[a])
+                if x[a] >= lo + L:
+                    x[a] -= L
+                elif x[a] < lo:
+                    x[a] += L
         return x
 
     @ti.kernel

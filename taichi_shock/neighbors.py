@@ -291,9 +291,15 @@ class VerletList:
 
     @ti.func
     def min_image(self, d):
+        """Minimum image of a separation of two wrapped positions (|d_a| < L_a); compare and
+        select, no rounding call."""
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                d[a] -= self.length[a] * ti.round(d[a] * ti.static(1.0 / self.length[a]))
+                L = ti.static(self.length[a])
+                if d[a] > ti.static(0.5 * L):
+                    d[a] -= L
+                elif d[a] < ti.static(-0.5 * L):
+                    d[a] += L
         return d
 
     # ------------------------------------------------------------------ kernels
@@ -367,34 +373,51 @@ class VerletList:
             for k in range(n):
                 pair[0][k] = pair[1][k]
 
+    @ti.func
+    def _wrap_cell(self, k, a: ti.template()):
+        """Neighbour-cell coordinate on axis a: wrapped (periodic) or -1 when outside."""
+        r = k
+        if ti.static(self.periodic[a]):
+            if r < 0:
+                r += self.nc[a]
+            elif r >= self.nc[a]:
+                r -= self.nc[a]
+        else:
+            if r < 0 or r >= self.nc[a]:
+                r = -1
+        return r
+
     @ti.kernel
     def _build(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
         self.max_count[None] = 0
         rl2 = ti.static(self.list_cutoff * self.list_cutoff)
+        ny = ti.static(self.nc[1])
+        nz = ti.static(self.nc[2])
         for i in range(n):
             cnt = 0
             if i < n_act:
                 xi = self.state.position[i]
                 ci = self.cell_coords(xi)
-                for ox, oy, oz in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
-                    cj = ci + ti.Vector([ox, oy, oz])
-                    ok = True
-                    for a in ti.static(range(3)):
-                        if ti.static(self.periodic[a]):
-                            cj[a] = (cj[a] + self.nc[a]) % self.nc[a]
-                        else:
-                            if cj[a] < 0 or cj[a] >= self.nc[a]:
-                                ok = False
-                    if ok:
-                        c = self.cell_index(cj)
-                        for j in range(self.cell_start[c], self.cell_start[c + 1]):
-                            if j != i:
-                                d = self.min_image(xi - self.state.position[j])
-                                if d.dot(d) < rl2:
-                                    if cnt < K:
-                                        nbr[i * K + cnt] = j
-                                    cnt += 1
-                ti.atomic_max(self.max_count[None], cnt)
+                for ox in range(-1, 2):
+                    jx = self._wrap_cell(ci[0] + ox, 0)
+                    if jx >= 0:
+                        for oy in range(-1, 2):
+                            jy = self._wrap_cell(ci[1] + oy, 1)
+                            if jy >= 0:
+                                row = (jx * ny + jy) * nz
+                                for oz in range(-1, 2):
+                                    jz = self._wrap_cell(ci[2] + oz, 2)
+                                    if jz >= 0:
+                                        c = row + jz
+                                        for j in range(self.cell_start[c],
+                                                       self.cell_start[c + 1]):
+                                            d = self.min_image(xi - self.state.position[j])
+                                            if d.dot(d) < rl2 and j != i:
+                                                if cnt < K:
+                                                    nbr[i * K + cnt] = j
+                                                cnt += 1
+                if cnt > K:  # rare: only overflowing rows touch the shared counter
+                    ti.atomic_max(self.max_count[None], cnt)
             self.nbr_count[i] = ti.min(cnt, K)
 
     @ti.kernel

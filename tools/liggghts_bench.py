@@ -54,10 +54,11 @@ def write_data(path: Path, w) -> None:
                    fmt=["%d"] + ["%.17g"] * 6)
 
 
-def liggghts_input(w, steps: int, warmup: int, newton: str) -> str:
+def liggghts_input(w, steps: int, warmup: int, newton: str, tangential: str) -> str:
     text = TEMPLATE.read_text()
     subs = {
         "NEWTON": newton,
+        "TANGENTIAL": tangential,
         "SKIN": repr(w.skin_d * DIAMETER_M),
         "YOUNG": repr(YOUNGS_PA),
         "POISSON": repr(POISSON),
@@ -75,17 +76,18 @@ LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps
 
 
 def run_liggghts(workdir: Path, ranks: int, w, steps: int, warmup: int, newton: str,
-                 binary: str) -> dict:
-    inp = workdir / f"in.bench.{ranks}.{newton}"
-    log = workdir / f"log.bench.{ranks}.{newton}"
-    inp.write_text(liggghts_input(w, steps, warmup, newton))
+                 tangential: str, binary: str) -> dict:
+    tag = f"{ranks}.{newton}.{tangential}"
+    inp = workdir / f"in.bench.{tag}"
+    log = workdir / f"log.bench.{tag}"
+    inp.write_text(liggghts_input(w, steps, warmup, newton, tangential))
     cmd = [binary, "-in", inp.name, "-log", log.name, "-echo", "none", "-screen", "none"]
     if ranks > 1 or shutil.which("mpirun"):
         cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(ranks),
                "--bind-to", "none"] + cmd
     env = dict(os.environ, OMP_NUM_THREADS="1")
     p = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, env=env)
-    text = log.read_text() if log.exists() else ""
+    text = log.read_text(errors="replace") if log.exists() else ""
     loops = LOOP_RE.findall(text)
     if p.returncode != 0 or len(loops) < 2:
         raise RuntimeError(f"LIGGGHTS failed (rc {p.returncode}); log tail:\n{text[-2000:]}\n"
@@ -94,7 +96,8 @@ def run_liggghts(workdir: Path, ranks: int, w, steps: int, warmup: int, newton: 
     builds = re.findall(r"Neighbor list builds = (\d+)", text)
     dangerous = re.findall(r"Dangerous builds = (\d+)", text)
     n = len(w.positions_d)
-    return {"code": f"LIGGGHTS {ranks} rank{'s' if ranks > 1 else ''} (newton {newton})",
+    return {"code": f"LIGGGHTS {ranks} rank{'s' if ranks > 1 else ''} "
+                    f"(newton {newton}, tangential {tangential})",
             "ranks": procs, "wall_s": t, "particle_steps_per_s": n * k / t,
             "rebuilds": int(builds[-1]) if builds else None,
             "dangerous_builds": int(dangerous[-1]) if dangerous else None}
@@ -107,8 +110,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--warmup", type=int, default=20)
     ap.add_argument("--ranks", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--newton", default="off", choices=("on", "off"),
-                    help="LIGGGHTS newton setting for pairs (off: the granular default)")
+    ap.add_argument("--newton", nargs="+", default=["off"], choices=("on", "off"),
+                    help="LIGGGHTS newton setting(s) to run (off: the granular default)")
+    ap.add_argument("--tangential", nargs="+", default=["off"], choices=("off", "history"),
+                    help="LIGGGHTS tangential model(s) to run (friction 0 either way)")
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--seed", type=int, default=0)
@@ -130,7 +135,15 @@ def main(argv=None) -> int:
                  "wall_s": ours["wall_s"], "particle_steps_per_s": ours["particle_steps_per_s"],
                  "rebuilds": ours["rebuilds"]})
     for r in args.ranks:
-        rows.append(run_liggghts(tmp, r, w, args.steps, args.warmup, args.newton, binary))
+        for newton in args.newton:
+            for tang in args.tangential:
+                try:
+                    rows.append(run_liggghts(tmp, r, w, args.steps, args.warmup, newton, tang,
+                                             binary))
+                except RuntimeError as exc:  # e.g. shear history with newton on
+                    err = [ln for ln in str(exc).splitlines() if "ERROR" in ln]
+                    print(f"skipped LIGGGHTS {r} ranks newton {newton} tangential {tang}: "
+                          f"{err[0] if err else exc}", file=sys.stderr)
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
     ratios = {row["code"]: ours["particle_steps_per_s"] / row["particle_steps_per_s"]
@@ -142,9 +155,9 @@ def main(argv=None) -> int:
         return 0
     print(f"workload: {out['particles']} particles, phi {args.phi}, {args.steps} steps, "
           f"dt {w.dt_s:g} s, skin {w.skin_d} d, e {w.restitution}")
-    print(f"{'code':<36} {'wall_s':>9} {'particle-steps/s':>17} {'rebuilds':>9}")
+    print(f"{'code':<50} {'wall_s':>9} {'particle-steps/s':>17} {'rebuilds':>9}")
     for row in rows:
-        print(f"{row['code']:<36} {row['wall_s']:>9.3f} {row['particle_steps_per_s']:>17.4g} "
+        print(f"{row['code']:<50} {row['wall_s']:>9.3f} {row['particle_steps_per_s']:>17.4g} "
               f"{str(row['rebuilds']):>9}")
     for k, v in ratios.items():
         print(f"taichi_shock / {k}: {v:.2f}")

@@ -47,7 +47,7 @@ def liggghts_collide(restitution: float, speed_m_s: float, dt_s: float = DEFAULT
         p = subprocess.run([binary, "-in", "in.collide", "-log", "log.collide", "-screen",
                             "none"], cwd=tmp, capture_output=True, text=True)
         log = Path(tmp, "log.collide")
-        lines = log.read_text().splitlines() if log.exists() else []
+        lines = log.read_text(errors="replace").splitlines() if log.exists() else []
     rows = []
     table = False
     for line in lines:
