@@ -94,8 +94,11 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     ``stop_after`` ends the call after that many steps of this call without finishing the
     run (no summary.json) — used to test resuming.
     """
+    from .io import truncate_outputs
     from .io.checkpoint import load_latest_checkpoint, write_checkpoint
     from .io.hdf5 import HDF5Writer
+    from .io.images import ImageWriter
+    from .io.vtk import VTKWriter
     from .simulation import Simulation
     from .triggers import Periodic
 
@@ -130,7 +133,8 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             raise RunFolderError(f"--resume: no usable checkpoint in {ckpt_dir}")
         arrays, meta = loaded
         sim.load_state_dict(arrays, meta)
-        writer.truncate_after(sim.step_count)
+        writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
+        truncate_outputs(out, sim.step_count)
     else:
         sim.initialise()
         writer.append_ledger(0, **_counts(sim.ledger))
@@ -151,25 +155,23 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         writer.append_ledger(s.step_count, **_counts(s.ledger))
         writer.flush()
 
+    vtk_writer = VTKWriter(out, sim.params, resume=resuming) if o.vtk else None
+    image_writer = ImageWriter(out, sim.params) if o.images else None
+
     def snapshot(s: Simulation) -> None:
         s.ensure_fresh_voronoi()
         a = s.snapshot()
         writer.write_snapshot(s.step_count, s.time, a)
-        if o.vtk:
-            from .io.vtk import write_vtk_snapshot
-
-            write_vtk_snapshot(out / "vtk", s.step_count, s.time, a, s.params)
-        if o.images:
-            from .io.images import render_snapshot
-
-            (out / "images").mkdir(exist_ok=True)
-            render_snapshot(a, s.params, out / "images" / f"phi_{s.step_count:010d}.png")
+        for w in (vtk_writer, image_writer):
+            if w is not None:
+                w.write_snapshot(s.step_count, s.time, a)
         writer.flush()
 
     def checkpoint(s: Simulation) -> None:
         writer.set_timings(s.timings())
         writer.flush()
         arrays, meta = s.state_dict()
+        meta["run_file"] = writer.counts()  # checked against run.h5 on resume
         write_checkpoint(ckpt_dir, s.step_count, arrays, meta)
 
     if stats_every:
@@ -279,6 +281,9 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def cmd_run(args) -> int:
+    from .io.checkpoint import CheckpointError
+    from .io.hdf5 import RunFileError
+
     try:
         scene = load_scene(args.scene)
         if args.set:
@@ -294,6 +299,9 @@ def cmd_run(args) -> int:
     except RunFolderError as exc:
         print(f"taichi-shock run: {exc}", file=sys.stderr)
         return 2
+    except (RunFileError, CheckpointError) as exc:
+        print(f"taichi-shock run: cannot resume: {exc}", file=sys.stderr)
+        return 1
     keys = ("scene", "steps", "inserted", "deleted", "active", "wall_s",
             "particle_steps_per_s", "voronoi_s", "arch", "out_dir")
     print(json.dumps({k: summary.get(k) for k in keys}, default=_json_default))
