@@ -200,8 +200,8 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                     c31 = _cross(nrm, n1)
                     c12 = _cross(n1, n2)
                     det = n1.dot(c23)
-                    scale = ti.sqrt(n1.dot(n1) * n2.dot(n2) * nrm.dot(nrm))
-                    if ti.abs(det) <= 1.0e-13 * scale:
+                    scale2 = n1.dot(n1) * n2.dot(n2) * nrm.dot(nrm)
+                    if det * det <= 1.0e-26 * scale2:
                         st = DEGENERATE
                         det = 1.0
                     v = (c23 * e1[3] + c31 * e2[3] + c12 * dd) / det
@@ -358,13 +358,6 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                         if ring == 1 and n_cand < max_k:
                                             slot = n_cand
                                             n_cand += 1
-                                            # (Taichi's `and` does not short-circuit)
-                                            while slot > 0:
-                                                if cand[b, slot - 1, 3] <= r2:
-                                                    break
-                                                for q in ti.static(range(4)):
-                                                    cand[b, slot, q] = cand[b, slot - 1, q]
-                                                slot -= 1
                                             cand[b, slot, 0] = r[0]
                                             cand[b, slot, 1] = r[1]
                                             cand[b, slot, 2] = r[2]
@@ -381,11 +374,24 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                             r2max = res[3]
                                             n_clip += int(res[4])
         if ring == 1:
-            for h in range(n_cand):
-                r2 = cand[b, h, 3]
-                if st == 0 and r2 <= 4.0 * r2max:
+            # nearest first by repeated selection of the minimum (cheaper than sorting:
+            # only the ~15-20 that pass the security test are picked)
+            picking = 1
+            while picking == 1 and st == 0:
+                best = -1
+                best_r2 = 4.0 * r2max
+                for h in range(n_cand):
+                    if cand[b, h, 3] <= best_r2:
+                        best_r2 = cand[b, h, 3]
+                        best = h
+                if best < 0:
+                    picking = 0
+                else:
+                    r2 = best_r2
+                    cand[b, best, 3] = _INF
                     n_test += 1
-                    r = ti.Vector([cand[b, h, 0], cand[b, h, 1], cand[b, h, 2]], dt=F64)
+                    r = ti.Vector([cand[b, best, 0], cand[b, best, 1], cand[b, best, 2]],
+                                  dt=F64)
                     res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2), n_tris, n_planes, r2max,
                                 planes, tris, verts, edges, nxt, rml, emark)
                     n_tris = int(res[0])
@@ -394,21 +400,33 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     r2max = res[3]
                     n_clip += int(res[4])
 
-        # ---- every point within `guar` of the site has now been considered ---------------
+        # ---- every point inside the visited block of grid cells has been considered -------
+        # Done when the security sphere (radius twice the farthest vertex) is inside the
+        # block, or, finer, when every vertex's ball B(v, |v|) is (a point can cut the cell
+        # only if it is closer to some vertex than the site is).
         guar = ti.cast(_INF, F64)
+        rlo = ti.Vector([-_INF, -_INF, -_INF], dt=F64)
+        rhi = ti.Vector([_INF, _INF, _INF], dt=F64)
         for a in ti.static(range(3)):
             cl = org[a] + (home[a] - ring) * hh[a]
             ch = org[a] + (home[a] + 1 + ring) * hh[a]
-            dl = p[a] - cl
-            dh = ch - p[a]
-            if per[a] == 0:
-                if cl <= blo[a]:
-                    dl = _INF
-                if ch >= bhi[a]:
-                    dh = _INF
-            guar = ti.min(guar, ti.min(dl, dh))
-        if guar >= 1.0e150 or 4.0 * r2max < guar * guar:
-            done = 1
+            if per[a] != 0 or cl > blo[a]:
+                rlo[a] = cl - p[a]
+            if per[a] != 0 or ch < bhi[a]:
+                rhi[a] = ch - p[a]
+            guar = ti.min(guar, ti.min(-rlo[a], rhi[a]))
+        if st == 0:
+            if guar >= 1.0e150 or 4.0 * r2max < guar * guar:
+                done = 1
+            else:
+                inside = 1
+                for t in range(n_tris):
+                    rv = ti.sqrt(verts[b, t, 3])
+                    for a in ti.static(range(3)):
+                        if verts[b, t, a] - rv < rlo[a] or verts[b, t, a] + rv > rhi[a]:
+                            inside = 0
+                if inside == 1:
+                    done = 1
         ring += 1
     if done == 0 and st == 0:
         st = NOT_CONVERGED
