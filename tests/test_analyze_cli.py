@@ -160,3 +160,15 @@ def test_analysis_does_not_import_taichi():
             " taichi_shock.analysis.hard_spheres, taichi_shock.analysis.plots;"
             " sys.exit(1 if 'taichi' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_threegamma_cli_wave_model(tmp_path, capsys):
+    png = tmp_path / "fig13.png"
+    assert main(["threegamma", "--phi", "0.25", "--wave", "0.05", "0.1", "--plot", str(png),
+                 "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert png.is_file()
+    # particle weighting keeps the mean free volume; the amplitude broadens the density
+    assert [w["mean_vf"] for w in d["wave"]] == pytest.approx([d["mean_vf"]] * 2, rel=1e-3)
+    assert d["var_vf"] < d["wave"][0]["var_vf"] < d["wave"][1]["var_vf"]
+    assert main(["threegamma", "--phi", "0.25", "--wave", "0.3"]) == 2

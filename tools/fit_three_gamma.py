@@ -135,9 +135,11 @@ def poisson_row(n: int, boxes: int, rng: np.random.Generator, n_blocks: int) -> 
 def sample_phi(mc: hs.HardSphereMC, phi: float, args, rng) -> tuple[list, dict]:
     """Compress to phi, equilibrate, sample. Returns the free volumes per sample and checks."""
     t0 = time.time()
-    rounds = mc.compress_to(phi)
     dense = phi >= 0.4
+    rounds = mc.compress_to(phi, rate=0.002, sweeps_between=10) if dense else mc.compress_to(phi)
     equil = args.equil_dense if dense else args.equil
+    if phi >= hs.FREEZING_PHI:
+        equil = args.equil_freezing
     spacing = args.spacing_dense if dense else args.spacing
     mc.run(equil // 2, adapt=True)
     mc.run(equil - equil // 2)  # fixed step from here on
@@ -173,6 +175,26 @@ def sample_phi(mc: hs.HardSphereMC, phi: float, args, rng) -> tuple[list, dict]:
     return xs, checks
 
 
+def summary_markdown(data: dict) -> str:
+    """The table's summary as Markdown (docs/analysis.md quotes it)."""
+    p = data["poisson"]
+    lines = [f"Poisson-Voronoi (phi -> 0, V/<V>): delta = {p['delta']:.3f} +- {p['delta_err']:.3f},"
+             f" m = {p['m']:.3f} +- {p['m_err']:.3f}, var(V/<V>) = "
+             f"{p['var_v_over_mean_sample']:.4f} (fit {p['var_v_over_mean_fit']:.4f}), "
+             f"KS {p['ks']:.4f}, {p['n_volumes']} cells", "",
+             "| phi | delta | m | var(phi_v) sample | var(phi_v) 3Gamma | ratio to 0.1 (sample) "
+             "| KS | g(d+) | CS | solid max |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in data["rows"]:
+        lines.append(
+            f"| {r['phi']:.3f} | {r['delta']:.3f} +- {r['delta_err']:.3f} | {r['m']:.2f} +- "
+            f"{r['m_err']:.2f} | {r['var_phi_v_sample']:.4e} +- {r['var_phi_v_sample_err']:.1e}"
+            f" | {r['var_phi_v_fit']:.4e} | {r.get('var_ratio_sample', float('nan')):.3f} | "
+            f"{r['ks']:.4f} | {r['g_contact']:.3f} +- {r['g_contact_err']:.3f} | "
+            f"{r['g_contact_cs']:.3f} | {r['solid_fraction_max']:.3f} |")
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
     ap.add_argument("--n", type=int, default=4000, help="spheres in the box (4000)")
@@ -180,6 +202,8 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=24, help="samples per phi (24)")
     ap.add_argument("--equil", type=int, default=400, help="equilibration sweeps, phi < 0.4")
     ap.add_argument("--equil-dense", type=int, default=1200, help="... phi >= 0.4 (1200)")
+    ap.add_argument("--equil-freezing", type=int, default=5000,
+                    help="... phi >= 0.494, the metastable fluid (5000)")
     ap.add_argument("--spacing", type=int, default=25, help="sweeps between samples, phi < 0.4")
     ap.add_argument("--spacing-dense", type=int, default=50, help="... phi >= 0.4 (50)")
     ap.add_argument("--blocks", type=int, default=8, help="jackknife blocks (8)")
@@ -189,7 +213,12 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=ROOT / "build" / "three_gamma")
     ap.add_argument("--refit", action="store_true",
                     help="refit the volumes saved in --work, no new sampling")
+    ap.add_argument("--summary", action="store_true",
+                    help="print the table in --out as Markdown and exit")
     args = ap.parse_args(argv)
+    if args.summary:
+        print(summary_markdown(json.loads(args.out.read_text())))
+        return 0
     args.work.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     t_start = time.time()
@@ -249,6 +278,7 @@ def main(argv=None) -> int:
         "units": "free volume in units of the particle volume V_p; alpha for that unit",
         "generator": {"n_particles": args.n, "samples_per_phi": args.samples,
                       "equil_sweeps": args.equil, "equil_sweeps_dense": args.equil_dense,
+                      "equil_sweeps_freezing": args.equil_freezing,
                       "spacing_sweeps": args.spacing, "spacing_sweeps_dense": args.spacing_dense,
                       "jackknife_blocks": args.blocks, "seed": args.seed,
                       "command": " ".join(["python", "tools/fit_three_gamma.py"]

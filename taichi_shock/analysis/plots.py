@@ -6,6 +6,9 @@
     temperature_components.png T_j / (3T), the component shares                    (Fig 18)
     voronoi_variance.png       <phi_v'^2> / upstream value, with the 3Gamma curve  (Figs 16, 22)
     voronoi_histograms.png     V/V_p histograms upstream and downstream vs 3Gamma   (Figs 10-12)
+
+:func:`wave_model_figure` draws the travelling-wave 3Gamma (eq 38) for several amplitudes
+(Fig. 13); ``taichi-shock threegamma --phi PHI --wave A ... --plot FILE`` calls it.
 """
 
 from __future__ import annotations
@@ -117,3 +120,28 @@ def write_figures(stats: dict, out_dir: Path) -> list[Path]:
             ax.legend(fontsize=8)
         save(fig, "voronoi_histograms.png")
     return written
+
+
+def wave_model_figure(phi: float, amplitudes, path: Path, weighting: str = "particles") -> Path:
+    """Fig. 13: the 3Gamma of V/V_p averaged over one wavelength, for each amplitude."""
+    from .three_gamma import FCC_VOLUME, load_table, wave_average_pdf
+
+    plt = _plt()
+    table = load_table()
+    base = table.distribution(phi)
+    hi = float(base.ppf(0.9995)) * 2.0
+    x = np.linspace(1e-6, hi, 1500)
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for a in [0.0, *[float(v) for v in amplitudes if v > 0]]:
+        ax.plot(x + FCC_VOLUME, wave_average_pdf(x, phi, a, table, weighting=weighting),
+                label=f"A = {a:g}")
+    ax.set_xlabel(r"$V / V_p$")
+    ax.set_ylabel("pdf")
+    ax.set_title(rf"3$\Gamma$ over one wavelength, $\langle\phi\rangle$ = {phi:g} ({weighting})",
+                 fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -336,12 +336,33 @@ def summary(phi: float, table: ThreeGammaTable | None = None) -> dict:
             "var_phi_v": g.phi_v_var}
 
 
+def wave_summary(phi: float, amplitude: float, table: ThreeGammaTable | None = None,
+                 weighting: str = "particles") -> dict:
+    """Mean and variance of V_f/V_p under the wave-averaged density (quadrature)."""
+    table = table or load_table()
+    top = table.distribution(max(phi - amplitude, 1e-6)).ppf(1.0 - 1e-12)
+    x = np.linspace(0.0, float(top), 20001)
+    f = wave_average_pdf(x, phi, amplitude, table, weighting)
+    norm = integrate.trapezoid(f, x)
+    mean = integrate.trapezoid(x * f, x) / norm
+    var = integrate.trapezoid((x - mean) ** 2 * f, x) / norm
+    return {"amplitude": float(amplitude), "weighting": weighting, "mean_vf": float(mean),
+            "var_vf": float(var)}
+
+
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "threegamma", help="3Gamma Voronoi free-volume parameters at a mean volume fraction")
     p.add_argument("--phi", type=float, required=True,
                    help="mean volume fraction (0 < phi <= largest tabulated, 0.55)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--wave", type=float, nargs="+", metavar="A", default=None,
+                   help="travelling-wave amplitudes (eq 38): also print each averaged 3Gamma's "
+                        "mean and variance of V_f/V_p")
+    p.add_argument("--weighting", choices=("particles", "uniform"), default="particles",
+                   help="how phases of the wave are weighted (default: by particle number)")
+    p.add_argument("--plot", default=None, metavar="PNG",
+                   help="with --wave: draw the averaged densities (Fig. 13) to this file")
     p.set_defaults(func=cmd_threegamma)
 
 
@@ -349,6 +370,12 @@ def cmd_threegamma(args) -> int:
     try:
         table = load_table()
         d = summary(table.check_phi(args.phi), table)
+        if args.wave:
+            d["wave"] = [wave_summary(args.phi, a, table, args.weighting) for a in args.wave]
+            if args.plot:
+                from .plots import wave_model_figure
+
+                wave_model_figure(args.phi, args.wave, args.plot, args.weighting)
     except PhiOutOfRange as exc:
         print(f"taichi-shock threegamma: {exc}", file=sys.stderr)
         return 2
@@ -368,4 +395,9 @@ def cmd_threegamma(args) -> int:
             ("var_phi_v", "variance of phi_v (eq 39)")]
     for key, label in rows:
         print(f"  {key:<11} {d[key]:.6g}   {label}")
+    for w in d.get("wave", []):
+        print(f"  wave A = {w['amplitude']:g} ({w['weighting']}): <V_f/V_p> = {w['mean_vf']:.6g},"
+              f" var(V_f/V_p) = {w['var_vf']:.6g}")
+    if args.wave and args.plot:
+        print(f"  wrote {args.plot}")
     return 0
