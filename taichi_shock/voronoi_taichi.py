@@ -89,6 +89,12 @@ def _plane(planes: ti.template(), b, k):
 
 
 @ti.func
+def _gap(lo, h):
+    """Distance along one axis from 0 to the interval [lo, lo + h]."""
+    return ti.max(ti.max(lo, -(lo + h)), 0.0)
+
+
+@ti.func
 def _foot(n, d):
     """Point of the plane n.x = d nearest the origin (the cell's site)."""
     return n * (d / n.dot(n))
@@ -312,40 +318,50 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         home[a] = ti.min(ti.max(int(ti.floor((p[a] - org[a]) / hh[a])), 0), gg[a] - 1)
 
     n_cand = 0
+    n_buf = 0
     n_test = 0
     n_clip = 0
     done = 0
     ring = 1
     while ring <= kmax and done == 0 and st == 0:
         # ---- ring `ring` of grid cells (ring 1: the whole 3x3x3 block) ------------------
-        # Block 1 goes through a buffer sorted by distance and is clipped nearest first;
-        # later rings are streamed (the cell is nearly final by then). Clipping with any
-        # subset of the neighbours gives a superset of the cell, so the order only costs
-        # time, never correctness; a point farther than twice the farthest vertex can
-        # never cut the cell (the farthest vertex only comes closer) and is skipped.
+        # Block 1's points within the security sphere are buffered, then clipped nearest
+        # first; later rings are streamed (the cell is nearly final by then). Clipping with
+        # any subset of the neighbours gives a superset of the cell, so the order only costs
+        # time, never correctness; a point farther than twice the farthest vertex can never
+        # cut the cell (that vertex only comes closer) and is dropped for good.
+        n_cand = 0
+        # slabs, rows and cells wholly beyond the security sphere are skipped as early as
+        # possible (distance from the site to the grid cell's box, unwrapped coordinates)
         for dx in range(-ring, ring + 1):
-            for dy in range(-ring, ring + 1):
-                for dz in range(-ring, ring + 1):
-                    if ring == 1 or ti.max(ti.abs(dx), ti.abs(dy), ti.abs(dz)) == ring:
+            gx = _gap(org[0] + (home[0] + dx) * hh[0] - p[0], hh[0])
+            if gx * gx <= 4.0 * r2max:
+                for dy in range(-ring, ring + 1):
+                    gy = _gap(org[1] + (home[1] + dy) * hh[1] - p[1], hh[1])
+                    # inside the ring only its two z faces are new
+                    dz_step = 1
+                    if ring > 1 and ti.abs(dx) < ring and ti.abs(dy) < ring:
+                        dz_step = 2 * ring
+                    dz = -ring
+                    while dz <= ring and gx * gx + gy * gy <= 4.0 * r2max:
+                        gz = _gap(org[2] + (home[2] + dz) * hh[2] - p[2], hh[2])
+                        valid = 1
+                        if gx * gx + gy * gy + gz * gz > 4.0 * r2max:
+                            valid = 0
                         jc = home + ti.Vector([dx, dy, dz])
                         shift = ti.Vector([0.0, 0.0, 0.0], dt=F64)
-                        valid = 1
                         for a in ti.static(range(3)):
                             if per[a] != 0:
-                                w = jc[a] // gg[a]
-                                jc[a] -= w * gg[a]
+                                # wrap by repeated add/subtract (no integer division)
+                                w = 0
+                                while jc[a] < 0:
+                                    jc[a] += gg[a]
+                                    w -= 1
+                                while jc[a] >= gg[a]:
+                                    jc[a] -= gg[a]
+                                    w += 1
                                 shift[a] = w * ll[a]
                             elif jc[a] < 0 or jc[a] >= gg[a]:
-                                valid = 0
-                        if valid == 1:
-                            # skip a grid cell that lies wholly beyond the security radius
-                            dc2 = ti.cast(0.0, F64)
-                            for a in ti.static(range(3)):
-                                cl = org[a] + jc[a] * hh[a] + shift[a] - p[a]
-                                ch = cl + hh[a]
-                                g = ti.max(ti.max(cl, -ch), 0.0)
-                                dc2 += g * g
-                            if dc2 > 4.0 * r2max:
                                 valid = 0
                         if valid == 1:
                             cid = (jc[0] * gg[1] + jc[1]) * gg[2] + jc[2]
@@ -356,13 +372,13 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                     r2 = r.dot(r)
                                     if r2 <= 4.0 * r2max:
                                         if ring == 1 and n_cand < max_k:
-                                            slot = n_cand
+                                            cand[b, n_cand, 0] = r[0]
+                                            cand[b, n_cand, 1] = r[1]
+                                            cand[b, n_cand, 2] = r[2]
+                                            cand[b, n_cand, 3] = r2
                                             n_cand += 1
-                                            cand[b, slot, 0] = r[0]
-                                            cand[b, slot, 1] = r[1]
-                                            cand[b, slot, 2] = r[2]
-                                            cand[b, slot, 3] = r2
                                         else:
+                                            # later rings (or a full buffer): clip at once
                                             n_test += 1
                                             res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
                                                         n_tris, n_planes, r2max, planes,
@@ -373,9 +389,11 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                             st = int(res[2])
                                             r2max = res[3]
                                             n_clip += int(res[4])
-        if ring == 1:
-            # nearest first by repeated selection of the minimum (cheaper than sorting:
-            # only the ~15-20 that pass the security test are picked)
+                        dz += dz_step
+        # nearest first by repeated selection of the minimum (cheaper than sorting: only the
+        # ~15-20 that pass the security test are picked)
+        n_buf += n_cand
+        if st == 0 and ring == 1:
             picking = 1
             while picking == 1 and st == 0:
                 best = -1
@@ -462,7 +480,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         acc = -acc / 6.0  # the orientation of the starting triangles makes the sum negative
         if not acc > 0.0:
             st = NONPOSITIVE
-    return ti.Vector([acc, st, n_cand, n_test, n_clip, ring], dt=F64)
+    return ti.Vector([acc, st, n_buf, n_test, n_clip, ring], dt=F64)
 
 
 @ti.kernel
