@@ -296,6 +296,19 @@ def test_seams_are_invisible(run):
     assert abs(found - mean) < 4.0 * math.sqrt(mean), (found, mean)
 
 
+def test_count_fluctuations_are_those_of_the_equilibrium_fluid(run):
+    """Counts in 5 d windows straddling two batches: variance <N> S(0) (Carnahan-Starling),
+    within the chi-square spread of K windows (fixed counts would give ~0.1 of it)."""
+    s, b = run["stream"], run["inserter"].batch_width
+    lo = run["xi_lo"] + 1.5 * b
+    k = int((run["xi_top"] - lo) // b)
+    counts = np.histogram(s[:, 0], bins=lo + b * np.arange(k + 1))[0]
+    expected = run["inserter"].mean_count(b) * cs_structure_factor_zero(run["phi0"])
+    ratio = counts.var(ddof=1) / expected
+    spread = math.sqrt(2.0 / (k - 1))
+    assert abs(ratio - 1.0) < 3.0 * spread + 0.05, (ratio, spread, k)
+
+
 def test_phi030_is_supported_without_layering():
     """The densest supported inflow: no overlaps, flat seams, contact value of the
     equilibrium fluid (host-driven: the inserter's own seam layer)."""
