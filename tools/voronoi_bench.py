@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import sys
 import time
 
@@ -106,15 +107,34 @@ def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=30):
     return p, info
 
 
+def _proc_stat():
+    """(busy, steal, total) jiffies of the whole machine, or None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except OSError:
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = v
+    return user + nice + system + irq + softirq, steal, sum(v)
+
+
+def _cpu_s():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def timed(fn, repeat):
-    best, out = float("inf"), None
+    """Best wall time of `repeat` calls, all wall times, the CPU seconds of the best call."""
+    best, out, cpu_best = float("inf"), None, 0.0
     times = []
     for _ in range(repeat):
+        c0 = _cpu_s()
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
-        best = min(best, times[-1])
-    return best, times, out
+        if times[-1] < best:
+            best, cpu_best = times[-1], _cpu_s() - c0
+    return best, times, out, cpu_best
 
 
 def main(argv=None):
@@ -138,6 +158,7 @@ def main(argv=None):
     arch = init_taichi(args.arch, "f64", threads=args.threads)
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "arch": arch,
                "load_avg_start": os.getloadavg()}
+    stat0 = _proc_stat()
     configs = ["uniform", "shock"] if args.config == "both" else [args.config]
     results = []
     for name in configs:
@@ -155,29 +176,40 @@ def main(argv=None):
         info["n"] = len(p)
         tv = TaichiVoronoi()
         tv.volumes(p[:2000], BOUNDS, PERIODIC)  # compile / load the kernel
-        t_taichi, tt, v_taichi = timed(lambda p=p, tv=tv: tv.volumes(p, BOUNDS, PERIODIC),
-                                       args.repeat)
+        t_taichi, tt, v_taichi, c_taichi = timed(
+            lambda p=p, tv=tv: tv.volumes(p, BOUNDS, PERIODIC), args.repeat)
         stats = dict(tv.stats)
-        t_host, th, v_host = timed(lambda p=p: HostVoronoi().volumes(p, BOUNDS, PERIODIC),
-                                   args.repeat)
+        t_host, th, v_host, c_host = timed(
+            lambda p=p: HostVoronoi().volumes(p, BOUNDS, PERIODIC), args.repeat)
         row = {"config": name, **info, "taichi_s": t_taichi, "taichi_all_s": tt,
-               "host_fast_s": t_host, "host_fast_all_s": th,
+               "taichi_cpu_s": c_taichi, "host_fast_s": t_host, "host_fast_all_s": th,
+               "host_fast_cpu_s": c_host,
                "ratio_host_fast": t_host / t_taichi,
                "max_rel_diff": float(np.max(np.abs(v_taichi - v_host) / v_host)),
                "n_rel_diff_above_1e-10": int(np.count_nonzero(
                    np.abs(v_taichi - v_host) > 1e-10 * v_host)),
                "taichi_stats": stats}
         if not args.no_public:
-            t_pub, tp, _ = timed(
+            t_pub, tp, _, c_pub = timed(
                 lambda p=p: HostVoronoi(fast=False).volumes(p, BOUNDS, PERIODIC), 1)
-            row.update(host_public_s=t_pub, ratio_host_public=t_pub / t_taichi)
+            row.update(host_public_s=t_pub, host_public_cpu_s=c_pub,
+                       ratio_host_public=t_pub / t_taichi)
         results.append(row)
         print(f"{name:8s} n={len(p):7d}  taichi({arch}) {t_taichi:7.3f} s   "
               f"host(fast) {t_host:7.3f} s  x{t_host / t_taichi:5.1f}"
               + (f"   host(pyvoro2.compute) {row['host_public_s']:7.3f} s  "
                  f"x{row['ratio_host_public']:5.1f}" if "host_public_s" in row else "")
-              + f"   max rel diff {row['max_rel_diff']:.2e}", flush=True)
+              + f"   max rel diff {row['max_rel_diff']:.2e}"
+              + f"   (cpu s: taichi {c_taichi:.2f}, host {c_host:.2f})", flush=True)
     machine["load_avg_end"] = os.getloadavg()
+    stat1 = _proc_stat()
+    if stat0 and stat1:
+        total = stat1[2] - stat0[2]
+        machine["machine_busy_fraction"] = (stat1[0] - stat0[0]) / total
+        machine["steal_fraction"] = (stat1[1] - stat0[1]) / total
+        print(f"machine during the run: busy {machine['machine_busy_fraction']:.0%}, "
+              f"stolen by the hypervisor {machine['steal_fraction']:.0%}, load average "
+              f"{machine['load_avg_start'][0]:.1f} -> {machine['load_avg_end'][0]:.1f}")
     print(json.dumps({"machine": machine, "results": results}))
     return 0
 
