@@ -323,6 +323,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
     n_clip = 0
     done = 0
     ring = 1
+    rad = ip[8]  # radius (in grid cells) of the block visited so far
     while ring <= kmax and done == 0 and st == 0:
         # ---- ring `ring` of grid cells (ring 1: the whole 3x3x3 block) ------------------
         # Block 1's points within the security sphere are buffered, then clipped nearest
@@ -333,17 +334,17 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         n_cand = 0
         # slabs, rows and cells wholly beyond the security sphere are skipped as early as
         # possible (distance from the site to the grid cell's box, unwrapped coordinates)
-        for dx in range(-ring, ring + 1):
+        for dx in range(-rad, rad + 1):
             gx = _gap(org[0] + (home[0] + dx) * hh[0] - p[0], hh[0])
             if gx * gx <= 4.0 * r2max:
-                for dy in range(-ring, ring + 1):
+                for dy in range(-rad, rad + 1):
                     gy = _gap(org[1] + (home[1] + dy) * hh[1] - p[1], hh[1])
                     # inside the ring only its two z faces are new
                     dz_step = 1
-                    if ring > 1 and ti.abs(dx) < ring and ti.abs(dy) < ring:
-                        dz_step = 2 * ring
-                    dz = -ring
-                    while dz <= ring and gx * gx + gy * gy <= 4.0 * r2max:
+                    if ring > 1 and ti.abs(dx) < rad and ti.abs(dy) < rad:
+                        dz_step = 2 * rad
+                    dz = -rad
+                    while dz <= rad and gx * gx + gy * gy <= 4.0 * r2max:
                         gz = _gap(org[2] + (home[2] + dz) * hh[2] - p[2], hh[2])
                         valid = 1
                         if gx * gx + gy * gy + gz * gz > 4.0 * r2max:
@@ -426,8 +427,8 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         rlo = ti.Vector([-_INF, -_INF, -_INF], dt=F64)
         rhi = ti.Vector([_INF, _INF, _INF], dt=F64)
         for a in ti.static(range(3)):
-            cl = org[a] + (home[a] - ring) * hh[a]
-            ch = org[a] + (home[a] + 1 + ring) * hh[a]
+            cl = org[a] + (home[a] - rad) * hh[a]
+            ch = org[a] + (home[a] + 1 + rad) * hh[a]
             if per[a] != 0 or cl > blo[a]:
                 rlo[a] = cl - p[a]
             if per[a] != 0 or ch < bhi[a]:
@@ -446,6 +447,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                 if inside == 1:
                     done = 1
         ring += 1
+        rad += 1
     if done == 0 and st == 0:
         st = NOT_CONVERGED
 
@@ -549,7 +551,7 @@ class TaichiVoronoi:
     def __init__(self, max_planes: int = 64, max_triangles: int = 128,
                  max_candidates: int = 128, max_rings: int = 8,
                  points_per_cell: float = 1.0, tol: float = 1e-11,
-                 start_box: float | None = 3.0,
+                 start_box: float | None = 3.0, first_block: int = 1,
                  workers: int | None = None, retry_factor: int = 4,
                  host_fallback: bool = True, check_sum: bool = True):
         self.max_planes = int(max_planes)
@@ -559,6 +561,7 @@ class TaichiVoronoi:
         self.points_per_cell = float(points_per_cell)
         self.tol = float(tol)
         self.start_box = start_box
+        self.first_block = int(first_block)
         self.workers = workers
         self.retry_factor = int(retry_factor)
         self.host_fallback = host_fallback
@@ -608,7 +611,8 @@ class TaichiVoronoi:
         fp[15] = self.tol * float(h.min())
         spacing = (float(np.prod(lengths)) / max(n, 1)) ** (1.0 / 3.0)
         fp[16] = self.start_box * spacing if self.start_box else _INF
-        ip = np.zeros(8, dtype=np.int32)
+        ip = np.zeros(9, dtype=np.int32)
+        ip[8] = self.first_block
         ip[0:3] = g
         ip[3:6] = [1 if x else 0 for x in periodic]
         return order, start, fp, ip
