@@ -95,21 +95,20 @@ def _gap(lo, h):
 
 
 @ti.func
-def _foot(n, d):
-    """Point of the plane n.x = d nearest the origin (the cell's site)."""
-    return n * (d / n.dot(n))
+def _edge_foot(n1, d1, a11, n2, d2, a22):
+    """Point of the line (n1.x = d1) & (n2.x = d2) nearest the origin (a11 = |n1|^2...)."""
+    a12 = n1.dot(n2)
+    inv = 1.0 / (a11 * a22 - a12 * a12)
+    al = (d1 * a22 - d2 * a12) * inv
+    be = (d2 * a11 - d1 * a12) * inv
+    return n1 * al + n2 * be
 
 
 @ti.func
-def _edge_foot(n1, d1, n2, d2):
-    """Point of the line (n1.x = d1) & (n2.x = d2) nearest the origin."""
-    a11 = n1.dot(n1)
-    a12 = n1.dot(n2)
-    a22 = n2.dot(n2)
-    det = a11 * a22 - a12 * a12
-    al = (d1 * a22 - d2 * a12) / det
-    be = (d2 * a11 - d1 * a12) / det
-    return n1 * al + n2 * be
+def _foot_of(planes: ti.template(), b, k):
+    """(foot of the site on plane k, |n_k|^2), stored before the volume is taken."""
+    return ti.Vector([planes[b, k, 4], planes[b, k, 5], planes[b, k, 6], planes[b, k, 7]],
+                     dt=F64)
 
 
 @ti.func
@@ -126,11 +125,14 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
     st = 0
     clipped = 0
     n_rm = 0
+    kept_r2 = ti.cast(0.0, F64)  # farthest kept vertex (the new farthest is this or a new one)
     for t in range(n_tris):
         if nrm[0] * verts[b, t, 0] + nrm[1] * verts[b, t, 1] + nrm[2] * verts[b, t, 2] \
                 - dd > tolp:
             rml[b, n_rm] = t
             n_rm += 1
+        else:
+            kept_r2 = ti.max(kept_r2, verts[b, t, 3])
     if n_rm > 0:
         clipped = 1
         if n_planes >= max_p:
@@ -215,6 +217,7 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                     verts[b, j, 1] = v[1]
                     verts[b, j, 2] = v[2]
                     verts[b, j, 3] = v.dot(v)
+                    kept_r2 = ti.max(kept_r2, v.dot(v))
                 # fewer new than removed: move triangles from the top into the holes below m
                 if n_e < n_rm:
                     for u in range(n_e, n_rm):
@@ -232,9 +235,7 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                             tris[b, top, 0] = -1
                             top -= 1
                 n_tris = m
-                r2max = 0.0
-                for t in range(n_tris):
-                    r2max = ti.max(r2max, verts[b, t, 3])
+                r2max = kept_r2
     return ti.Vector([n_tris, n_planes, st, r2max, clipped], dt=F64)
 
 
@@ -461,23 +462,30 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     if (art >> k3) & 1:
                         st = NOT_CONVERGED
     if st == 0:
+        # each plane's foot (point nearest the site) and |n|^2, once per plane
+        for k in range(n_planes):
+            e4 = _plane(planes, b, k)
+            nn = e4.xyz.dot(e4.xyz)
+            for q in ti.static(range(3)):
+                planes[b, k, 4 + q] = e4[q] * (e4[3] / nn)
+            planes[b, k, 7] = nn
         for t in range(n_tris):
             v = ti.Vector([verts[b, t, 0], verts[b, t, 1], verts[b, t, 2]], dt=F64)
-            ea4 = _plane(planes, b, tris[b, t, 0])
-            eb4 = _plane(planes, b, tris[b, t, 1])
-            ec4 = _plane(planes, b, tris[b, t, 2])
-            na = ea4.xyz
-            da = ea4[3]
-            nb = eb4.xyz
-            db = eb4[3]
-            nc = ec4.xyz
-            dc = ec4[3]
-            pa = _foot(na, da)
-            pb = _foot(nb, db)
-            pc = _foot(nc, dc)
-            qab = _edge_foot(na, da, nb, db)
-            qbc = _edge_foot(nb, db, nc, dc)
-            qca = _edge_foot(nc, dc, na, da)
+            ka = tris[b, t, 0]
+            kb = tris[b, t, 1]
+            kc = tris[b, t, 2]
+            ea4 = _plane(planes, b, ka)
+            eb4 = _plane(planes, b, kb)
+            ec4 = _plane(planes, b, kc)
+            fa = _foot_of(planes, b, ka)
+            fb = _foot_of(planes, b, kb)
+            fc = _foot_of(planes, b, kc)
+            pa = fa.xyz
+            pb = fb.xyz
+            pc = fc.xyz
+            qab = _edge_foot(ea4.xyz, ea4[3], fa[3], eb4.xyz, eb4[3], fb[3])
+            qbc = _edge_foot(eb4.xyz, eb4[3], fb[3], ec4.xyz, ec4[3], fc[3])
+            qca = _edge_foot(ec4.xyz, ec4[3], fc[3], ea4.xyz, ea4[3], fa[3])
             acc += _det3(pa - pc, qca, v) + _det3(pb - pa, qab, v) + _det3(pc - pb, qbc, v)
         acc = -acc / 6.0  # the orientation of the starting triangles makes the sum negative
         if not acc > 0.0:
@@ -524,7 +532,7 @@ class _Scratch:
 
     def __init__(self, batch: int, max_planes: int, max_triangles: int, max_candidates: int):
         self.shape = (batch, max_planes, max_triangles, max_candidates)
-        self.planes = ti.ndarray(F64, shape=(batch, max_planes, 4))
+        self.planes = ti.ndarray(F64, shape=(batch, max_planes, 8))
         self.tris = ti.ndarray(I32, shape=(batch, max_triangles, 3))
         self.verts = ti.ndarray(F64, shape=(batch, max_triangles, 4))
         self.cand = ti.ndarray(F64, shape=(batch, max_candidates, 4))
@@ -623,7 +631,7 @@ class TaichiVoronoi:
         ip[7] = 1 if subset is not None else 0
         sub = subset if subset is not None else np.zeros(1, dtype=np.int32)
         nw = self._workers(n_items)
-        slot_bytes = p * (32 + 4 + p) + t * (12 + 32 + 8 + 4) + k * 32
+        slot_bytes = p * (64 + 4 + p) + t * (12 + 32 + 8 + 4) + k * 32
         nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
         chunk = -(-n_items // nw)
         s = self._get_scratch(nw, p, t, k)
