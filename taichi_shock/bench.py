@@ -61,10 +61,23 @@ def random_packing(n: int, box: float, seed: int = 0) -> np.ndarray:
     return np.mod(acc, box)
 
 
+RSA_MAX = 65_536
+"""Above this many particles the start is k^3 periodic copies of one random block."""
+
+
 def bench_workload(n: int = 50_000, phi: float = 0.30, restitution: float = 0.7,
                    dt_s: float = 1e-8, skin_d: float = 0.1, seed: int = 0) -> Workload:
-    box = (n * math.pi / 6.0 / phi) ** (1.0 / 3.0)
-    x = random_packing(n, box, seed)
+    """The bench start: random sequential addition in a periodic cube; for n > RSA_MAX the
+    cube is tiled from k^3 copies of a periodic random block (the count becomes k^3 * block,
+    within a few per cent of n), since addition of 1e6 spheres takes minutes."""
+    k = 1 if n <= RSA_MAX else math.ceil((n / RSA_MAX) ** (1.0 / 3.0))
+    m = max(1, round(n / k**3))
+    block = (m * math.pi / 6.0 / phi) ** (1.0 / 3.0)
+    base = random_packing(m, block, seed)
+    shifts = np.stack(np.meshgrid(*[np.arange(k)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = (base[None, :, :] + block * shifts[:, None, :]).reshape(-1, 3)
+    box = k * block
+    n = len(x)
     rng = np.random.default_rng(seed + 1)
     v = rng.normal(0.0, 1.0, (n, 3))
     v -= v.mean(axis=0)

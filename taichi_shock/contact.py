@@ -206,41 +206,58 @@ class ContactForces:
         self.coefficients.from_numpy(np.array([contact.kn_coefficient,
                                                contact.gn_coefficient], dtype=np_dtype))
 
-    @ti.kernel
-    def compute(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+    @ti.func
+    def compute_func(self, n, n_act, csr: ti.template(), skip_if_flagged: ti.template()):
+        """The pair-force loop; with ``skip_if_flagged`` it does nothing when the neighbour
+        list raised its rebuild flag (the fused step then rebuilds and calls again)."""
         for i in range(n):
-            f = ti.Vector.zero(self.state.dtype, 3)
-            if i < n_act:
-                kn = self.coefficients[0]
-                gn = self.coefficients[1]
-                xi = self.state.position[i]
-                vi = self.state.velocity[i]
-                dmax = ti.cast(0.0, self.state.dtype)
-                for k in range(self.nl.nbr_count[i]):
-                    j = nbr[i * K + k]
-                    rij = self.nl.min_image(xi - self.state.position[j])
-                    if rij.dot(rij) < ti.static(self.rc * self.rc):  # v_j only on contact
-                        fij, delta = pair_contact_force(
-                            rij, vi - self.state.velocity[j], ti.static(self.rc), kn, gn)
-                        f += fij
-                        if ti.static(self.track_overlap):
-                            dmax = ti.max(dmax, delta)
-                if ti.static(self.track_overlap):
-                    if dmax > 0:
-                        ti.atomic_max(self.max_overlap_seen[None], dmax)
-            self.state.force[i] = f
-            if ti.static(self.state.force_components):
-                self.state.f_contact[i] = f
+            go = True
+            if ti.static(skip_if_flagged):
+                go = self.nl.flag[None] == 0
+            if go:
+                f = ti.Vector.zero(self.state.dtype, 3)
+                if i < n_act:
+                    kn = self.coefficients[0]
+                    gn = self.coefficients[1]
+                    xi = self.state.position[i]
+                    dmax = ti.cast(0.0, self.state.dtype)
+                    for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+                        j = csr[k]
+                        rij = self.nl.min_image(xi - self.state.position[j])
+                        if rij.dot(rij) < ti.static(self.rc * self.rc):  # v only on contact
+                            fij, delta = pair_contact_force(
+                                rij, self.state.velocity[i] - self.state.velocity[j],
+                                ti.static(self.rc), kn, gn)
+                            f += fij
+                            if ti.static(self.track_overlap):
+                                dmax = ti.max(dmax, delta)
+                    if ti.static(self.track_overlap):
+                        if dmax > 0:
+                            ti.atomic_max(self.max_overlap_seen[None], dmax)
+                self.state.force[i] = f
+                if ti.static(self.state.force_components):
+                    self.state.f_contact[i] = f
 
     @ti.kernel
-    def overlap_stats(self, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+    def compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()):
+        self.compute_func(n, n_act, csr, False)
+
+    @ti.kernel
+    def check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
+        """Rebuild criterion, then the forces unless it fired; returns the flag."""
+        self.nl.check_func()
+        self.compute_func(n, n_act, csr, True)
+        return self.nl.flag[None]
+
+    @ti.kernel
+    def overlap_stats(self, n_act: ti.i32, csr: ti.template()):
         """stats[0] = largest overlap now, stats[1] = number of touching pairs (i < j)."""
         self.stats[0] = 0.0
         self.stats[1] = 0.0
         for i in range(n_act):
             xi = self.state.position[i]
-            for k in range(self.nl.nbr_count[i]):
-                j = nbr[i * K + k]
+            for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+                j = csr[k]
                 if j > i:
                     d = self.nl.min_image(xi - self.state.position[j])
                     delta = self.rc - d.norm()

@@ -27,6 +27,7 @@ from .neighbors import Box, NeighborOverflowError, VerletList
 __all__ = ["Box", "DEMEngine", "NeighborOverflowError"]
 
 
+@ti.data_oriented
 class DEMEngine:
     """Soft-sphere DEM of identical frictionless spheres (mass 1, contact distance 1)."""
 
@@ -44,7 +45,6 @@ class DEMEngine:
                                     track_overlap=track_overlap)
         self.integrator = VelocityVerlet(state, box)
         self._valid = False
-        self._tracked = False  # the last drift accumulated displacement bounds
         self._n_built = -1
         self.steps = 0
 
@@ -56,13 +56,10 @@ class DEMEngine:
     # ------------------------------------------------------------------ step parts
     def first_half(self) -> None:
         """v += dt/2 f; x += dt v; wrap periodic axes."""
-        n = self.state.n
-        if self._valid and n == self._n_built:
+        if self._list_current():
             self.integrator.kick_drift_tracked(self.nlist, 0.5 * self.dt, self.dt)
-            self._tracked = True
         else:
-            self.integrator.kick_drift(n, 0.5 * self.dt, self.dt)
-            self._tracked = False
+            self.integrator.kick_drift(self.state.n, 0.5 * self.dt, self.dt)
             self._valid = False
 
     def invalidate(self) -> None:
@@ -73,9 +70,13 @@ class DEMEngine:
     def compute_forces(self) -> None:
         """Rebuild the list if needed, then ``state.force = contact forces`` (and
         ``state.f_contact`` when the state keeps components)."""
-        self._update_list()
         nl = self.nlist
-        self.forces.compute(self.state.n, nl.n_active, nl.nbr, nl.K)
+        if self._list_current():
+            # criterion and forces in one launch; the forces are skipped if it fired
+            if not self.forces.check_and_compute(self.state.n, nl.n_active, nl.csr):
+                return
+        self._rebuild()
+        self.forces.compute(self.state.n, nl.n_active, nl.csr)
 
     def second_half(self) -> None:
         """v += dt/2 f."""
@@ -88,33 +89,45 @@ class DEMEngine:
         self.second_half()
 
     def run(self, steps: int) -> None:
-        """``steps`` pure-DEM steps (forces must be current on entry, as after step())."""
+        """``steps`` pure-DEM steps (forces must be current on entry, as after step()).
+
+        Consecutive kicks are fused (``v += dt f; x += dt v``) and each step is one kernel
+        launch (drift + criterion + forces) unless the list must be rebuilt."""
         if steps <= 0:
             return
         self.first_half()
         self.compute_forces()
+        nl = self.nlist
         for _ in range(steps - 1):
-            if self._valid and self.state.n == self._n_built:
-                self.integrator.kick_drift_tracked(self.nlist, self.dt, self.dt)
-                self._tracked = True
+            if self._list_current():
+                if self._fused_step(self.dt, self.dt, self.state.n, nl.n_active, nl.csr):
+                    self._rebuild()
+                    self.forces.compute(self.state.n, nl.n_active, nl.csr)
             else:  # pragma: no cover - run() never changes slots itself
                 self.integrator.kick(self.state.n, 0.5 * self.dt)
                 self.first_half()
-            self.compute_forces()
+                self.compute_forces()
             self.steps += 1
         self.second_half()
 
+    @ti.kernel
+    def _fused_step(self, h: ti.template(), dt: ti.template(), n: ti.i32, n_act: ti.i32,
+                    csr: ti.template()) -> ti.i32:
+        self.integrator.kick_drift_tracked_func(self.nlist, h, dt)
+        self.nlist.check_func()
+        self.forces.compute_func(n, n_act, csr, True)
+        return self.nlist.flag[None]
+
     # ------------------------------------------------------------------ internals
-    def _update_list(self) -> None:
-        stale = not self._valid or self.state.n != self._n_built
-        if not stale and self._tracked:
-            stale = self.nlist.needs_rebuild()
-            self._tracked = False
-        if stale:
-            self.nlist.rebuild()
-            self._valid = True
-            self._tracked = False
-            self._n_built = self.state.n
+    def _list_current(self) -> bool:
+        """The list was built for these slots, and every move since went through the
+        tracked drift (so the displacement criterion can vouch for it)."""
+        return self._valid and self.state.n == self._n_built
+
+    def _rebuild(self) -> None:
+        self.nlist.rebuild()
+        self._valid = True
+        self._n_built = self.state.n
 
     # ------------------------------------------------------------------ counters
     @property
@@ -122,10 +135,10 @@ class DEMEngine:
         return self.nlist.rebuilds
 
     def _stats(self):
-        if not self._valid or self.state.n != self._n_built:
-            self._update_list()
+        if not self._list_current():
+            self._rebuild()
         nl = self.nlist
-        self.forces.overlap_stats(nl.n_active, nl.nbr, nl.K)
+        self.forces.overlap_stats(nl.n_active, nl.csr)
         return self.forces.stats.to_numpy()
 
     def max_overlap(self) -> float:

@@ -55,8 +55,8 @@ class VelocityVerlet:
                 self.state.velocity[i] = v
                 self.state.position[i] = self.wrap(self.state.position[i] + dt * v)
 
-    @ti.kernel
-    def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
+    @ti.func
+    def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
         """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
         bounds of each slab of ``nl`` (a :class:`~taichi_shock.neighbors.VerletList`)."""
         for c in range(nl.nchunks[None]):
@@ -75,3 +75,7 @@ class VelocityVerlet:
                     hi = ti.max(hi, d)
                     m2 = ti.max(m2, d.dot(d))
             nl.track_chunk(s, lo, hi, m2)
+
+    @ti.kernel
+    def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
+        self.kick_drift_tracked_func(nl, h, dt)

@@ -189,6 +189,14 @@ class VerletList:
         self.disp_hi = ti.Vector.field(3, dt, self.nslab)
         self.disp_max2 = ti.field(dt, self.nslab)
         self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
+        self.flag = ti.field(ti.i32, ())  # 1: the list may miss a contact, rebuild
+        # compressed rows (CSR): row i is csr[row_start[i] : row_start[i + 1]]
+        self.row_start = ti.field(ti.i32, cap + 1)
+        self.pblock_sum = ti.field(ti.i32, (cap + self.SCAN_BLOCK - 1) // self.SCAN_BLOCK + 1)
+        self.nnz = 0
+        self._csr_fb = None
+        self.csr = None
+        self.csr_capacity = 0
         # one scratch buffer per permuted field
         self._pairs = []
         if self.sort:
@@ -202,6 +210,7 @@ class VerletList:
         self._fb = None
         self.nbr = None
         self._allocate_rows(max(1, int(max_neighbors)))
+        self._allocate_csr(4 * cap)
         self.n_active = 0
         self.rebuilds = 0
         self.grows = 0
@@ -221,11 +230,23 @@ class VerletList:
         self.nbr = nbr
         self.K = K
 
+    def _allocate_csr(self, size: int) -> None:
+        if size >= 2**31:
+            raise NeighborOverflowError(f"{size} neighbour entries exceed int32 indexing")
+        if self._csr_fb is not None:
+            self._csr_fb.destroy()
+        fb = ti.FieldsBuilder()
+        csr = ti.field(ti.i32)
+        fb.dense(ti.i, max(1, size)).place(csr)
+        self._csr_fb = fb.finalize()
+        self.csr = csr
+        self.csr_capacity = max(1, size)
+
     def bytes_per_particle(self) -> float:
         """Device bytes of this structure per particle slot (cells amortised over capacity)."""
         # cell_of, order, nbr_count (+ slack) ints, the row, x_ref; scratch = permuted fields
         fb = 8 if self.state.dtype == ti.f64 else 4
-        per_slot = 4 * 4 + self.K * 4 + 3 * fb
+        per_slot = 5 * 4 + self.K * 4 + 3 * fb + 4 * self.csr_capacity / self.capacity
         for f, _ in self._pairs:
             n = f.n if isinstance(f, ti.MatrixField) else 1
             per_slot += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
@@ -249,6 +270,10 @@ class VerletList:
                 break
             self.grows += 1
             self._allocate_rows(int(m * 1.25) + 2)
+        self.nnz = int(self._row_offsets(n))
+        if self.nnz > self.csr_capacity:
+            self._allocate_csr(int(self.nnz * 1.25) + 16)
+        self._compress(n, self.nbr, self.K, self.csr)
         self._finish(n)
         self.rebuilds += 1
 
@@ -262,11 +287,11 @@ class VerletList:
     def pairs(self) -> set[tuple[int, int]]:
         """The list as a set of slot pairs (i < j) in the current slot order (for tests)."""
         n = self.state.n
-        cnt = self.nbr_count.to_numpy()[:n]
-        tab = self.nbr.to_numpy()[: n * self.K].reshape(n, self.K)
+        start = self.row_start.to_numpy()[: n + 1]
+        csr = self.csr.to_numpy()
         out = set()
         for i in range(n):
-            for j in tab[i, : cnt[i]]:
+            for j in csr[start[i]:start[i + 1]]:
                 out.add((min(i, int(j)), max(i, int(j))))
         return out
 
@@ -421,6 +446,38 @@ class VerletList:
             self.nbr_count[i] = ti.min(cnt, K)
 
     @ti.kernel
+    def _row_offsets(self, n: ti.i32) -> ti.i32:
+        """row_start = exclusive prefix sum of nbr_count (blocked: parallel, serial, parallel)."""
+        B = ti.static(self.SCAN_BLOCK)
+        nb = (n + B - 1) // B
+        for b in range(nb):
+            acc = 0
+            for k in range(b * B, ti.min((b + 1) * B, n)):
+                acc += self.nbr_count[k]
+            self.pblock_sum[b] = acc
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            acc = 0
+            for b in range(nb):
+                v = self.pblock_sum[b]
+                self.pblock_sum[b] = acc
+                acc += v
+            self.row_start[n] = acc
+        for b in range(nb):
+            acc = self.pblock_sum[b]
+            for k in range(b * B, ti.min((b + 1) * B, n)):
+                self.row_start[k] = acc
+                acc += self.nbr_count[k]
+        return self.row_start[n]
+
+    @ti.kernel
+    def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template()):
+        for i in range(n):
+            s = self.row_start[i]
+            for k in range(self.nbr_count[i]):
+                csr[s + k] = nbr[i * K + k]
+
+    @ti.kernel
     def _finish(self, n: ti.i32):
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
@@ -464,11 +521,12 @@ class VerletList:
             b = ti.min(diag, ti.sqrt(self.disp_max2[s]) + ti.sqrt(self.disp_max2[t]))
         return b
 
-    @ti.kernel
-    def _check(self) -> ti.i32:
+    @ti.func
+    def check_func(self):
+        """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds."""
         ti.loop_config(serialize=True)
-        flag = 0
         for _ in range(1):
+            flag = 0
             local = 0.0
             glo = ti.Vector([1e30, 1e30, 1e30])
             ghi = ti.Vector([-1e30, -1e30, -1e30])
@@ -496,7 +554,12 @@ class VerletList:
                 self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
                 self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
                 self.disp_max2[s] = 0.0
-        return flag
+            self.flag[None] = flag
+
+    @ti.kernel
+    def _check(self) -> ti.i32:
+        self.check_func()
+        return self.flag[None]
 
     @ti.func
     def track_chunk(self, s, lo, hi, m2):

@@ -1,0 +1,54 @@
+#!/usr/bin/env python3
+"""Time per particle-step of the bench workload from 1e4 to 1e6 particles, in one process.
+
+    python tools/dem_scaling.py [--sizes 10000 100000 1000000] [--arch cpu] [--repeat 2]
+
+Each size: the bench workload (random sequential addition start, phi 0.30), ``warmup``
+steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from taichi_shock.bench import bench_workload, run_bench  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
+    ap.add_argument("--arch", default="cpu")
+    ap.add_argument("--precision", default="f64")
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args(argv)
+    rows = []
+    for n in args.sizes:
+        w = bench_workload(n)
+        steps = max(500, int(5e7 / n))
+        best = None
+        for _ in range(args.repeat):
+            r = run_bench(steps=steps, arch=args.arch, precision=args.precision, workload=w)
+            if best is None or r["wall_s"] < best["wall_s"]:
+                best = r
+        rows.append(best)
+        if not args.json:
+            print(f"N {len(w.positions_d):>8}  steps {steps:>5}  ns/particle-step "
+                  f"{best['ns_per_particle_step']:7.2f}"
+                  f"  particle-steps/s {best['particle_steps_per_s']:.4g}  rebuilds "
+                  f"{best['rebuilds']}  bytes/particle {best['bytes_per_particle']:.0f}",
+                  flush=True)
+    t = [r["ns_per_particle_step"] for r in rows]
+    spread = max(t) / min(t) - 1.0
+    if args.json:
+        print(json.dumps({"rows": rows, "spread": spread}))
+    else:
+        print(f"max/min - 1 of time per particle-step: {100 * spread:.1f} %")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
