@@ -7,8 +7,8 @@ Configurations, both in the case 1 box (200 x 30 x 30 d, walls in x, periodic in
 
 * ``uniform``: 150,000 uniformly random points (Poisson: the most faces per cell);
 * ``shock``: hard-sphere-like, unit spheres that do not overlap: phi 0.1 upstream by random
-  sequential addition, phi 0.56 downstream (an fcc lattice melted by parallel hard-sphere
-  Monte Carlo sweeps), about 149,000 points.
+  sequential addition, phi 0.56 downstream (an fcc lattice melted by 80 parallel hard-sphere
+  Monte Carlo moves of 30 % of the particles each), about 149,000 points.
 
 Every timed call is a complete ``volumes(positions, bounds, periodic)`` (grid build, kernels,
 retries, result extraction); Taichi is warmed up (compiled) first. Prints a table and the
@@ -54,30 +54,32 @@ def _rsa(n_target, lo, hi, box_y, box_z, rng):
     return pts + lo
 
 
-def _melt(p, lo, hi, periodic_len, rng, sweeps, step):
-    """Parallel hard-sphere MC: move everyone, undo the moves of overlapping particles."""
+def _melt(p, lo, hi, periodic_len, rng, sweeps, step, fraction=0.3):
+    """Parallel hard-sphere MC: move a random fraction at once, undo the moves that overlap."""
     box = np.array([hi[0] - lo[0] + 3.0, periodic_len[0], periodic_len[1]])
     for _ in range(sweeps):
-        trial = p + rng.uniform(-step, step, p.shape)
-        trial[:, 0] = np.clip(trial[:, 0], lo[0] + 0.5, hi[0] - 0.5)
-        moved = np.ones(len(p), bool)
+        trial = p.copy()
+        moved = rng.random(len(p)) < fraction
+        trial[moved] += rng.uniform(-step, step, (int(moved.sum()), 3))
+        out = moved & ((trial[:, 0] < lo[0]) | (trial[:, 0] > hi[0] - 1e-9))
+        trial[out] = p[out]
+        moved &= ~out
         while True:
             q = trial - np.array([lo[0], -15.0, -15.0])
             q[:, 1:] = np.mod(q[:, 1:], periodic_len)
-            pairs = cKDTree(q, boxsize=box).query_pairs(1.0, output_type="ndarray")
-            if not len(pairs):
-                break
-            bad = np.unique(pairs.ravel())
-            bad = bad[moved[bad]]
+            tree = cKDTree(q, boxsize=box)
+            idx = np.flatnonzero(moved)
+            hits = tree.query_ball_point(q[idx], 1.0, return_length=True)
+            bad = idx[hits > 1]  # itself and at least one other
             if not len(bad):
-                raise RuntimeError("overlap that no undo can remove")
+                break
             trial[bad] = p[bad]
             moved[bad] = False
         p = trial
     return p
 
 
-def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=30):
+def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=80):
     rng = np.random.default_rng(seed)
     ly = BOUNDS[1][1] - BOUNDS[1][0]
     ny = 19
@@ -91,7 +93,7 @@ def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=30):
     down = cells * np.array([a_x, a_yz, a_yz]) + np.array([x_s, BOUNDS[1][0], BOUNDS[2][0]])
     start = down.copy()
     down = _melt(down, np.array([x_s, 0, 0]), np.array([BOUNDS[0][1], 0, 0]),
-                 np.array([ly, ly]), rng, sweeps, 0.15)
+                 np.array([ly, ly]), rng, sweeps, 0.1)
     # a particle that never moved keeps exact lattice neighbours (degenerate vertices)
     unmoved = int(np.count_nonzero(np.all(down == start, axis=1)))
     n_up = int(round(phi_up * (x_s - BOUNDS[0][0] - 1.0) * ly * ly / (np.pi / 6)))
