@@ -102,13 +102,14 @@ def state_bytes_per_slot(state) -> int:
 
 def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str = "auto",
               precision: str = "f64", warmup: int = 20, seed: int = 0,
-              skin_d: float = 0.1, workload: Workload | None = None) -> dict:
+              skin_d: float = 0.1, workload: Workload | None = None,
+              threads: int | None = None) -> dict:
     """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict."""
     from .backend import init_taichi
     from .dem import Box, DEMEngine
     from .state import ParticleState
 
-    concrete = init_taichi(arch, precision)
+    concrete = init_taichi(arch, precision, threads=threads)
     import taichi as ti
 
     w = workload or bench_workload(n, phi, skin_d=skin_d, seed=seed)
@@ -129,6 +130,7 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
     return {
         "arch": concrete,
         "precision": precision,
+        "threads": threads,
         "particles": n,
         "phi": w.phi,
         "steps": steps,
@@ -156,6 +158,7 @@ def register(subparsers) -> None:
     p.add_argument("--precision", default="f64", choices=("f64", "f32"))
     p.add_argument("--skin", type=float, default=0.1, help="Verlet skin in d (0.1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (all cores)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)
 
@@ -167,7 +170,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 2
     try:
         r = run_bench(args.particles, args.phi, args.steps, args.arch, args.precision,
-                      args.warmup, args.seed, args.skin)
+                      args.warmup, args.seed, args.skin, threads=args.threads)
     except (RuntimeError, ValueError) as exc:
         print(f"taichi-shock bench: {exc}", file=sys.stderr)
         return 1

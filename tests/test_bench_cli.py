@@ -45,6 +45,6 @@ def test_liggghts_bench_tool_runs(cpu64, capsys):
     assert liggghts_bench.main(["--particles", "300", "--steps", "20", "--warmup", "2",
                                 "--ranks", "1", "--json"]) == 0
     r = _json_out(capsys)
-    assert len(r["rows"]) == 2
+    assert len(r["rows"]) == 2  # taichi_shock (2 threads), LIGGGHTS 1 rank
     assert all(row["particle_steps_per_s"] > 0 for row in r["rows"])
     assert r["rows"][1]["dangerous_builds"] == 0

@@ -117,6 +117,9 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--taichi-threads", type=int, nargs="+", default=[2],
+                    help="CPU thread counts for taichi_shock rows (the first one gives the "
+                         "ratios)")
     ap.add_argument("--keep", help="keep the LIGGGHTS files in this folder")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -129,11 +132,15 @@ def main(argv=None) -> int:
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="liggghts_bench_"))
     tmp.mkdir(parents=True, exist_ok=True)
     write_data(tmp / "bench.data", w)
-    ours = run_bench(steps=args.steps, warmup=args.warmup, arch=args.arch,
-                     precision=args.precision, workload=w)
-    rows.append({"code": f"taichi_shock {ours['arch']} {ours['precision']}",
-                 "wall_s": ours["wall_s"], "particle_steps_per_s": ours["particle_steps_per_s"],
-                 "rebuilds": ours["rebuilds"]})
+    ours = None
+    for th in args.taichi_threads:
+        r = run_bench(steps=args.steps, warmup=args.warmup, arch=args.arch,
+                      precision=args.precision, workload=w, threads=th)
+        ours = ours or r
+        rows.append({"code": f"taichi_shock {r['arch']} {r['precision']} {th} thread(s)",
+                     "wall_s": r["wall_s"], "particle_steps_per_s": r["particle_steps_per_s"],
+                     "rebuilds": r["rebuilds"]})
+    n_ours = len(args.taichi_threads)
     for r in args.ranks:
         for newton in args.newton:
             for tang in args.tangential:
@@ -147,7 +154,7 @@ def main(argv=None) -> int:
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
     ratios = {row["code"]: ours["particle_steps_per_s"] / row["particle_steps_per_s"]
-              for row in rows[1:]}
+              for row in rows[n_ours:]}
     out = {"particles": len(w.positions_d), "steps": args.steps, "taichi_shock": ours,
            "rows": rows, "ratio_taichi_over": ratios}
     if args.json:
