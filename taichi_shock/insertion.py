@@ -221,14 +221,19 @@ def _cells(length: float) -> tuple[int, float]:
 
 def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
               rng: np.random.Generator, step: float = 0.3,
-              adapt: bool = True, target: float = 0.4) -> tuple[np.ndarray, float, float]:
+              adapt: bool = True, target: float = 0.4,
+              jumps: bool = True) -> tuple[np.ndarray, float, float]:
     """Metropolis hard-sphere Monte Carlo of ``free`` with ``fixed`` held still (checkerboard).
 
     Free particles stay in the slab (x in [x_lo, x_hi), or x periodic). Returns (positions,
     step, acceptance of the last sweep). ``step`` is the half-width of the uniform cubic trial
     displacement; with ``adapt`` it is nudged between sweeps towards ``target`` acceptance
-    (equilibration only: the generated material is what the sweeps leave). Overlap tests
-    use a padded cell table of all particles, built once a sweep.
+    (equilibration only: the generated material is what the sweeps leave). With ``jumps``
+    every second sweep proposes instead a uniformly random new position inside the
+    particle's cell (a symmetric, position-independent proposal: displacements up to a cell
+    width, which relaxes the near-contact structure of the random-sequential-addition start
+    several times faster than small steps). Overlap tests use a padded cell table of all
+    particles, built once a sweep.
     """
     free = np.array(free, dtype=float).reshape(-1, 3)
     n_free = len(free)
@@ -252,7 +257,8 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
     colour_of = ((cid // (ny * ny)) % 2) * 4 + (((cid // ny) % ny) % 2) * 2 + (cid % ny) % 2
     offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
     acc = float("nan")
-    for _ in range(int(sweeps)):
+    for sweep in range(int(sweeps)):
+        jump = jumps and sweep % 2 == 1
         ox, oy, oz = rng.uniform(0, sx), rng.uniform(0, sy), rng.uniform(0, sy)
         f = q[:n_free]
         if slab.x_periodic:
@@ -295,7 +301,11 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
             if cells.size == 0:
                 continue
             idx = order[start[cells] + (rng.random(cells.size) * counts[cells]).astype(np.int64)]
-            disp = rng.uniform(-step, step, (idx.size, 3))
+            if jump:  # a uniformly random new place in the same cell (symmetric proposal)
+                disp = rng.random((idx.size, 3)) * np.array([sx, sy, sy]) - np.stack(
+                    [lx[idx], ly[idx], lz[idx]], axis=1)
+            else:
+                disp = rng.uniform(-step, step, (idx.size, 3))
             nlx, nly, nlz = lx[idx] + disp[:, 0], ly[idx] + disp[:, 1], lz[idx] + disp[:, 2]
             ok = ((nlx >= 0) & (nlx < sx) & (nly >= 0) & (nly < sy) & (nlz >= 0) & (nlz < sy))
             new = q[idx] + disp
@@ -333,6 +343,8 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
             ly[idx] += disp[:, 1]
             lz[idx] += disp[:, 2]
             accepted += idx.size
+        if jump:
+            continue
         acc = accepted / max(tried, 1)
         if adapt:
             if acc > target + 0.05:
