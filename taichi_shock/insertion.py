@@ -25,7 +25,10 @@ Monte Carlo sweeps with the fixed and image layers held still. The Monte Carlo i
 a checkerboard of cells (width >= d): the grid is shifted at random every sweep, one particle
 per cell of one of the 8 parity classes is moved per pass and moves that leave their cell are
 rejected, so the moves of one pass are a cell width (>= d) apart and cannot interact; the pass
-equals a sequential one and detailed balance holds.
+equals a sequential one and detailed balance holds. Sweeps alternate small uniform
+displacements (adaptive step) with uniform jumps to a random place in the particle's cell;
+the jumps relax the near-contact deficit of random sequential addition (g(d+) = 1.11 instead
+of 1.30 at phi = 0.1) within ~10 sweeps.
 
 Also here: the equilibrium references used to validate the inserted structure
 (:func:`percus_yevick_rdf`, :func:`carnahan_starling_contact`, :func:`cs_structure_factor_zero`).
