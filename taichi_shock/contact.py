@@ -245,6 +245,7 @@ class ContactForces:
     @ti.kernel
     def check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
         """Rebuild criterion, then the forces unless it fired; returns the flag."""
+        self.nl.flag[None] = 0
         self.nl.check_func()
         self.compute_func(n, n_act, csr, True)
         return self.nl.flag[None]

@@ -46,6 +46,7 @@ class DEMEngine:
         self.integrator = VelocityVerlet(state, box)
         self._valid = False
         self._n_built = -1
+        self.substeps = ti.field(ti.i32, ())
         self.steps = 0
 
     def set_contact(self, contact: HertzContact) -> None:
@@ -88,35 +89,56 @@ class DEMEngine:
         self.compute_forces()
         self.second_half()
 
+    SUBSTEPS = 4
+    """Pure-DEM steps per kernel launch in :meth:`run` (amortises launch and sync costs)."""
+
     def run(self, steps: int) -> None:
         """``steps`` pure-DEM steps (forces must be current on entry, as after step()).
 
-        Consecutive kicks are fused (``v += dt f; x += dt v``) and each step is one kernel
-        launch (drift + criterion + forces) unless the list must be rebuilt."""
+        Consecutive kicks are fused (``v += dt f; x += dt v``); up to SUBSTEPS steps (drift,
+        criterion, forces each) run in one kernel launch, which stops moving particles as
+        soon as the criterion fires; the host then rebuilds and computes the forces."""
         if steps <= 0:
             return
         self.first_half()
         self.compute_forces()
         nl = self.nlist
-        for _ in range(steps - 1):
-            if self._list_current():
-                if self._fused_step(self.dt, self.dt, self.state.n, nl.n_active, nl.csr):
-                    self._rebuild()
-                    self.forces.compute(self.state.n, nl.n_active, nl.csr)
-            else:  # pragma: no cover - run() never changes slots itself
+        left = steps - 1
+        while left > 0:
+            if not self._list_current():  # pragma: no cover - run() never changes slots
                 self.integrator.kick(self.state.n, 0.5 * self.dt)
                 self.first_half()
                 self.compute_forces()
-            self.steps += 1
+                left -= 1
+                self.steps += 1
+                continue
+            m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
+            code = self._fused_steps(m, self.dt, self.dt, self.state.n, nl.n_active, nl.csr)
+            done = code if code > 0 else -code
+            if code < 0:  # the criterion fired at the last drift: rebuild, then its forces
+                self._rebuild()
+                self.forces.compute(self.state.n, nl.n_active, nl.csr)
+            left -= done
+            self.steps += done
         self.second_half()
 
     @ti.kernel
-    def _fused_step(self, h: ti.template(), dt: ti.template(), n: ti.i32, n_act: ti.i32,
-                    csr: ti.template()) -> ti.i32:
-        self.integrator.kick_drift_tracked_func(self.nlist, h, dt)
-        self.nlist.check_func()
-        self.forces.compute_func(n, n_act, csr, True)
-        return self.nlist.flag[None]
+    def _fused_steps(self, m: ti.template(), h: ti.template(), dt: ti.template(), n: ti.i32,
+                     n_act: ti.i32, csr: ti.template()) -> ti.i32:
+        """m x (drift, criterion, forces); returns the number of drifts done, negated when
+        the criterion fired (forces of that last step not computed)."""
+        self.nlist.flag[None] = 0
+        self.substeps[None] = 0
+        for _s in ti.static(range(m)):
+            self.integrator.kick_drift_tracked_func(self.nlist, h, dt, True)
+            if self.nlist.flag[None] == 0:
+                self.substeps[None] += 1
+            self.nlist.check_func()
+            self.forces.compute_func(n, n_act, csr, True)
+        code = self.substeps[None]
+        if self.nlist.flag[None] != 0:
+            code = -code
+        return code
 
     # ------------------------------------------------------------------ internals
     def _list_current(self) -> bool:

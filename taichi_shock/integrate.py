@@ -56,26 +56,32 @@ class VelocityVerlet:
                 self.state.position[i] = self.wrap(self.state.position[i] + dt * v)
 
     @ti.func
-    def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
+    def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template(),
+                                skip_if_flagged: ti.template()):
         """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
-        bounds of each slab of ``nl`` (a :class:`~taichi_shock.neighbors.VerletList`)."""
+        bounds of each slab of ``nl`` (a :class:`~taichi_shock.neighbors.VerletList`).
+        With ``skip_if_flagged`` nothing moves once ``nl.flag`` is set."""
         for c in range(nl.nchunks[None]):
-            s = nl.chunk_slab[c]
-            lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
-            hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
-            m2 = ti.cast(0.0, self.state.dtype)
-            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                if self.state.active[i] == 1:
-                    v = self.state.velocity[i] + h * self.state.force[i]
-                    self.state.velocity[i] = v
-                    x = self.wrap(self.state.position[i] + dt * v)
-                    self.state.position[i] = x
-                    d = nl.min_image(x - nl.x_ref[i])
-                    lo = ti.min(lo, d)
-                    hi = ti.max(hi, d)
-                    m2 = ti.max(m2, d.dot(d))
-            nl.track_chunk(s, lo, hi, m2)
+            go = True
+            if ti.static(skip_if_flagged):
+                go = nl.flag[None] == 0
+            if go:
+                s = nl.chunk_slab[c]
+                lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
+                hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
+                m2 = ti.cast(0.0, self.state.dtype)
+                for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+                    if self.state.active[i] == 1:
+                        v = self.state.velocity[i] + h * self.state.force[i]
+                        self.state.velocity[i] = v
+                        x = self.wrap(self.state.position[i] + dt * v)
+                        self.state.position[i] = x
+                        d = nl.min_image(x - nl.x_ref[i])
+                        lo = ti.min(lo, d)
+                        hi = ti.max(hi, d)
+                        m2 = ti.max(m2, d.dot(d))
+                nl.track_chunk(s, lo, hi, m2)
 
     @ti.kernel
     def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
-        self.kick_drift_tracked_func(nl, h, dt)
+        self.kick_drift_tracked_func(nl, h, dt, False)

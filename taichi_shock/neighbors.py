@@ -523,41 +523,46 @@ class VerletList:
 
     @ti.func
     def check_func(self):
-        """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds."""
+        """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds.
+
+        Callers reset ``flag[None] = 0`` first; a set flag is left alone (multi-step
+        kernels skip everything after it fired)."""
         ti.loop_config(serialize=True)
         for _ in range(1):
-            flag = 0
-            local = 0.0
-            glo = ti.Vector([1e30, 1e30, 1e30])
-            ghi = ti.Vector([-1e30, -1e30, -1e30])
-            gm2 = 0.0
-            for s in range(self.nslab):
-                local = ti.max(local, self._pair_bound(s, s))
-                if s + 1 < self.nslab:
-                    local = ti.max(local, self._pair_bound(s, s + 1))
-                glo = ti.min(glo, self.disp_lo[s])
-                ghi = ti.max(ghi, self.disp_hi[s])
-                gm2 = ti.max(gm2, self.disp_max2[s])
-            if ti.static(self.periodic[0] and self.nslab >= 2):
-                local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
-            glob = 0.0
-            if glo[0] <= ghi[0]:
-                glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
-            margin = ti.static(self.slab_width - self.cutoff)
-            self.last_bound[0] = local / self.skin
-            self.last_bound[1] = glob / margin
-            if local >= self.skin:
-                flag = 1
-            if ti.static(self.nslab >= 3) and glob >= margin:
-                flag = 1
-            for s in range(self.nslab):
-                self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-                self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-                self.disp_max2[s] = 0.0
-            self.flag[None] = flag
+            if self.flag[None] == 0:  # once fired, it stays fired until reset
+                flag = 0
+                local = 0.0
+                glo = ti.Vector([1e30, 1e30, 1e30])
+                ghi = ti.Vector([-1e30, -1e30, -1e30])
+                gm2 = 0.0
+                for s in range(self.nslab):
+                    local = ti.max(local, self._pair_bound(s, s))
+                    if s + 1 < self.nslab:
+                        local = ti.max(local, self._pair_bound(s, s + 1))
+                    glo = ti.min(glo, self.disp_lo[s])
+                    ghi = ti.max(ghi, self.disp_hi[s])
+                    gm2 = ti.max(gm2, self.disp_max2[s])
+                if ti.static(self.periodic[0] and self.nslab >= 2):
+                    local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
+                glob = 0.0
+                if glo[0] <= ghi[0]:
+                    glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
+                margin = ti.static(self.slab_width - self.cutoff)
+                self.last_bound[0] = local / self.skin
+                self.last_bound[1] = glob / margin
+                if local >= self.skin:
+                    flag = 1
+                if ti.static(self.nslab >= 3) and glob >= margin:
+                    flag = 1
+                for s in range(self.nslab):
+                    self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+                    self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+                    self.disp_max2[s] = 0.0
+                self.flag[None] = flag
 
     @ti.kernel
     def _check(self) -> ti.i32:
+        self.flag[None] = 0
         self.check_func()
         return self.flag[None]
 

@@ -23,6 +23,7 @@ def main(argv=None) -> int:
     ap.add_argument("--arch", default="cpu")
     ap.add_argument("--precision", default="f64")
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=None, help="CPU threads (all cores)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     rows = []
@@ -31,7 +32,8 @@ def main(argv=None) -> int:
         steps = max(500, int(5e7 / n))
         best = None
         for _ in range(args.repeat):
-            r = run_bench(steps=steps, arch=args.arch, precision=args.precision, workload=w)
+            r = run_bench(steps=steps, arch=args.arch, precision=args.precision, workload=w,
+                          threads=args.threads)
             if best is None or r["wall_s"] < best["wall_s"]:
                 best = r
         rows.append(best)
