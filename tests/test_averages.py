@@ -106,8 +106,9 @@ def test_maxwellian_with_linear_mean_gives_back_its_temperature():
 
 
 def test_smooth_mean_follows_a_relaxing_profile():
-    """An exponential relaxation behind a jump-free shock: the spline (knots 5 d apart) follows
-    it to well below the thermal noise, and T about it is unbiased."""
+    """An exponential relaxation: the spline (knots 1 d apart, ~2000 particles between two)
+    follows it to within 0.15 of the thermal spread (its own noise is ~0.035 sigma, which adds
+    ~0.1 % to T), and T about it is unbiased."""
     rng = np.random.default_rng(5)
     n = 300_000
     x = rng.uniform(0.0, 150.0, n)
@@ -120,7 +121,7 @@ def test_smooth_mean_follows_a_relaxing_profile():
     slabs = Slabs.uniform(0.0, 150.0, 900.0)
     fit = smooth_mean_profile(x, v[:, 0], slabs)
     grid = np.linspace(1.0, 149.0, 200)
-    assert np.max(np.abs(fit(grid) - prof(grid))) < 3e-3
+    assert np.max(np.abs(fit(grid) - prof(grid))) < 0.15 * 0.05
     t = granular_temperature(x, v, slabs)
     assert np.all(np.abs(t.components[:, 0] / 0.0025 - 1) < 4 * np.sqrt(2.0 / t.counts))
 
@@ -140,3 +141,26 @@ def test_sparse_slabs_and_peak():
     tp, xp = temperature_peak(np.array([0.9, 0.5]), np.array([-5.0, 5.0]))
     assert (tp, xp) == (0.5, 5.0)  # upstream of the shock is not searched
     assert math.isnan(temperature_peak(np.array([1.0]), np.array([-1.0]))[0])
+
+
+def test_velocity_drop_at_the_shock_stays_local():
+    """<v_x> falls by 0.15 within ~1 d at the shock (as the inviscid forces make it): with the
+    default 1 d knots, slabs a slab away from the shock keep the true temperature, while knots
+    only at the 5 d slab edges leak the misfit into them."""
+    rng = np.random.default_rng(8)
+    n = 400_000
+    x = rng.uniform(-50.0, 100.0, n)
+
+    def prof(q):
+        return 1.0 - 0.075 * (1.0 + np.tanh(q / 0.3)) - 0.002 * np.clip(q, 0, None)
+
+    temp = 1e-4
+    v = rng.normal(0.0, math.sqrt(temp), (n, 3))
+    v[:, 0] += prof(x)
+    slabs = Slabs.uniform(-50.0, 100.0, 900.0)
+    away = np.abs(slabs.centres) > 5.0
+    fine = granular_temperature(x, v, slabs)
+    tol = 4 * temp * np.sqrt(2.0 / fine.counts[away])
+    assert np.all(np.abs(fine.components[away, 0] - temp) < tol)
+    coarse = granular_temperature(x, v, slabs, knot_spacing=None)
+    assert np.any(np.abs(coarse.components[away, 0] - temp) > 5 * tol)

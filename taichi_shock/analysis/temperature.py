@@ -7,10 +7,11 @@
 The mean velocity is not a slab constant: behind the shock <v_x> changes by a large fraction of
 itself across one 5 d slab, and a slab-constant mean would add (slope * 5 d)^2 / 12 of spurious
 "temperature". As the paper does ("an interpolating polynomial"), each component's mean is a
-smooth fit of x, here a cubic least-squares B-spline with knots at the slab edges, fitted to all
-particles of all samples (:func:`smooth_mean_profile`), and every particle's fluctuation is taken
-about the fit evaluated at its own x. The same fit is used for the transverse components (their
-mean is ~0; the fit then costs nothing and treats the three alike).
+smooth fit of x, here a cubic least-squares B-spline with knots every 1 d (``KNOT_SPACING``),
+fitted to all particles of all samples (:func:`smooth_mean_profile`), and every particle's
+fluctuation is taken about the fit evaluated at its own x. The same fit is used for the
+transverse components (their mean is ~0; the fit then costs nothing and treats the three
+alike).
 """
 
 from __future__ import annotations
@@ -22,12 +23,20 @@ from scipy.interpolate import BSpline, make_lsq_spline
 
 from .averages import Slabs, _ratio
 
+KNOT_SPACING = 1.0
+"""Default spacing of the spline's interior knots, in d. Behind the shock <v_x> falls by
+(rho_e/rho_p)(u0 - ue) while the shock crosses the particle (about 1 d): knots 5 d apart cannot
+follow that drop and its misfit leaks into T of the slabs on both sides (and rings upstream);
+1 d knots follow it. With millions of particle rows the extra freedom absorbs a negligible part
+of the fluctuations (about T * knots per slab / particles per slab)."""
 
-def _knots(xs: np.ndarray, slabs: Slabs, k: int, min_points: int) -> np.ndarray:
-    """Clamped knots on [xs[0], xs[-1]] with interior knots at slab edges, dropping any that
-    would leave fewer than ``min_points`` data between consecutive knots (Schoenberg-Whitney)."""
+
+def _knots(xs: np.ndarray, candidates: np.ndarray, k: int, min_points: int) -> np.ndarray:
+    """Clamped knots on [xs[0], xs[-1]] with interior knots at the candidates, dropping any
+    that would leave fewer than ``min_points`` data between consecutive knots
+    (Schoenberg-Whitney)."""
     lo, hi = xs[0], xs[-1]
-    cand = slabs.edges[(slabs.edges > lo) & (slabs.edges < hi)]
+    cand = candidates[(candidates > lo) & (candidates < hi)]
     kept = []
     last = lo
     for e in cand:
@@ -43,8 +52,9 @@ def _knots(xs: np.ndarray, slabs: Slabs, k: int, min_points: int) -> np.ndarray:
 
 
 def smooth_mean_profile(x: np.ndarray, v: np.ndarray, slabs: Slabs, k: int = 3,
-                        min_points: int = 8):
-    """Least-squares cubic B-spline of v(x) through all particles, knots at slab edges.
+                        min_points: int = 8, knot_spacing: float | None = KNOT_SPACING):
+    """Least-squares cubic B-spline of v(x) through all particles, interior knots every
+    ``knot_spacing`` d from the first slab edge (``None``: at the slab edges).
 
     Returns a callable x -> mean v; outside the data's x range it is held constant at the end
     values (no extrapolation). Falls back to lower degree if the data are too few.
@@ -58,8 +68,12 @@ def smooth_mean_profile(x: np.ndarray, v: np.ndarray, slabs: Slabs, k: int = 3,
     if xs[-1] - xs[0] <= 0 or xs.size < k + 1:
         c = float(vs.mean())
         return lambda q: np.full(np.shape(q), c)
+    if knot_spacing:
+        cand = np.arange(slabs.edges[0], slabs.edges[-1] + 0.5 * knot_spacing, knot_spacing)
+    else:
+        cand = slabs.edges
     for deg in range(k, -1, -1):
-        t = _knots(xs, slabs, deg, max(min_points, deg + 1))
+        t = _knots(xs, cand, deg, max(min_points, deg + 1))
         try:
             spl = make_lsq_spline(xs, vs, t, k=deg)
         except (np.linalg.LinAlgError, ValueError):
@@ -98,7 +112,8 @@ class GranularTemperature:
 
 
 def granular_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs,
-                         smooth: bool = True) -> GranularTemperature:
+                         smooth: bool = True,
+                         knot_spacing: float | None = KNOT_SPACING) -> GranularTemperature:
     """Ensemble granular temperature per slab about the smooth mean profile (or, with
     ``smooth=False``, about the slab ensemble mean: the naive estimate, for comparison)."""
     x = np.asarray(x, dtype=float)
@@ -111,7 +126,7 @@ def granular_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs,
     fits = []
     for j in range(3):
         if smooth:
-            fit = smooth_mean_profile(x, vel[:, j], slabs)
+            fit = smooth_mean_profile(x, vel[:, j], slabs, knot_spacing=knot_spacing)
             mean_i = fit(x)
         else:
             mean_slab = _ratio(np.bincount(s, weights=vel[:, j], minlength=slabs.n), cnt)
