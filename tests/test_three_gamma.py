@@ -139,8 +139,8 @@ def test_fitted_cdf_matches_the_samples():
 
 def test_table_interpolation_and_range():
     t = load_table()
-    assert t.phi_max == pytest.approx(0.55)
-    for bad in (0.0, -0.1, 0.6, float("nan")):
+    assert t.phi_max >= 0.55  # the paper's case 1 reaches phi_e = 0.565
+    for bad in (0.0, -0.1, 0.6, 1.0, float("nan")):
         with pytest.raises(PhiOutOfRange):
             t.distribution(bad)
     # between rows the interpolant stays between its neighbours (PCHIP)

@@ -46,7 +46,9 @@ from taichi_shock.analysis.three_gamma import (
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "taichi_shock" / "data" / "three_gamma_fit.json"
 DEFAULT_PHIS = [0.005, 0.01, 0.02, 0.05, 0.10, 0.15, 0.20, 0.25, 0.30, 0.35, 0.40, 0.45,
-                0.50, 0.525, 0.55]
+                0.50, 0.525, 0.55, 0.56, 0.57]
+# 0.56 and 0.57 reach the paper's case 1 equilibrium (phi_e = 0.565); above, the metastable
+# fluid relaxes too slowly (glass transition near 0.58) and crystallises too readily
 
 
 def log(msg: str) -> None:
@@ -140,6 +142,8 @@ def sample_phi(mc: hs.HardSphereMC, phi: float, args, rng) -> tuple[list, dict]:
     equil = args.equil_dense if dense else args.equil
     if phi >= hs.FREEZING_PHI:
         equil = args.equil_freezing
+    if phi > 0.5505:
+        equil = args.equil_glassy
     spacing = args.spacing_dense if dense else args.spacing
     mc.run(equil // 2, adapt=True)
     mc.run(equil - equil // 2)  # fixed step from here on
@@ -204,6 +208,8 @@ def main(argv=None) -> int:
     ap.add_argument("--equil-dense", type=int, default=1200, help="... phi >= 0.4 (1200)")
     ap.add_argument("--equil-freezing", type=int, default=5000,
                     help="... phi >= 0.494, the metastable fluid (5000)")
+    ap.add_argument("--equil-glassy", type=int, default=8000,
+                    help="... phi > 0.55, approaching the glass transition (8000)")
     ap.add_argument("--spacing", type=int, default=25, help="sweeps between samples, phi < 0.4")
     ap.add_argument("--spacing-dense", type=int, default=50, help="... phi >= 0.4 (50)")
     ap.add_argument("--blocks", type=int, default=8, help="jackknife blocks (8)")
@@ -230,6 +236,7 @@ def main(argv=None) -> int:
         f"{poisson['m']:.4f} +- {poisson['m_err']:.4f}")
 
     rows = []
+    skipped: list[float] = []
     mc = None
     for phi in sorted(args.phis):
         npz = args.work / f"phi_{phi:.4f}.npz"
@@ -253,8 +260,11 @@ def main(argv=None) -> int:
                 rng = np.random.default_rng(rng.integers(2 ** 63))
                 mc = hs.HardSphereMC(snapshot[0], snapshot[1], rng, step=snapshot[2])
             else:
-                raise RuntimeError(f"the fluid keeps crystallising at phi = {phi}")
+                log(f"  phi = {phi}: the fluid keeps crystallising; stopping the chain here")
+                skipped = [p for p in sorted(args.phis) if p >= phi]
+                break
             np.savez_compressed(npz, n_samples=len(xs), checks=json.dumps(checks),
+                                final_positions=mc.pos, final_box=mc.box, final_step=mc.step,
                                 **{f"x{i}": x.astype(np.float64) for i, x in enumerate(xs)})
         row = fit_row(phi, xs, args.blocks)
         row.update(checks)
@@ -279,6 +289,7 @@ def main(argv=None) -> int:
         "generator": {"n_particles": args.n, "samples_per_phi": args.samples,
                       "equil_sweeps": args.equil, "equil_sweeps_dense": args.equil_dense,
                       "equil_sweeps_freezing": args.equil_freezing,
+                      "equil_sweeps_glassy": args.equil_glassy,
                       "spacing_sweeps": args.spacing, "spacing_sweeps_dense": args.spacing_dense,
                       "jackknife_blocks": args.blocks, "seed": args.seed,
                       "command": " ".join(["python", "tools/fit_three_gamma.py"]
@@ -287,6 +298,7 @@ def main(argv=None) -> int:
                       "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                       "seconds": round(time.time() - t_start, 1)},
         "poisson": poisson,
+        "skipped_crystallised": skipped,
         "rows": rows,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)

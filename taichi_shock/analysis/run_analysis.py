@@ -252,7 +252,8 @@ def register(subparsers) -> None:
     p.add_argument("--upstream", type=float, nargs=2, metavar=("X0", "X1"), default=None,
                    help="upstream histogram window in d (default [x_in + 10, -5])")
     p.add_argument("--downstream", type=float, nargs=2, metavar=("X0", "X1"), default=None,
-                   help="downstream histogram window in d (default the last 40 d less 5)")
+                   help="downstream histogram window in d (default: the last 40 d, or a "
+                        "quarter of the downstream length, ending 5 d before x_out)")
     p.add_argument("--no-plots", action="store_true", help="write /statistics only")
     p.set_defaults(func=cmd_analyze)
 

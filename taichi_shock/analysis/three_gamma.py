@@ -354,7 +354,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "threegamma", help="3Gamma Voronoi free-volume parameters at a mean volume fraction")
     p.add_argument("--phi", type=float, required=True,
-                   help="mean volume fraction (0 < phi <= largest tabulated, 0.55)")
+                   help="mean volume fraction (0 < phi <= the largest tabulated phi)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--wave", type=float, nargs="+", metavar="A", default=None,
                    help="travelling-wave amplitudes (eq 38): also print each averaged 3Gamma's "
