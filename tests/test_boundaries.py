@@ -199,9 +199,11 @@ def _stream_run(phi0: float, length_d: float, seed: int) -> dict:
     )
 
 
-# stream lengths: enough that the 1 % tolerance on the slab volume fraction is >= 3 standard
-# errors of the time average (each slab sees sqrt(S(0) / N_passed) relative error)
-RUNS = {0.05: (700.0, 11), 0.10: (360.0, 12)}
+# stream lengths: enough that the 1 % tolerance on the slab volume fraction is about 4
+# standard errors of the time average (each slab sees sqrt(S(0) / N_passed) relative error:
+# 0.26 % at 0.05 over 1200 d, 0.25 % at 0.10 over 420 d, with the equilibrium count
+# fluctuations of the inflow)
+RUNS = {0.05: (1200.0, 11), 0.10: (420.0, 12)}
 
 
 @pytest.fixture(scope="module", params=sorted(RUNS))
@@ -228,7 +230,7 @@ def test_slab_volume_fraction_is_phi0(run):
     phi0 = run["phi0"]
     n_passed = phi0 / SPHERE_VOLUME * WIDTH**2 * run["length"]
     sigma = math.sqrt(cs_structure_factor_zero(phi0) / n_passed)  # relative, per slab
-    assert 0.01 >= 2.9 * sigma, "sampling too short for a meaningful 1 % test"
+    assert 0.01 >= 3.8 * sigma, "sampling too short for a meaningful 1 % test"
     dev = run["slab_phi"] / phi0 - 1.0
     assert np.all(np.abs(dev) < 0.01), (dev, sigma)
     # and the material as a whole (everything inserted, in the material frame)
