@@ -591,6 +591,8 @@ class TaichiVoronoi:
     def _get_scratch(self, batch: int, p: int, t: int, k: int) -> _Scratch:
         key = (_runtime_id(), batch, p, t, k)
         if key not in self._scratch:
+            if any(old[0] != key[0] for old in self._scratch):
+                self._scratch.clear()  # ndarrays of a previous runtime
             if len(self._scratch) > 3:
                 self._scratch.clear()
             self._scratch[key] = _Scratch(batch, p, t, k)
@@ -706,9 +708,14 @@ _VERDICT: dict[tuple, object] = {}
 
 
 def _runtime_id() -> tuple:
-    """Identifies the live Taichi runtime (a re-initialisation invalidates its ndarrays)."""
+    """Identifies the live Taichi runtime (a re-initialisation invalidates its ndarrays).
+
+    Holds Taichi's Python-side runtime object itself (compared by identity; ``ti.reset``
+    replaces it), so that a later runtime cannot reuse its id while a cache entry keyed by it
+    is alive.
+    """
     impl = ti.lang.impl
-    return (str(impl.current_cfg().arch), id(impl.get_runtime().prog))
+    return (str(impl.current_cfg().arch), impl.get_runtime())
 
 
 def self_check(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
