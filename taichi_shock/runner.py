@@ -225,7 +225,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     }
     if analyze and stats_every:
         try:
-            from .analysis.run_analysis import analyze_run
+            from .analysis.run_analysis import analyze as analyze_run
 
             analyze_run(out)
             summary["analyzed"] = True
