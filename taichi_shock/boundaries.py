@@ -409,7 +409,7 @@ def _drift(pos: ti.template(), vel: ti.template(), active: ti.template(), n: ti.
            dt: ti.f64):
     for i in range(n):
         if active[i] == 1:
-            pos[i] += dt * vel[i]
+            pos[i] += ti.cast(dt * vel[i], pos.dtype)
 
 
 @ti.kernel

@@ -376,3 +376,20 @@ def test_force_free_simulation_keeps_ledger_and_phi0():
     n0 = phi0 / SPHERE_VOLUME * area * length
     sigma = math.sqrt(cs_structure_factor_zero(phi0) / (2 * n0))  # 2 domains' worth passed
     assert abs(np.mean(counts) / n0 - 1) < 4 * sigma, (np.mean(counts), n0, sigma)
+
+
+def test_f32_state_streams_without_overlaps():
+    """Single precision: seam layers read from an f32 state; pairs stay >= d - 1e-5 d."""
+    import taichi as ti
+
+    init_taichi("cpu", "f32")
+    ins = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=5.0, mc_sweeps=10, rng=1)
+    fs = ForceFreeStream(ParticleState(3000, dtype=ti.f32), ins, OutflowRemover(X_OUT))
+    fs.fill()
+    dist = []
+    for _ in range(120):
+        _, new = fs.step(DT)
+        if len(new):
+            dist.append(minimum_pair_distance(fs.positions().astype(float), 8.0))
+    assert len(dist) >= 10 and min(dist) > 1.0 - 1e-5
+    assert fs.ledger.checks == 121
