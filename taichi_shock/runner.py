@@ -15,7 +15,6 @@ import json
 import os
 import shutil
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -117,7 +116,6 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     else:
         atomic_write_text(scene_file, scene.to_toml())
 
-    t_start = time.perf_counter()
     sim = Simulation(scene, arch=arch, precision=precision)
     total, warm = sim.planned_steps()
     if steps is not None:
@@ -195,7 +193,6 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         writer.set_timings(sim.timings())
         writer.flush()
     finished = sim.step_count >= total
-    wall = time.perf_counter() - t_start
     if not finished:
         writer.close()
         return {"steps": sim.step_count, "finished": False}
@@ -204,6 +201,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     writer.close()
     counts = _counts(sim.ledger)
     timings = sim.timings()
+    wall = timings["wall_s"]  # every leg of a resumed run
     summary: dict[str, Any] = {
         "scene": scene.name,
         "steps": sim.step_count,
@@ -215,6 +213,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "active": counts["active"],
         "wall_s": wall,
         "particle_steps_per_s": sim.particle_steps / max(wall, 1e-9),
+        "dem_particle_steps_per_s": sim.particle_steps / max(timings["dem_s"], 1e-9),
         "arch": sim.arch,
         "precision": sim.precision,
         "voronoi_s": timings["voronoi_s"],

@@ -109,6 +109,8 @@ class Simulation:
         self.last_voronoi_step = -1
         self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi)
         self._initialised = False
+        self._t_created = time.perf_counter()
+        self._wall_before = 0.0  # wall seconds of earlier legs of a resumed run
 
     # ---------------------------------------------------------------- set-up
     def expected_capacity(self) -> int:
@@ -222,6 +224,10 @@ class Simulation:
 
     def timings(self) -> dict[str, float]:
         t = {f"{k}_s": v for k, v in self.timer.seconds.items()}
+        wall = self._wall_before + time.perf_counter() - self._t_created
+        t["wall_s"] = wall
+        t["other_s"] = wall - sum(self.timer.seconds.values())  # set-up, compilation, Python
+        t["particle_steps"] = self.particle_steps
         t["voronoi_calls"] = self.voronoi.calls
         t["voronoi_backend"] = getattr(self.voronoi.backend, "name", "?")
         return t
@@ -240,6 +246,8 @@ class Simulation:
             "ledger": self.ledger.as_dict(),
             "inflow": self.inflow.state_dict(),
             "timings": self.timer.seconds,
+            "wall_s": self._wall_before + time.perf_counter() - self._t_created,
+            "particle_steps": self.particle_steps,
         }
         # Rebuild neighbour lists here as a resumed run will, so both continue identically.
         self.dem.invalidate()
@@ -254,6 +262,8 @@ class Simulation:
         self.ledger.load_dict(meta["ledger"])
         self.inflow.load_state_dict(meta["inflow"])
         self.timer.seconds.update(meta.get("timings", {}))
+        self._wall_before = float(meta.get("wall_s", 0.0))
+        self.particle_steps = int(meta.get("particle_steps", 0))
         self.dem.invalidate()
         self._initialised = True
         self.ledger.check(self.state)

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""Reproduction report: the paper's case-level numbers from analysed runs of this code.
+
+    python tools/reproduce.py runs/repro/case1_reduced_e0.4 runs/repro/case1_reduced_e0.7 ... \
+        --out docs/reproduction --markdown docs/reproduction/table.md
+
+Each RUN_DIR must hold run.h5 with /statistics (``taichi-shock run`` analyses at the end;
+``taichi-shock analyze RUN_DIR`` does it again). For each run it prints and tabulates: e, the
+relaxation length (where the slip <v_x> - u1 falls to 5 % of its value behind the shock),
+<phi> far downstream against phie, the peak granular temperature and its location, the T_x
+share at the peak, the downstream Voronoi variance, the largest plane-average deviation of
+phi from the ensemble mean downstream, and the upstream 3Gamma KS distance. It writes figures
+across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only (no Taichi).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+
+def run_numbers(run_dir: Path) -> dict:
+    path = Path(run_dir) / "run.h5"
+    with h5py.File(path, "r") as f:
+        st = f["statistics"]
+        a = dict(st.attrs)
+        centre = st["slab_centre"][...]
+        phi = st["phi"][...]
+        phi_plane = st["phi_plane"][...]
+        vx = st["velocity_mean"][...][:, 0]
+        shares = st["T_shares"][...]
+        var_scaled = st["phi_v_var_scaled"][...]
+        var = st["phi_v_var"][...]
+        sh = dict(f["shock"].attrs)
+        e = float(f["scene"].attrs.get("particles.restitution", np.nan))
+        name = str(f["scene"].attrs.get("name", Path(run_dir).name))
+        timings = dict(f["timings"].attrs) if "timings" in f else {}
+    u1 = float(sh.get("gas_u1", sh.get("ue_u0", np.nan)))
+    phie = float(sh["phie"])
+    down = centre > 0
+    # relaxation length: slip relative to its first downstream slab value
+    slip = vx - u1
+    first = np.argmax(down)
+    rel = slip / slip[first]
+    below = np.nonzero(down & (rel < 0.05))[0]
+    x_relax = float(centre[below[0]]) if len(below) else float("nan")
+    i_peak = int(np.nanargmin(np.abs(centre - a["x_peak"])))
+    d0, d1 = a["downstream_window"]
+    win = (centre >= d0) & (centre < d1)
+    dev = np.abs(phi_plane - phi) / phi
+    return {
+        "run": name, "e": e, "x_relax_d": x_relax,
+        "phi_downstream": float(a["phi_downstream"]), "phie": phie,
+        "T_peak": float(a["T_peak"]), "x_peak_d": float(a["x_peak"]),
+        "Tx_share_at_peak": float(shares[i_peak, 0]),
+        "Tx_share_downstream_range": [float(np.nanmin(shares[down, 0])),
+                                      float(np.nanmax(shares[down, 0]))],
+        "phi_v_var_downstream": float(np.nanmean(var[win])),
+        "phi_v_var_scaled_downstream": float(np.nanmean(var_scaled[win])),
+        "plane_dev_max_downstream": float(np.nanmax(dev[down & (centre > 10)])),
+        "ks_upstream": float(a.get("ks_upstream", np.nan)),
+        "n_samples": int(a["n_samples"]),
+        "wall_s": float(timings.get("wall_s", np.nan)) if timings else float("nan"),
+    }
+
+
+def figures(rows: list[dict], out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out.mkdir(parents=True, exist_ok=True)
+    rows = sorted(rows, key=lambda r: r["e"])
+    e = [r["e"] for r in rows]
+    paths = []
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
+    ax[0].plot(e, [r["T_peak"] for r in rows], "o-")
+    ax[0].set_xlabel("e")
+    ax[0].set_ylabel("peak T / a0^2")
+    ax[1].plot(e, [r["x_peak_d"] for r in rows], "o-")
+    ax[1].set_xlabel("e")
+    ax[1].set_ylabel("x of peak T / d")
+    fig.tight_layout()
+    p = out / "peak_temperature_vs_e.png"
+    fig.savefig(p, dpi=120)
+    paths.append(p)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4.5, 3.5))
+    ax.plot(e, [r["phi_v_var_scaled_downstream"] for r in rows], "o-")
+    ax.set_xlabel("e")
+    ax.set_ylabel("downstream var(phi_v) / upstream")
+    fig.tight_layout()
+    p = out / "voronoi_variance_vs_e.png"
+    fig.savefig(p, dpi=120)
+    paths.append(p)
+    plt.close(fig)
+    return paths
+
+
+def markdown(rows: list[dict]) -> str:
+    head = ("| run | e | relax. length (d) | <phi> downstream / phie | peak T (a0^2) | x peak (d) "
+            "| T_x share at peak | var(phi_v) downstream (scaled) | max plane dev. | KS up |")
+    lines = [head, "|" + "---|" * 10]
+    for r in sorted(rows, key=lambda r: (r["run"], r["e"])):
+        lines.append(
+            f"| {r['run']} | {r['e']:.1f} | {r['x_relax_d']:.0f} | {r['phi_downstream']:.3f} / "
+            f"{r['phie']:.4f} | {r['T_peak']:.3g} | {r['x_peak_d']:.1f} | "
+            f"{r['Tx_share_at_peak']:.2f} | {r['phi_v_var_downstream']:.3g} "
+            f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} | "
+            f"{r['ks_upstream']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+", help="analysed run folders")
+    ap.add_argument("--out", default="docs/reproduction", help="figure folder")
+    ap.add_argument("--markdown", help="write the table here")
+    ap.add_argument("--json", help="write the numbers here")
+    args = ap.parse_args()
+    rows = [run_numbers(Path(r)) for r in args.runs]
+    print(markdown(rows))
+    for p in figures(rows, Path(args.out)):
+        print(f"wrote {p}")
+    if args.markdown:
+        Path(args.markdown).write_text(markdown(rows))
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2))
+
+
+if __name__ == "__main__":
+    main()
