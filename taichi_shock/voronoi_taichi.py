@@ -34,7 +34,6 @@ Precision: positions are converted to f64 on the host and every kernel quantity 
 whatever the scene precision (``default_fp``) Taichi was initialised with.
 """
 
-import math
 import time
 
 import numpy as np
@@ -49,7 +48,7 @@ I32 = ti.i32
 OK = 0
 PLANE_OVERFLOW = 1
 TRIANGLE_OVERFLOW = 2
-CANDIDATE_OVERFLOW = 3
+CANDIDATE_OVERFLOW = 3  # reserved: a full first-block buffer clips at once instead
 NOT_CONVERGED = 4
 TOPOLOGY = 5
 DEGENERATE = 6
@@ -60,14 +59,14 @@ STATUS_NAMES = {OK: "ok", PLANE_OVERFLOW: "plane overflow", TRIANGLE_OVERFLOW: "
 
 _INF = 1.0e300
 
-# index of the float and int parameters passed to the kernel
+# layout of the float (fp) and int (ip) parameter arrays passed to the kernel
 _FP = dict(x0=0, y0=1, z0=2, hx=3, hy=4, hz=5, lx=6, ly=7, lz=8,
            bx0=9, bx1=10, by0=11, by1=12, bz0=13, bz1=14, tol=15, box=16)
 # corners of the starting box: (x side, y side, z side, orientation sign)
 _CORNERS = [(c & 1, (c >> 1) & 1, (c >> 2) & 1,
              (2 * (c & 1) - 1) * (2 * ((c >> 1) & 1) - 1) * (2 * ((c >> 2) & 1) - 1))
             for c in range(8)]
-_IP = dict(gx=0, gy=1, gz=2, px=3, py=4, pz=5, kmax=6, subset=7)
+_IP = dict(gx=0, gy=1, gz=2, px=3, py=4, pz=5, kmax=6, subset=7, first_block=8)
 
 
 @ti.func
@@ -577,6 +576,8 @@ class TaichiVoronoi:
         self._scratch: dict[tuple, _Scratch] = {}
         self.stats: dict[str, object] = {}
         self.last_status: np.ndarray | None = None
+        # per particle, first pass: (points buffered, bisectors tested, clips, rings + 1)
+        self.last_diag: np.ndarray | None = None
 
     # -- helpers ------------------------------------------------------------------------------
     def _workers(self, n: int) -> int:
@@ -660,7 +661,8 @@ class TaichiVoronoi:
         diag = np.zeros((n, 4), dtype=np.int32)
         self._run(pos, start, None, fp, ip, n, self.max_planes, self.max_triangles,
                   self.max_candidates, self.max_rings, vol, status, diag)
-        self.last_diag = diag
+        self.last_diag = np.empty_like(diag)
+        self.last_diag[order] = diag
         if ti.lang.impl.current_cfg().arch != ti.cpu:
             ti.sync()
         first_status = status.copy()
@@ -754,7 +756,3 @@ def auto_backend():
         _VERDICT.clear()
         _VERDICT[key] = tb if ok else HostVoronoi()
     return _VERDICT[key]
-
-
-def domain_volume(bounds: Bounds) -> float:
-    return math.prod(hi - lo for lo, hi in bounds)
