@@ -126,8 +126,7 @@ class VerletList:
     SCAN_BLOCK = 256
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
-                 max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None,
-                 sort: bool = True):
+                 max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
         if skin <= 0:
             raise ValueError(f"skin must be > 0, got {skin}")
         self.state = state
@@ -135,7 +134,6 @@ class VerletList:
         self.cutoff = float(cutoff)
         self.skin = float(skin)
         self.list_cutoff = self.cutoff + self.skin
-        self.sort = bool(sort)
         L = box.lengths
         nc = []
         for a in range(3):
@@ -199,13 +197,12 @@ class VerletList:
         self.csr_capacity = 0
         # one scratch buffer per permuted field
         self._pairs = []
-        if self.sort:
-            for f in state.per_particle_fields().values():
-                if isinstance(f, ti.MatrixField):
-                    tmp = ti.Vector.field(f.n, f.dtype, cap)
-                else:
-                    tmp = ti.field(f.dtype, cap)
-                self._pairs.append((f, tmp))
+        for f in state.per_particle_fields().values():
+            if isinstance(f, ti.MatrixField):
+                tmp = ti.Vector.field(f.n, f.dtype, cap)
+            else:
+                tmp = ti.field(f.dtype, cap)
+            self._pairs.append((f, tmp))
         self.K = 0
         self._fb = None
         self.nbr = None
@@ -260,7 +257,7 @@ class VerletList:
         self._bin(n)
         self._scan()
         self._scatter(n)
-        if self.sort and n > 0:
+        if n > 0:  # the list, the cells and the slabs all assume slots in cell order
             self._permute(n)
         self.n_active = int(self.cell_start[self.ncell])
         while True:
