@@ -153,8 +153,9 @@ SCHEMA: dict[str, list[Key]] = {
     "inflow": [
         _k("batch_width_d", F, 5.0, "Width of each batch of particles generated upstream of "
            "the inflow plane.", "d", lo=1, hi=100),
-        _k("mc_sweeps", int, 30, "Hard-sphere Monte Carlo sweeps that equilibrate each batch "
-           "against the particles already placed.", "-", lo=0, hi=10000),
+        _k("mc_sweeps", int, 60, "Hard-sphere Monte Carlo sweeps that equilibrate each batch "
+           "against the particles already placed (60 converges g(contact) at phi0 <= 0.1; "
+           "use about 100 at phi0 >= 0.25, docs/boundaries.md).", "-", lo=0, hi=10000),
     ],
     "output": [
         _k("dir", str, None, "Output folder; default runs/<name>. The CLI's --out wins.",
@@ -255,7 +256,7 @@ class VoronoiConfig:
 @dataclass(frozen=True)
 class InflowConfig:
     batch_width_d: float = 5.0
-    mc_sweeps: int = 30
+    mc_sweeps: int = 60
 
 
 @dataclass(frozen=True)

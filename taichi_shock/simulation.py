@@ -96,7 +96,7 @@ class Simulation:
             x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
             batch_width=scene.inflow.batch_width_d, mc_sweeps=scene.inflow.mc_sweeps,
             rng=self.rng)
-        self.outflow = OutflowRemover(p.x_out)
+        self.outflow = OutflowRemover(p.x_out, slack=1.5)  # batch deletions (docs/boundaries.md)
         self.ledger = ParticleLedger()
         self.voronoi = VoronoiVolumeFraction(make_backend(scene.voronoi.backend), p.x_in,
                                              p.x_out, w, outside_value=p.phi0)
