@@ -108,9 +108,12 @@ class HostVoronoi:
         lengths = [hi - lo for lo, hi in bnd]
         bs = self.block_size or (float(np.prod(lengths)) / n * 5.0) ** (1.0 / 3.0)
         blocks = tuple(max(1, int(length / bs)) for length in lengths)
-        cells = native(np.ascontiguousarray(p, dtype=np.float64),
-                       np.arange(n, dtype=np.int32), bnd, blocks, per, 8,
-                       (False, False, False))
+        try:
+            cells = native(np.ascontiguousarray(p, dtype=np.float64),
+                           np.arange(n, dtype=np.int32), bnd, blocks, per, 8,
+                           (False, False, False))
+        except TypeError:  # a pyvoro2 whose private routine changed: take the public route
+            return None
         if len(cells) != n:
             return None
         vol = np.empty(n)
