@@ -122,10 +122,11 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
     engine.run(warmup)
     ti.sync()
     r0 = engine.rebuilds
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     engine.run(steps)
     ti.sync()
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0  # all threads of this process: insensitive to waiting
     contacts = engine.contact_count()
     return {
         "arch": concrete,
@@ -138,6 +139,8 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
         "dt_s": w.dt_s,
         "skin_d": w.skin_d,
         "wall_s": wall,
+        "cpu_s": cpu,
+        "cpu_ns_per_particle_step": cpu / (n * steps) * 1e9,
         "particle_steps_per_s": n * steps / wall,
         "ns_per_particle_step": wall / (n * steps) * 1e9,
         "rebuilds": engine.rebuilds - r0,

@@ -39,16 +39,20 @@ def main(argv=None) -> int:
         rows.append(best)
         if not args.json:
             print(f"N {len(w.positions_d):>8}  steps {steps:>5}  ns/particle-step "
-                  f"{best['ns_per_particle_step']:7.2f}"
+                  f"{best['ns_per_particle_step']:7.2f} "
+                  f"(CPU {best['cpu_ns_per_particle_step']:6.2f})"
                   f"  particle-steps/s {best['particle_steps_per_s']:.4g}  rebuilds "
                   f"{best['rebuilds']}  bytes/particle {best['bytes_per_particle']:.0f}",
                   flush=True)
     t = [r["ns_per_particle_step"] for r in rows]
     spread = max(t) / min(t) - 1.0
+    c = [r["cpu_ns_per_particle_step"] for r in rows]
+    cpu_spread = max(c) / min(c) - 1.0
     if args.json:
-        print(json.dumps({"rows": rows, "spread": spread}))
+        print(json.dumps({"rows": rows, "spread": spread, "cpu_spread": cpu_spread}))
     else:
-        print(f"max/min - 1 of time per particle-step: {100 * spread:.1f} %")
+        print(f"max/min - 1 of time per particle-step: wall {100 * spread:.1f} %, "
+              f"CPU {100 * cpu_spread:.1f} %")
     return 0
 
 
