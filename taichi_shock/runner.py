@@ -198,6 +198,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         return {"steps": sim.step_count, "finished": False}
     if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
         snapshot(sim)  # the final state is always in the run file
+    n_samples = writer.n_samples
     writer.close()
     counts = _counts(sim.ledger)
     timings = sim.timings()
@@ -222,14 +223,18 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "timings": timings,
         "out_dir": str(out),
     }
-    if analyze and stats_every:
-        try:
-            from .analysis.run_analysis import analyze as analyze_run
+    summary["samples"] = n_samples
+    summary["analyzed"] = False
+    if analyze and n_samples:
+        from .analysis.run_analysis import analyze as analyze_run
 
+        try:
             analyze_run(out)
             summary["analyzed"] = True
-        except ImportError:
-            summary["analyzed"] = False
+        except Exception as exc:  # the run itself is complete and kept; say why analysis failed
+            summary["analysis_error"] = f"{type(exc).__name__}: {exc}"
+            print(f"taichi-shock run: analysis failed ({exc}); rerun 'taichi-shock analyze "
+                  f"{out}'", file=sys.stderr)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
 

@@ -1,0 +1,94 @@
+"""`taichi-shock run`: refuses bad scenes and occupied folders before any work; summary keys."""
+
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+TINY = """
+[scene]
+name = "tiny"
+[domain]
+upstream_d = 8.0
+downstream_d = 12.0
+width_d = 5.0
+[inflow]
+batch_width_d = 3.0
+mc_sweeps = 10
+[numerics]
+steps = 120
+warmup_flow_throughs = 0.0
+[voronoi]
+interval = 20
+[output]
+stats_interval = 40
+snapshot_interval = 60
+progress = false
+"""
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "taichi_shock.cli", "run", *args],
+                          capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    d = tmp_path_factory.mktemp("run")
+    scene = d / "tiny.toml"
+    scene.write_text(TINY)
+    out = d / "out"
+    r = run_cli(str(scene), "--out", str(out), "--arch", "cpu")
+    assert r.returncode == 0, r.stderr
+    return scene, out, r
+
+
+def test_summary_and_json_line(tiny_run):
+    scene, out, r = tiny_run
+    line = json.loads(r.stdout.strip().splitlines()[-1])
+    summary = json.loads((out / "summary.json").read_text())
+    for key in ("steps", "inserted", "deleted", "active", "wall_s", "particle_steps_per_s",
+                "voronoi_s"):
+        assert key in summary and key in line
+    assert summary["steps"] == 120
+    assert summary["inserted"] - summary["deleted"] == summary["active"] > 0
+    t = summary["timings"]
+    assert t["wall_s"] >= t["dem_s"] + t["voronoi_s"] > 0  # the breakdown covers the phases
+    with h5py.File(out / "run.h5", "r") as f:
+        assert list(f["samples/step"][: f["samples"].attrs["count"]]) == [40, 80, 120]
+        led = f["ledger"]
+        n = led.attrs["count"]
+        assert np.all(led["inserted"][:n] - led["deleted"][:n] == led["active"][:n])
+    assert (out / "scene.toml").exists()
+
+
+def test_existing_folder_refused(tiny_run, tmp_path):
+    scene, out, _ = tiny_run
+    before = sorted(p.name for p in out.iterdir())
+    r = run_cli(str(scene), "--out", str(out))
+    assert r.returncode == 2 and "--resume" in r.stderr and "--overwrite" in r.stderr
+    assert sorted(p.name for p in out.iterdir()) == before
+    # a finished run resumed is reported as complete, not rerun
+    r = run_cli(str(scene), "--out", str(out), "--resume")
+    assert r.returncode == 0
+
+
+def test_invalid_scene_refused_before_work(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.replace("width_d = 5.0", "width_d = 5.0\nwidht = 3"))
+    out = tmp_path / "never"
+    r = run_cli(str(bad), "--out", str(out))
+    assert r.returncode == 2 and "domain.widht" in r.stderr
+    assert not out.exists()
+    r = run_cli(str(bad.with_name("missing.toml")))
+    assert r.returncode == 2 and "no such scene file" in r.stderr
+
+
+def test_set_override_validated(tmp_path):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY)
+    r = run_cli(str(scene), "--out", str(tmp_path / "o"), "--set", "particles.restitution=1.5")
+    assert r.returncode == 2 and "particles.restitution" in r.stderr

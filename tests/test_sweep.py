@@ -1,0 +1,31 @@
+"""`taichi-shock sweep`: runs scenes on a Dask LocalCluster, reports failures without
+stopping the others, and a second sweep skips finished runs."""
+
+import json
+
+from test_run_cli import TINY
+
+from taichi_shock.backend import cuda_available
+from taichi_shock.sweep import sweep
+
+
+def test_sweep_runs_skips_and_reports(tmp_path):
+    a = tmp_path / "a.toml"
+    a.write_text(TINY.replace('name = "tiny"', 'name = "a"').replace("steps = 120", "steps = 30"))
+    invalid = tmp_path / "bad.toml"
+    invalid.write_text("[gas]\nphi0 = 0.9\n")
+    scenes = [str(a), str(invalid)]
+    if not cuda_available():  # a run that fails at run time: CUDA asked for, none here
+        c = tmp_path / "c.toml"
+        c.write_text(TINY.replace('name = "tiny"', 'name = "c"')
+                     .replace("steps = 120", 'steps = 30\narch = "cuda"'))
+        scenes.append(str(c))
+    out = tmp_path / "runs"
+    res = {r["scene"]: r for r in sweep(scenes, out, threads_per_run=1)}
+    assert res["a"]["status"] == "done"
+    assert json.loads((out / "a" / "summary.json").read_text())["steps"] == 30
+    assert res[str(invalid)]["status"] == "invalid" and "gas.phi0" in res[str(invalid)]["error"]
+    if "c" in res:
+        assert res["c"]["status"] == "failed"
+    again = {r["scene"]: r for r in sweep([str(a)], out, threads_per_run=1)}
+    assert again["a"]["status"] == "skipped"
