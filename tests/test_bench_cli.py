@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 from conftest import requires_liggghts
+
 from taichi_shock.cli import main
 
 

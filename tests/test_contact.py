@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import requires_liggghts
+
 from taichi_shock.bench import table1_contact
 from taichi_shock.collide import DEFAULT_DT_S, Collider
 from taichi_shock.contact import HertzContact, evaluate_normal_force, hertz_elastic_energy

@@ -158,6 +158,15 @@ def test_insertion_invalidate(arch):
     f = state.force.to_numpy()[:2]
     pid = state.pid.to_numpy()[:2]
     assert f[pid == 1][0, 0] > 0 > f[pid == 0][0, 0]
+    # a deletion leaves a hole (not compacted): sorted to the end, no force on anyone
+    act = state.active.to_numpy()
+    act[:2][pid == 0] = 0
+    state.active.from_numpy(act)
+    eng.invalidate()
+    eng.compute_forces()
+    assert eng.contact_count() == 0 and eng.nlist.n_active == 1
+    assert not state.force.to_numpy()[:2].any()
+    assert state.pid.to_numpy()[0] == 1 and state.active.to_numpy()[1] == 0
 
 
 @pytest.mark.parametrize("precision", ["f32"])
