@@ -119,11 +119,12 @@ def test_rebuild_criterion_never_misses_a_contact_in_streaming_flow(arch):
 
 def test_step_parts_equal_step_and_run(arch):
     x, v, L = _lattice_gas(4, 1.2, 10.0, seed=5)
+    state = ParticleState(len(x), force_components=True)
+    eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
     results = []
-    for mode in ("parts", "step", "run"):
-        state = ParticleState(len(x), force_components=True)
-        state.add(x, v)
-        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+    for mode in ("parts", "step", "run"):  # one engine (compiled once), reloaded each time
+        state.load_numpy({"position": x, "velocity": v})
+        eng.invalidate()
         eng.compute_forces()
         if mode == "run":
             eng.run(400)
