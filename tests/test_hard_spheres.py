@@ -51,18 +51,25 @@ def test_mc_keeps_hard_cores_and_reaches_carnahan_starling():
 
 def test_shipped_samples_were_equilibrium_fluid():
     """Every tabulated phi: g(d+) of the generated samples against Carnahan-Starling (4
-    standard errors + 3 %: estimator bias, and CS itself is ~1 % low near 0.5), and at
+    standard errors + 3 %: the extrapolation's bias is 1-2 %, and CS itself is good to ~1 % up
+    to 0.55). Up to phi = 0.55 every row must pass. Beyond, towards the glass transition, the
+    metastable fluid may not relax fully in the generator's sweeps; such rows must be flagged
+    (``equilibrium_ok`` false) so the table says so, and docs/analysis.md discusses them. At
     phi >= 0.494 the kept samples show no crystalline order."""
     t = load_table()
     for r in t.rows:
         cs = hs.carnahan_starling_contact(r["phi"])
         assert r["g_contact_cs"] == pytest.approx(cs)
-        if r["phi"] >= 0.05:  # below, few pairs come near contact and g(d+) is noise
-            assert abs(r["g_contact"] - cs) < 4 * r["g_contact_err"] + 0.03 * cs, r["phi"]
+        ok = r["phi"] < 0.05 or abs(r["g_contact"] - cs) < 4 * r["g_contact_err"] + 0.03 * cs
+        if r["phi"] <= 0.55:
+            assert ok, r["phi"]  # below 0.05 few pairs come near contact: g(d+) is noise
+        assert r.get("equilibrium_ok", True) == ok, r["phi"]
         assert r["overlaps"] == 0
         if r["phi"] >= hs.FREEZING_PHI:
             assert r["solid_fraction_max"] <= hs.CRYSTAL_SOLID_FRACTION, r["phi"]
             assert r["n_samples"] >= 12
+    if t.unrelaxed_from is not None:
+        assert t.unrelaxed_from > 0.55 and not t.relaxed(t.phi_max) and t.relaxed(0.55)
 
 
 def test_crystal_is_detected_and_dense_fluid_is_not():

@@ -108,6 +108,15 @@ def fit_row(phi: float, x_per_sample: list[np.ndarray], n_blocks: int) -> dict:
     }
 
 
+def equilibrium_ok(row: dict) -> bool:
+    """g(d+) within 4 standard errors + 3 % of Carnahan-Starling (the criterion the tests use;
+    below phi = 0.05 too few pairs come near contact to judge, and the row passes)."""
+    if row["phi"] < 0.05:
+        return True
+    cs = row["g_contact_cs"]
+    return bool(abs(row["g_contact"] - cs) < 4 * row["g_contact_err"] + 0.03 * cs)
+
+
 def poisson_row(n: int, boxes: int, rng: np.random.Generator, n_blocks: int) -> dict:
     """Poisson-Voronoi (phi -> 0): fit of V/<V> for uniform random points."""
     vols = []
@@ -268,6 +277,7 @@ def main(argv=None) -> int:
                                 **{f"x{i}": x.astype(np.float64) for i, x in enumerate(xs)})
         row = fit_row(phi, xs, args.blocks)
         row.update(checks)
+        row["equilibrium_ok"] = equilibrium_ok(row)
         rows.append(row)
         log(f"phi = {phi:.3f}: delta = {row['delta']:.4f}+-{row['delta_err']:.4f} m = "
             f"{row['m']:.3f}+-{row['m_err']:.3f} var(phi_v) sample {row['var_phi_v_sample']:.4e}"
@@ -296,7 +306,9 @@ def main(argv=None) -> int:
                                           + (argv if argv is not None else sys.argv[1:])),
                       "python": platform.python_version(),
                       "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                      "seconds": round(time.time() - t_start, 1)},
+                      "seconds": round(time.time() - t_start, 1),
+                      "sampling_seconds": round(sum(r["seconds"] for r in rows), 1),
+                      "refit": bool(args.refit)},
         "poisson": poisson,
         "skipped_crystallised": skipped,
         "rows": rows,

@@ -251,6 +251,10 @@ class ThreeGammaTable:
         self.m_values = np.array(ms)
         self.rows = rows
         self.phi_max = float(self.phi[-1])
+        bad = [r["phi"] for r in rows if not r.get("equilibrium_ok", True)]
+        self.unrelaxed_from = float(min(bad)) if bad else None
+        """The first row the generator flagged as not fully relaxed (g(d+) off Carnahan-Starling),
+        or None. Such rows are used; :meth:`relaxed` says where they matter."""
         self._delta = PchipInterpolator(self.phi, self.delta_values)
         self._lnm = PchipInterpolator(self.phi, np.log(self.m_values))
 
@@ -265,6 +269,14 @@ class ThreeGammaTable:
             raise PhiOutOfRange(f"phi = {phi:g} is outside the fitted range 0 < phi <= "
                                 f"{self.phi_max:g} (equilibrium hard-sphere fluid)")
         return phi
+
+    def relaxed(self, phi: float) -> bool:
+        """False where phi is beyond the last row below the first flagged one (interpolation
+        there leans on a not fully relaxed row)."""
+        if self.unrelaxed_from is None:
+            return True
+        below = self.phi[self.phi < self.unrelaxed_from]
+        return bool(float(phi) <= (below[-1] if below.size else 0.0))
 
     def delta(self, phi):
         return self._delta(phi)
@@ -333,7 +345,7 @@ def summary(phi: float, table: ThreeGammaTable | None = None) -> dict:
     g = table.distribution(phi)
     return {"phi": float(phi), "delta": g.delta, "m": g.m, "alpha": g.alpha,
             "mean_vf": g.mean, "var_vf": g.var, "mean_phi_v": g.phi_v_mean,
-            "var_phi_v": g.phi_v_var}
+            "var_phi_v": g.phi_v_var, "relaxed": table.relaxed(phi)}
 
 
 def wave_summary(phi: float, amplitude: float, table: ThreeGammaTable | None = None,
@@ -395,6 +407,9 @@ def cmd_threegamma(args) -> int:
             ("var_phi_v", "variance of phi_v (eq 39)")]
     for key, label in rows:
         print(f"  {key:<11} {d[key]:.6g}   {label}")
+    if not d["relaxed"]:
+        print(f"  note: rows from phi = {table.unrelaxed_from:g} are metastable fluid not fully "
+              "relaxed (g(d+) above Carnahan-Starling); see docs/analysis.md")
     for w in d.get("wave", []):
         print(f"  wave A = {w['amplitude']:g} ({w['weighting']}): <V_f/V_p> = {w['mean_vf']:.6g},"
               f" var(V_f/V_p) = {w['var_vf']:.6g}")
