@@ -33,6 +33,7 @@ def run_numbers(run_dir: Path) -> dict:
         phi_plane = st["phi_plane"][...]
         vx = st["velocity_mean"][...][:, 0]
         shares = st["T_shares"][...]
+        st_T = st["T"][...]
         var_scaled = st["phi_v_var_scaled"][...]
         var = st["phi_v_var"][...]
         sh = dict(f["shock"].attrs)
@@ -49,19 +50,31 @@ def run_numbers(run_dir: Path) -> dict:
     below = np.nonzero(down & (rel < 0.05))[0]
     x_relax = float(centre[below[0]]) if len(below) else float("nan")
     i_peak = int(np.nanargmin(np.abs(centre - a["x_peak"])))
+    T = st_T
+    x_peak = float(a["x_peak"])
+    if 0 < i_peak < len(T) - 1 and np.all(np.isfinite(T[i_peak - 1:i_peak + 2])):
+        # vertex of the parabola through the peak slab and its neighbours (sub-slab location)
+        y0, y1, y2 = T[i_peak - 1:i_peak + 2]
+        h = centre[i_peak + 1] - centre[i_peak]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            x_peak = float(centre[i_peak] + 0.5 * h * (y0 - y2) / den)
     d0, d1 = a["downstream_window"]
     win = (centre >= d0) & (centre < d1)
-    dev = np.abs(phi_plane - phi) / phi
+    ip = int(a["plane_sample"])
+    rel = (phi_plane - phi[None, :]) / phi[None, :]  # (samples, slabs)
+    far = down & (centre > 10)
     return {
         "run": name, "e": e, "x_relax_d": x_relax,
         "phi_downstream": float(a["phi_downstream"]), "phie": phie,
-        "T_peak": float(a["T_peak"]), "x_peak_d": float(a["x_peak"]),
+        "T_peak": float(a["T_peak"]), "x_peak_d": x_peak,
         "Tx_share_at_peak": float(shares[i_peak, 0]),
         "Tx_share_downstream_range": [float(np.nanmin(shares[down, 0])),
                                       float(np.nanmax(shares[down, 0]))],
         "phi_v_var_downstream": float(np.nanmean(var[win])),
         "phi_v_var_scaled_downstream": float(np.nanmean(var_scaled[win])),
-        "plane_dev_max_downstream": float(np.nanmax(dev[down & (centre > 10)])),
+        "plane_dev_max_downstream": float(np.nanmax(np.abs(rel[ip, far]))),
+        "plane_dev_rms_downstream": float(np.sqrt(np.nanmean(rel[:, far] ** 2))),
         "ks_upstream": float(a.get("ks_upstream", np.nan)),
         "n_samples": int(a["n_samples"]),
         "wall_s": float(timings.get("wall_s", np.nan)) if timings else float("nan"),
@@ -104,15 +117,15 @@ def figures(rows: list[dict], out: Path) -> list[Path]:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| run | e | relax. length (d) | <phi> downstream / phie | peak T (a0^2) | x peak (d) "
-            "| T_x share at peak | var(phi_v) downstream (scaled) | max plane dev. | KS up |")
+            "| T_x share at peak | var(phi_v) downstream (scaled) | plane dev. max / rms | KS up |")
     lines = [head, "|" + "---|" * 10]
     for r in sorted(rows, key=lambda r: (r["run"], r["e"])):
         lines.append(
             f"| {r['run']} | {r['e']:.1f} | {r['x_relax_d']:.0f} | {r['phi_downstream']:.3f} / "
             f"{r['phie']:.4f} | {r['T_peak']:.3g} | {r['x_peak_d']:.1f} | "
             f"{r['Tx_share_at_peak']:.2f} | {r['phi_v_var_downstream']:.3g} "
-            f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} | "
-            f"{r['ks_upstream']:.3f} |")
+            f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} / "
+            f"{r['plane_dev_rms_downstream']:.1%} | {r['ks_upstream']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
