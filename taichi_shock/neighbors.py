@@ -252,14 +252,12 @@ class VerletList:
 
     # ------------------------------------------------------------------ host API
     def rebuild(self) -> None:
-        """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list."""
+        """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list.
+
+        Three launches: sort (bin, scan, scatter, permute), build, rows + finish."""
         n = self.state.n
-        self._bin(n)
-        self._scan()
-        self._scatter(n)
-        if n > 0:  # the list, the cells and the slabs all assume slots in cell order
-            self._permute(n)
-        self.n_active = int(self.cell_start[self.ncell])
+        # the list, the cells and the slabs all assume slots in cell order
+        self.n_active = int(self._sort(n))
         while True:
             self._build(n, self.n_active, self.nbr, self.K)
             m = int(self.max_count[None])
@@ -267,11 +265,10 @@ class VerletList:
                 break
             self.grows += 1
             self._allocate_rows(int(m * 1.25) + 2)
-        self.nnz = int(self._row_offsets(n))
+        self.nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr, self.csr_capacity))
         if self.nnz > self.csr_capacity:
             self._allocate_csr(int(self.nnz * 1.25) + 16)
-        self._compress(n, self.nbr, self.K, self.csr)
-        self._finish(n)
+            self._compress(n, self.nbr, self.K, self.csr, self.csr_capacity)
         self.rebuilds += 1
 
     def needs_rebuild(self) -> bool:
@@ -325,8 +322,8 @@ class VerletList:
         return d
 
     # ------------------------------------------------------------------ kernels
-    @ti.kernel
-    def _bin(self, n: ti.i32):
+    @ti.func
+    def _bin_func(self, n):
         for c in range(self.ncell + 1):
             self.cell_count[c] = 0
         for i in range(n):
@@ -336,8 +333,8 @@ class VerletList:
             self.cell_of[i] = c
             ti.atomic_add(self.cell_count[c], 1)
 
-    @ti.kernel
-    def _scan(self):
+    @ti.func
+    def _scan_func(self):
         B = ti.static(self.SCAN_BLOCK)
         m = ti.static(self.ncell + 1)
         for b in range(self.nblocks):
@@ -359,8 +356,8 @@ class VerletList:
                 self.cell_start[k] = acc
                 acc += self.cell_count[k]
 
-    @ti.kernel
-    def _scatter(self, n: ti.i32):
+    @ti.func
+    def _scatter_func(self, n):
         for c in range(self.ncell + 1):
             self.cell_count[c] = 0
         for i in range(n):
@@ -386,14 +383,25 @@ class VerletList:
                     self.order[w] = i
                     w += 1
 
-    @ti.kernel
-    def _permute(self, n: ti.i32):
-        for pair in ti.static(self._pairs):
-            for k in range(n):
-                pair[1][k] = pair[0][self.order[k]]
-        for pair in ti.static(self._pairs):
-            for k in range(n):
+    @ti.func
+    def _permute_func(self, n):
+        # all fields in one pass each way (two parallel tasks, whatever the field count)
+        for k in range(n):
+            o = self.order[k]
+            for pair in ti.static(self._pairs):
+                pair[1][k] = pair[0][o]
+        for k in range(n):
+            for pair in ti.static(self._pairs):
                 pair[0][k] = pair[1][k]
+
+    @ti.kernel
+    def _sort(self, n: ti.i32) -> ti.i32:
+        """Bin, counting sort, permute every state field; returns the active count."""
+        self._bin_func(n)
+        self._scan_func()
+        self._scatter_func(n)
+        self._permute_func(n)
+        return self.cell_start[self.ncell]
 
     @ti.func
     def _wrap_cell(self, k, a: ti.template()):
@@ -442,8 +450,8 @@ class VerletList:
                     ti.atomic_max(self.max_count[None], cnt)
             self.nbr_count[i] = ti.min(cnt, K)
 
-    @ti.kernel
-    def _row_offsets(self, n: ti.i32) -> ti.i32:
+    @ti.func
+    def _row_offsets_func(self, n):
         """row_start = exclusive prefix sum of nbr_count (blocked: parallel, serial, parallel)."""
         B = ti.static(self.SCAN_BLOCK)
         nb = (n + B - 1) // B
@@ -465,17 +473,32 @@ class VerletList:
             for k in range(b * B, ti.min((b + 1) * B, n)):
                 self.row_start[k] = acc
                 acc += self.nbr_count[k]
+
+    @ti.func
+    def _compress_func(self, n, nbr: ti.template(), K, csr: ti.template(), cap):
+        for i in range(n):
+            if self.row_start[n] <= cap:
+                s = self.row_start[i]
+                for k in range(self.nbr_count[i]):
+                    csr[s + k] = nbr[i * K + k]
+
+    @ti.kernel
+    def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
+                  cap: ti.i32):
+        self._compress_func(n, nbr, K, csr, cap)
+
+    @ti.kernel
+    def _rows_and_finish(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
+                         cap: ti.i32) -> ti.i32:
+        """CSR offsets, compression (when it fits in ``cap``), x_ref, slabs and chunks;
+        returns the number of entries."""
+        self._row_offsets_func(n)
+        self._compress_func(n, nbr, K, csr, cap)
+        self._finish_func(n)
         return self.row_start[n]
 
-    @ti.kernel
-    def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template()):
-        for i in range(n):
-            s = self.row_start[i]
-            for k in range(self.nbr_count[i]):
-                csr[s + k] = nbr[i * K + k]
-
-    @ti.kernel
-    def _finish(self, n: ti.i32):
+    @ti.func
+    def _finish_func(self, n):
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
         # slabs = contiguous ranges of sorted slots; chunks never straddle a slab
