@@ -100,6 +100,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     from .io.vtk import VTKWriter
     from .simulation import Simulation
     from .triggers import Periodic
+    from .warmup import StationarityMonitor
 
     out = Path(out_dir) if out_dir is not None else default_out_dir(scene)
     resuming = prepare_out_dir(out, resume, overwrite)
@@ -122,6 +123,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         total = int(steps)
         warm = min(warm, total // 2)
     sim.phase = "warm-up"
+    monitor = StationarityMonitor.for_run(warm, sim.steps_per_flow_through, total)
 
     writer = HDF5Writer(out / "run.h5", scene, sim.params, resume=resuming)
     ckpt_dir = out / "checkpoints"
@@ -131,6 +133,10 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             raise RunFolderError(f"--resume: no usable checkpoint in {ckpt_dir}")
         arrays, meta = loaded
         sim.load_state_dict(arrays, meta)
+        if "warmup" in meta:
+            # saved inside the checkpoint step, before that step's record(): redo it
+            monitor = StationarityMonitor.from_state_dict(meta["warmup"])
+            monitor.record(sim.step_count, sim.ledger.active)
         writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
         truncate_outputs(out, sim.step_count)
     else:
@@ -142,7 +148,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     stats_every = o.stats_interval
 
     def sample(s: Simulation) -> None:
-        if s.step_count < warm:
+        if not monitor.sampling(s.step_count):
             return
         s.phase = "sampling"
         s.ensure_fresh_voronoi()
@@ -170,6 +176,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         writer.flush()
         arrays, meta = s.state_dict()
         meta["run_file"] = writer.counts()  # checked against run.h5 on resume
+        meta["warmup"] = monitor.state_dict()
         write_checkpoint(ckpt_dir, s.step_count, arrays, meta)
 
     if stats_every:
@@ -187,6 +194,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             if stop_after is not None and sim.step_count - start_step >= stop_after:
                 break
             sim.step()
+            monitor.record(sim.step_count, sim.ledger.active)
             bar(sim)
     finally:
         bar.close(sim)
@@ -206,7 +214,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     summary: dict[str, Any] = {
         "scene": scene.name,
         "steps": sim.step_count,
-        "warmup_steps": warm,
+        **monitor.summary(),
         "dt_s": sim.params.dt_s,
         "time_s": sim.time * sim.params.scales.time_s,
         "inserted": counts["inserted"],

@@ -1,0 +1,31 @@
+"""The warm-up criterion: sampling starts once the particle count stops drifting."""
+
+from taichi_shock.warmup import StationarityMonitor
+
+
+def test_waits_for_a_plateau_then_samples():
+    mon = StationarityMonitor.for_run(warm_steps=600, steps_per_flow_through=400,
+                                      total_steps=4000)
+    for step in range(1, 4001):
+        count = 1000 + min(step, 1500)  # grows until step 1500, then flat
+        mon.record(step, count)
+        if mon.sampling_from is not None:
+            break
+    assert mon.stationary is True
+    assert 1500 < mon.sampling_from <= 1500 + 2 * mon.window_steps
+    assert mon.sampling(mon.sampling_from) and not mon.sampling(mon.sampling_from - 1)
+
+
+def test_gives_up_at_max_steps_and_says_so():
+    mon = StationarityMonitor.for_run(warm_steps=100, steps_per_flow_through=100,
+                                      total_steps=10000)
+    for step in range(1, 1000):
+        mon.record(step, 100 + 10 * step)  # never stationary
+    assert mon.sampling_from == mon.max_steps == 300 and mon.stationary is False
+
+
+def test_no_warmup_samples_from_start_and_state_round_trips():
+    mon = StationarityMonitor.for_run(0, 100, 1000)
+    assert mon.sampling(0) and mon.stationary is None
+    again = StationarityMonitor.from_state_dict(mon.state_dict())
+    assert again == mon
