@@ -27,6 +27,7 @@ interval = 20
 stats_interval = 40
 snapshot_interval = 60
 progress = false
+force_components = true
 """
 
 
@@ -63,6 +64,14 @@ def test_summary_and_json_line(tiny_run):
         n = led.attrs["count"]
         assert np.all(led["inserted"][:n] - led["deleted"][:n] == led["active"][:n])
     assert (out / "scene.toml").exists()
+    # issue 5: each particle's force components in the outputs, for diagnosis
+    from taichi_shock.io.hdf5 import read_snapshot
+
+    snap = read_snapshot(out / "run.h5")
+    for k in ("f_qs", "f_pg", "f_iu", "f_contact"):
+        assert snap[k].shape == snap["position"].shape and np.isfinite(snap[k]).all()
+    behind = snap["position"][:, 0] > 1.0
+    assert behind.any() and (snap["f_qs"][behind, 0] < 0).all()  # drag decelerates
 
 
 def test_existing_folder_refused(tiny_run, tmp_path):
