@@ -12,8 +12,8 @@ what the inserter makes.
   conditioned on the particles within d of the frontier (read from the state), see
   :mod:`taichi_shock.insertion`. Particles therefore exist in ``[x_in - margin - batch_width,
   x_in)`` too (the buffer); only those in ``[x_in, x_out]`` belong to the statistics.
-* :class:`OutflowRemover` marks particles past ``x_out`` inactive (a kernel over the slots);
-  the caller compacts and invalidates neighbour lists.
+* :class:`OutflowRemover` marks particles past ``x_out`` inactive (one kernel launch over the
+  slots per step); the caller compacts and invalidates neighbour lists.
 * :class:`ParticleLedger` counts inserted and deleted particles and checks, at every step,
   that inserted - deleted equals the active particles in the state.
 
@@ -63,21 +63,31 @@ def _gather_slab(pos: ti.template(), active: ti.template(), n: ti.i32, lo: ti.f6
 
 
 @ti.kernel
-def _count_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64) -> ti.i32:
-    c = 0
-    for i in range(n):
-        if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
-            c += 1
-    return c
-
-
-@ti.kernel
 def _mark_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64) -> ti.i32:
     c = 0
     for i in range(n):
         if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
             active[i] = 0
             c += 1
+    return c
+
+
+@ti.kernel
+def _remove_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64,
+                   x_due: ti.f64) -> ti.i32:
+    """If any active particle is beyond x_due, mark every one beyond x_cut inactive (as
+    _mark_beyond); returns how many were marked. One launch: a parallel count, then (only
+    when due, rarely) a serial marking pass."""
+    due = 0
+    for i in range(n):
+        if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_due:
+            due += 1
+    c = 0
+    if due > 0:
+        for i in range(n):
+            if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
+                active[i] = 0
+                c += 1
     return c
 
 
@@ -331,9 +341,9 @@ class OutflowRemover:
         """Mark the particles past the outflow plane inactive; returns how many."""
         if state.n == 0:
             return 0
-        if self.slack > 0 and _count_beyond(state.position, state.active, state.n,
-                                            self.x_out + self.slack) == 0:
-            return 0
+        if self.slack > 0:  # count beyond x_out + slack and mark beyond x_out: one launch
+            return int(_remove_beyond(state.position, state.active, state.n, self.x_out,
+                                      self.x_out + self.slack))
         return int(_mark_beyond(state.position, state.active, state.n, self.x_out))
 
 
@@ -375,10 +385,15 @@ class ParticleLedger:
         self.record_deleted(deleted)
         self.steps += 1
 
-    def check(self, state) -> int:
+    def check(self, state, active: int | None = None) -> int:
         """Assert inserted - deleted == state.n_active (the kernel count, not ``state.n``);
-        returns the active count or raises :class:`LedgerError`."""
-        active = int(state.n_active)
+        returns the active count or raises :class:`LedgerError`.
+
+        ``active``: that count when a kernel that ran anyway this step already made it from
+        the ``active`` flags of ``[0, state.n)`` after every slot change of the step (the
+        simulation passes what ``GasForces.apply`` returns); None counts with
+        ``state.n_active`` (one more launch)."""
+        active = int(state.n_active if active is None else active)
         if active != self.expected_active:
             raise LedgerError(
                 f"particle ledger broken after {self.steps} steps: inserted {self.inserted} - "

@@ -11,9 +11,10 @@ One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/HELPERS.md):
 1. half kick + drift, wrap y and z                    (DEMEngine.first_half)
 2. outflow removal, inflow insertion, compaction       (OutflowRemover, InflowInserter)
 3. neighbour check, contact forces                     (DEMEngine.compute_forces)
-4. gas forces + inviscid-unsteady history              (GasForces.apply)
-5. half kick                                           (DEMEngine.second_half)
-6. ledger check; observers on their triggers (Voronoi refresh first, then samplers/writers)
+4. gas forces + inviscid-unsteady history              (GasForces.apply, one launch)
+5. ledger check (every step; the active count comes from the gas kernel of step 4 when there
+   are gas forces, else from ``state.n_active``); half kick   (DEMEngine.second_half)
+6. observers on their triggers (Voronoi refresh first, then samplers/writers)
 """
 
 from __future__ import annotations
@@ -132,20 +133,22 @@ class Simulation:
         self.ledger.record_inserted(len(pos))
         self.dem.invalidate()
         self.refresh_voronoi()
-        self.compute_forces()
-        self.ledger.check(self.state)
+        self.ledger.check(self.state, self.compute_forces())
         self._initialised = True
 
     def add_observer(self, name: str, trigger: Trigger, fn: Callable[[Simulation], None]) -> None:
         self.observers.append(Observer(name, trigger, fn))
 
     # ---------------------------------------------------------------- the step
-    def compute_forces(self) -> None:
+    def compute_forces(self) -> int | None:
+        """Contact then gas forces. Returns the active count the gas kernel made from the
+        ``active`` flags (for the ledger check), None without gas forces."""
         with self.timer("dem"):
             self.dem.compute_forces()
-        if self.gas is not None:
-            with self.timer("gas"):
-                self.gas.apply()
+        if self.gas is None:
+            return None
+        with self.timer("gas"):
+            return self.gas.apply()
 
     def step(self) -> None:
         """Advance one time step. The order of operations is documented in the module."""
@@ -154,8 +157,12 @@ class Simulation:
         with self.timer("dem"):
             self.dem.first_half()
         with self.timer("boundaries"):
-            self.update_boundaries()
-        self.compute_forces()
+            self.update_boundaries(check=False)
+        active = self.compute_forces()
+        with self.timer("boundaries"):
+            # The ledger check of this step, on the slots as the boundaries (and a rebuild's
+            # sort) left them; the count comes from the gas kernel when there is one.
+            self.ledger.check(self.state, active)
         with self.timer("dem"):
             self.dem.second_half()
         self.step_count += 1
@@ -166,7 +173,9 @@ class Simulation:
                 with self.timer("voronoi" if obs.name == "voronoi" else "observers"):
                     obs.fn(self)
 
-    def update_boundaries(self) -> None:
+    def update_boundaries(self, check: bool = True) -> None:
+        """Step 2; ``check=False`` leaves the ledger check to the caller (step() makes it
+        after the forces, with the active count the gas kernel returns)."""
         removed = self.outflow.apply(self.state)
         pos, vel = self.inflow.advance(self.params.dt, self.state)
         if removed:
@@ -176,7 +185,8 @@ class Simulation:
         if removed or len(pos):
             self.dem.invalidate()
         self.ledger.record(inserted=len(pos), deleted=removed)
-        self.ledger.check(self.state)
+        if check:
+            self.ledger.check(self.state)
 
     def refresh_voronoi(self) -> None:
         self.voronoi.refresh(self.state)

@@ -15,10 +15,15 @@ kernel class that maps it over a :class:`~taichi_shock.state.ParticleState`:
     ...each step, after contact forces were written to state.force:
     gas.apply()                                      # force += f_qs + f_pg + f_iu
 
+``apply()`` is ONE kernel launch (:mod:`.fused`) calling the same laws as the per-force kernels,
+bitwise equal to running them one after the other (``apply_separate()``, kept for tests and
+diagnostics); it returns the active count the simulation's ledger check uses.
+
 The viscous-unsteady (Basset) force is neglected, as in the paper. See docs/model.md.
 """
 
 from ..scene import ForcesConfig
+from .fused import FusedGasForces
 from .gas import GasConstants
 from .inviscid_unsteady import InviscidUnsteadyForce
 from .pressure_gradient import PressureGradientForce
@@ -58,6 +63,10 @@ class GasForces:
                                   if config.pressure_gradient else None)
         self.inviscid_unsteady = (InviscidUnsteadyForce(self.constants, self.dt)
                                   if config.inviscid_unsteady else None)
+        self.fused = FusedGasForces(
+            self.constants, self.dt, quasi_steady=config.quasi_steady,
+            pressure_gradient=config.pressure_gradient,
+            inviscid_unsteady=config.inviscid_unsteady, unset_phi_v=unset_phi_v)
         if state.force_components:
             # Components of disabled forces stay zero (enabled ones are rewritten every step).
             for f in (state.f_qs, state.f_pg, state.f_iu):
@@ -69,8 +78,17 @@ class GasForces:
         return [f for f in (self.quasi_steady, self.pressure_gradient, self.inviscid_unsteady)
                 if f is not None]
 
-    def apply(self) -> None:
-        """Add the enabled gas forces to ``state.force``; advance the iu history one step."""
+    def apply(self) -> int:
+        """Add the enabled gas forces to ``state.force``; advance the iu history one step.
+
+        One kernel launch for all enabled forces. Returns the number of active slots in
+        ``[0, state.n)``, counted from the ``active`` flags by that same kernel (the
+        simulation's per-step ledger check uses it; no extra launch)."""
+        return self.fused.apply(self.state)
+
+    def apply_separate(self) -> None:
+        """As :meth:`apply` with one kernel per force (the reference the fused kernel is
+        tested against, bitwise)."""
         for f in self.forces:
             f.add_to(self.state)
 
@@ -83,5 +101,5 @@ class GasForces:
             self.inviscid_unsteady.prime(self.state, start, stop)
 
 
-__all__ = ["GasForces", "GasConstants", "QuasiSteadyDrag", "PressureGradientForce",
-           "InviscidUnsteadyForce", "UNSET_PHI_MODES"]
+__all__ = ["GasForces", "FusedGasForces", "GasConstants", "QuasiSteadyDrag",
+           "PressureGradientForce", "InviscidUnsteadyForce", "UNSET_PHI_MODES"]

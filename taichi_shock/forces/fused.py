@@ -1,0 +1,114 @@
+"""All enabled gas forces in ONE kernel launch per step (what :meth:`GasForces.apply` runs).
+
+The kernel runs the loops of the per-force kernels (:class:`~.quasi_steady.QuasiSteadyDrag`,
+:class:`~.pressure_gradient.PressureGradientForce`,
+:class:`~.inviscid_unsteady.InviscidUnsteadyForce`), calling the same ``@ti.func`` laws with
+the same statements, one top-level loop each, in that order, so ``force`` ends up as
+``((f_contact + f_qs) + f_pg) + f_iu`` exactly as after the three separate launches (bitwise:
+tests/test_fused_forces.py compares the two paths on every arch). Disabled forces are compiled
+out (``ti.static``). The top-level loops are offloaded tasks of ONE launch: what is saved is
+the Python and launch overhead of two kernels (about 0.3 ms each on the 2-core CPU), not the
+passes over memory.
+
+It also counts the active slots of ``[0, n)`` it visited and returns that count: the
+simulation's ledger check uses it instead of a separate counting launch (the count is still
+made from the ``active`` flags, at every step).
+"""
+
+import taichi as ti
+
+from .gas import GasConstants, surface_fraction
+from .inviscid_unsteady import (
+    PREFACTOR,
+    advance_history,
+    density_slip_jump,
+    kernel_step_factors,
+    shock_source_increment,
+)
+from .pressure_gradient import pressure_gradient_force
+from .quasi_steady import UNSET_PHI_MODES, effective_volume_fraction, quasi_steady_force
+
+
+@ti.data_oriented
+class FusedGasForces:
+    """One launch: f_qs, f_pg, f_iu (those enabled) added to ``state.force``, components
+    written when ``state.force_components``, iu history advanced by one step of ``dt``."""
+
+    def __init__(self, gas: GasConstants, dt: float, *, quasi_steady: bool = True,
+                 pressure_gradient: bool = True, inviscid_unsteady: bool = True,
+                 unset_phi_v: str = "continuity"):
+        if unset_phi_v not in UNSET_PHI_MODES:
+            raise ValueError(f"unset_phi_v must be one of {UNSET_PHI_MODES}, got {unset_phi_v!r}")
+        self.gas = gas
+        self.dt = float(dt)
+        self.enabled = (bool(quasi_steady), bool(pressure_gradient), bool(inviscid_unsteady))
+        self._mode = UNSET_PHI_MODES.index(unset_phi_v)
+        self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
+
+    def apply(self, state) -> int:
+        """Add the enabled forces; returns the number of active slots in [0, state.n)."""
+        if state.n == 0:
+            return 0
+        g = self.gas
+        er, ei, cr, ci = self.factors
+        qs, pg, iu = self.enabled
+        return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
+                               g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
+                               er, ei, cr, ci, qs, pg, iu, self._mode))
+
+    @ti.kernel
+    def _apply(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
+               rho1: float, p0: float, p1: float, rho_p: float, nu_g: float, phi0: float,
+               pref: float, inv_dt: float, er: float, ei: float, cr: float, ci: float,
+               qs: ti.template(), pg: ti.template(), iu: ti.template(),
+               mode: ti.template()) -> ti.i32:
+        # One top-level loop per force: each is its own offloaded task (compiled on its own,
+        # exactly as the per-force kernel's loop), all in one launch. A single loop doing the
+        # three laws per particle is NOT bitwise the separate kernels: under Taichi's fast
+        # math the compiler shares and reassociates subexpressions across the laws (seen:
+        # 1-ulp differences in f_pg, f_iu and the iu history).
+        count = 0  # active slots, counted in the first loop (no extra task)
+        if ti.static(qs):  # the loop of QuasiSteadyDrag._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    v = state.velocity[i]
+                    psi = surface_fraction(state.position[i][0])
+                    phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
+                    f = quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g)
+                    state.force[i] += f
+                    if ti.static(state.force_components):
+                        state.f_qs[i] = f
+        if ti.static(pg):  # the loop of PressureGradientForce._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not qs):
+                        count += 1
+                    psi = surface_fraction(state.position[i][0])
+                    fx = pressure_gradient_force(psi, p0, p1, rho_p)
+                    state.force[i][0] += fx
+                    if ti.static(state.force_components):
+                        state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
+        if ti.static(iu):  # the loop of InviscidUnsteadyForce._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not (qs or pg)):
+                        count += 1
+                    psi_new = surface_fraction(state.position[i][0])
+                    dq = shock_source_increment(state.iu_psi[i], psi_new)
+                    g = density_slip_jump(state.velocity[i][0], u0, u1, rho0, rho1) * dq \
+                        * inv_dt
+                    j = advance_history(state.iu_history[i], g, er, ei, cr, ci)
+                    state.iu_history[i] = j
+                    state.iu_psi[i] = psi_new
+                    fx = pref * j[0]
+                    state.force[i][0] += fx
+                    if ti.static(state.force_components):
+                        state.f_iu[i] = ti.Vector([fx, 0.0, 0.0])
+        if ti.static(not (qs or pg or iu)):
+            for i in range(n):
+                count += state.active[i]
+        return count
+
+
+__all__ = ["FusedGasForces"]
