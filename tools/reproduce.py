@@ -81,37 +81,40 @@ def run_numbers(run_dir: Path) -> dict:
     }
 
 
+def _case(row: dict) -> str:
+    return row["run"].rsplit("_e", 1)[0]
+
+
 def figures(rows: list[dict], out: Path) -> list[Path]:
+    """Across e, one line per case (scene name without its _e suffix)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     out.mkdir(parents=True, exist_ok=True)
-    rows = sorted(rows, key=lambda r: r["e"])
-    e = [r["e"] for r in rows]
+    cases = sorted({_case(r) for r in rows})
+    panels = [("T_peak", "peak T / a0^2", "peak_temperature_vs_e.png"),
+              ("x_peak_d", "x of peak T / d", "peak_location_vs_e.png"),
+              ("phi_v_var_scaled_downstream", "downstream var(phi_v) / upstream",
+               "voronoi_variance_vs_e.png"),
+              ("Tx_share_at_peak", "T_x / 3T at the peak", "tx_share_vs_e.png")]
     paths = []
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    ax[0].plot(e, [r["T_peak"] for r in rows], "o-")
-    ax[0].set_xlabel("e")
-    ax[0].set_ylabel("peak T / a0^2")
-    ax[1].plot(e, [r["x_peak_d"] for r in rows], "o-")
-    ax[1].set_xlabel("e")
-    ax[1].set_ylabel("x of peak T / d")
-    fig.tight_layout()
-    p = out / "peak_temperature_vs_e.png"
-    fig.savefig(p, dpi=120)
-    paths.append(p)
-    plt.close(fig)
-    fig, ax = plt.subplots(figsize=(4.5, 3.5))
-    ax.plot(e, [r["phi_v_var_scaled_downstream"] for r in rows], "o-")
-    ax.set_xlabel("e")
-    ax.set_ylabel("downstream var(phi_v) / upstream")
-    fig.tight_layout()
-    p = out / "voronoi_variance_vs_e.png"
-    fig.savefig(p, dpi=120)
-    paths.append(p)
-    plt.close(fig)
+    for key, label, name in panels:
+        fig, ax = plt.subplots(figsize=(4.8, 3.6))
+        for c in cases:
+            rs = sorted((r for r in rows if _case(r) == c), key=lambda r: r["e"])
+            ax.plot([r["e"] for r in rs], [r[key] for r in rs], "o-", label=c)
+        ax.set_xlabel("e")
+        ax.set_ylabel(label)
+        if key in ("T_peak", "phi_v_var_scaled_downstream"):
+            ax.set_yscale("log")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out / name
+        fig.savefig(p, dpi=110)
+        paths.append(p)
+        plt.close(fig)
     return paths
 
 
