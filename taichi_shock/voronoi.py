@@ -44,6 +44,17 @@ def wrap_into(positions: np.ndarray, bounds: Bounds,
     return p
 
 
+def check_walls(p: np.ndarray, bounds: Bounds, periodic: tuple[bool, bool, bool]) -> None:
+    """Raise ValueError if a position lies outside a wall (a non-periodic bound)."""
+    for a in range(3):
+        if not periodic[a]:
+            lo, hi = bounds[a]
+            if p[:, a].min() < lo or p[:, a].max() > hi:
+                raise ValueError(f"positions outside the walls on axis {'xyz'[a]}: "
+                                 f"[{p[:, a].min():.6g}, {p[:, a].max():.6g}] not in "
+                                 f"[{lo}, {hi}]")
+
+
 class HostVoronoi:
     """Voro++ (via pyvoro2's ``OrthorhombicCell``, per-axis periodic flags) on the host.
 
@@ -67,13 +78,10 @@ class HostVoronoi:
         n = len(p)
         if n == 0:
             return np.zeros(0)
+        check_walls(p, bounds, periodic)
         for a in range(3):
             if not periodic[a]:
                 lo, hi = bounds[a]
-                if p[:, a].min() < lo or p[:, a].max() > hi:
-                    raise ValueError(f"positions outside the walls on axis {'xyz'[a]}: "
-                                     f"[{p[:, a].min():.6g}, {p[:, a].max():.6g}] not in "
-                                     f"[{lo}, {hi}]")
                 # Voro++ wants [lo, hi) (and drops a point within rounding of hi): a particle
                 # on the far wall moves in by 1e-12 of the box length (its cell volume
                 # changes by about that relative amount)

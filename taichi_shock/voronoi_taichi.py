@@ -39,7 +39,7 @@ import time
 import numpy as np
 import taichi as ti
 
-from .voronoi import Bounds, HostVoronoi, wrap_into
+from .voronoi import Bounds, HostVoronoi, check_walls, wrap_into
 
 F64 = ti.f64
 I32 = ti.i32
@@ -649,11 +649,7 @@ class TaichiVoronoi:
         n = len(p)
         if n == 0:
             return np.zeros(0)
-        for a in range(3):
-            if not periodic[a]:
-                lo, hi = bounds[a]
-                if p[:, a].min() < lo or p[:, a].max() > hi:
-                    raise ValueError(f"positions outside the walls on axis {'xyz'[a]}")
+        check_walls(p, bounds, periodic)
         order, start, fp, ip = self._grid(p, bounds, periodic)
         pos = np.ascontiguousarray(p[order])
         vol = np.zeros(n, dtype=np.float64)

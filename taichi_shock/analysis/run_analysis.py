@@ -83,15 +83,20 @@ def read_samples(path: Path) -> Samples:
                 x_in, x_out, width = (float(dom[k]) for k in ("x_in", "x_out", "width"))
             except KeyError as exc:
                 raise RunFileError(f"{path}: /domain lacks attribute {exc}") from None
+            # Only committed records (the writer's counters, docs/output.md): a file left by a
+            # killed run reads as of its last flush, as io.hdf5.read_run does.
             offset = np.asarray(g["offset"][...], dtype=np.int64)
+            if "count" in g.attrs:
+                offset = offset[: int(g.attrs["count"]) + 1]
             L = len(offset) - 1
+            rows = int(offset[-1]) if len(offset) else 0
             s = Samples(
-                step=np.asarray(g["step"][...]) if "step" in g else np.arange(L),
-                time=np.asarray(g["time"][...]) if "time" in g else np.arange(L, dtype=float),
+                step=np.asarray(g["step"][:L]) if "step" in g else np.arange(L),
+                time=np.asarray(g["time"][:L]) if "time" in g else np.arange(L, dtype=float),
                 offset=offset,
-                position=np.asarray(g["position"][...], dtype=np.float64),
-                velocity=np.asarray(g["velocity"][...], dtype=np.float64),
-                phi_v=np.asarray(g["phi_v"][...], dtype=np.float64),
+                position=np.asarray(g["position"][:rows], dtype=np.float64),
+                velocity=np.asarray(g["velocity"][:rows], dtype=np.float64),
+                phi_v=np.asarray(g["phi_v"][:rows], dtype=np.float64),
                 x_in=x_in, x_out=x_out, width=width)
             if "shock" in f and "phi0" in f["shock"].attrs:
                 s.phi0 = float(f["shock"].attrs["phi0"])
