@@ -1,0 +1,104 @@
+#!/usr/bin/env python3
+"""How often to refresh the Voronoi volume fractions (issue 9 item 4).
+
+    python tools/refresh_study.py run  --base scenes/case1_reduced_e0.7.toml \
+        --intervals 10 30 100 300 1000 --out runs/nstudy      # the runs (a Dask sweep)
+    python tools/refresh_study.py plot --out runs/nstudy --fig docs/refresh_interval.png
+
+``run`` writes one scene per interval N (the base scene with ``voronoi.interval = N`` and
+a name ending in ``_N<N>``), and runs them with ``taichi-shock sweep`` (reruns skip finished
+runs). ``plot`` reads each run's /statistics and draws <phi>(x), <v_x>(x), T(x) and
+var(phi_v)(x) for every N, and prints the largest deviation of each profile from the
+run with the smallest N (in units of that profile's maximum).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from taichi_shock.scene import load_scene
+
+PROFILES = (("phi", "<phi>"), ("vx", "<v_x> / a0"), ("T", "T / a0^2"),
+            ("phi_v_var", "var(phi_v)"))
+
+
+def write_scenes(base: str, intervals: list[int], out: Path) -> list[Path]:
+    scene = load_scene(base)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for n in intervals:
+        s = scene.with_overrides({"voronoi.interval": n,
+                                  "scene.name": f"{scene.name}_N{n}"})
+        p = out / f"{s.name}.toml"
+        p.write_text(s.to_toml())
+        paths.append(p)
+    return paths
+
+
+def read_profiles(run_dir: Path) -> dict:
+    with h5py.File(run_dir / "run.h5", "r") as f:
+        st = f["statistics"]
+        return {"x": st["slab_centre"][...], "phi": st["phi"][...],
+                "vx": st["velocity_mean"][...][:, 0], "T": st["T"][...],
+                "phi_v_var": st["phi_v_var"][...],
+                "interval": int(f["scene"].attrs["voronoi.interval"])}
+
+
+def plot(out: Path, fig_path: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = sorted((read_profiles(d) for d in out.iterdir()
+                   if (d / "summary.json").exists()), key=lambda r: r["interval"])
+    ref = runs[0]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    deviations = {}
+    for r in runs:
+        for ax, (key, label) in zip(axes.flat, PROFILES, strict=False):
+            ax.plot(r["x"], r[key], label=f"N = {r['interval']}")
+            ax.set_xlabel("x / d")
+            ax.set_ylabel(label)
+        dev = {}
+        for key, _ in PROFILES:
+            scale = np.nanmax(np.abs(ref[key]))
+            dev[key] = float(np.nanmax(np.abs(r[key] - ref[key])) / scale)
+        deviations[r["interval"]] = dev
+    for ax in axes.flat:
+        ax.axvline(0.0, color="g", lw=0.8)
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(fig_path, dpi=110)
+    return deviations
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("run", "plot"))
+    ap.add_argument("--base", default="scenes/case1_reduced_e0.7.toml")
+    ap.add_argument("--intervals", type=int, nargs="+", default=[10, 30, 100, 300, 1000])
+    ap.add_argument("--out", default="runs/nstudy")
+    ap.add_argument("--fig", default="docs/refresh_interval.png")
+    args = ap.parse_args()
+    out = Path(args.out)
+    if args.what == "run":
+        scenes = write_scenes(args.base, args.intervals, out / "scenes")
+        cmd = [sys.executable, "-m", "taichi_shock.cli", "sweep", *map(str, scenes),
+               "--out", str(out / "runs")]
+        sys.exit(subprocess.call(cmd))
+    dev = plot(out / "runs", Path(args.fig))
+    print("largest deviation from the smallest N, relative to each profile's maximum:")
+    print(json.dumps(dev, indent=1))
+
+
+if __name__ == "__main__":
+    main()
