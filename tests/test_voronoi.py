@@ -6,6 +6,7 @@ Independent references: the domain volume, a lattice's exact cell volume, and a 
 
 import numpy as np
 import pytest
+from geometry import box_volume, uniform
 
 from taichi_shock.voronoi import (
     PARTICLE_VOLUME,
@@ -17,17 +18,6 @@ from taichi_shock.voronoi import (
 
 BOUNDS = ((-8.0, 8.0), (-3.0, 3.0), (-2.5, 2.5))
 PERIODIC = (False, True, True)
-
-
-def box_volume(bounds):
-    return float(np.prod([hi - lo for lo, hi in bounds]))
-
-
-def uniform(n, bounds, seed):
-    rng = np.random.default_rng(seed)
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    return lo + (hi - lo) * rng.random((n, 3))
 
 
 def cubic_lattice(counts, a, origin, noise=0.0, seed=0):

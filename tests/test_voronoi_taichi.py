@@ -7,6 +7,7 @@ then host), never returned wrong.
 
 import numpy as np
 import pytest
+from geometry import box_volume, uniform
 from scipy.spatial import ConvexHull, Voronoi, cKDTree
 
 from taichi_shock.voronoi import HostVoronoi, make_backend
@@ -20,17 +21,6 @@ from taichi_shock.voronoi_taichi import (
 BOUNDS = ((-7.0, 7.0), (-3.5, 3.5), (-3.0, 3.0))
 PERIODIC = (False, True, True)
 RTOL = 1e-10
-
-
-def box_volume(bounds):
-    return float(np.prod([hi - lo for lo, hi in bounds]))
-
-
-def uniform(n, bounds, seed):
-    rng = np.random.default_rng(seed)
-    lo = np.array([b[0] for b in bounds])
-    hi = np.array([b[1] for b in bounds])
-    return lo + (hi - lo) * rng.random((n, 3))
 
 
 def random_sequential_addition(n_target, bounds, seed, diameter=1.0, tries=400):
