@@ -2,8 +2,9 @@
 
 The kernel runs the loops of the per-force kernels (:class:`~.quasi_steady.QuasiSteadyDrag`,
 :class:`~.pressure_gradient.PressureGradientForce`,
-:class:`~.inviscid_unsteady.InviscidUnsteadyForce`), calling the same ``@ti.func`` laws with
-the same statements, one top-level loop each, in that order, so ``force`` ends up as
+:class:`~.inviscid_unsteady.InviscidUnsteadyForce`), each calling the same per-particle
+``@ti.func`` body as its own kernel (``add_quasi_steady``, ``add_pressure_gradient``,
+``add_inviscid_unsteady``), one top-level loop each, in that order, so ``force`` ends up as
 ``((f_contact + f_qs) + f_pg) + f_iu`` exactly as after the three separate launches (bitwise:
 tests/test_fused_forces.py compares the two paths on every arch). Disabled forces are compiled
 out (``ti.static``). The top-level loops are offloaded tasks of ONE launch: what is saved is
@@ -17,16 +18,10 @@ made from the ``active`` flags, at every step).
 
 import taichi as ti
 
-from .gas import GasConstants, surface_fraction
-from .inviscid_unsteady import (
-    PREFACTOR,
-    advance_history,
-    density_slip_jump,
-    kernel_step_factors,
-    shock_source_increment,
-)
-from .pressure_gradient import pressure_gradient_force
-from .quasi_steady import UNSET_PHI_MODES, effective_volume_fraction, quasi_steady_force
+from .gas import GasConstants
+from .inviscid_unsteady import PREFACTOR, add_inviscid_unsteady, kernel_step_factors
+from .pressure_gradient import add_pressure_gradient
+from .quasi_steady import UNSET_PHI_MODES, add_quasi_steady
 
 
 @ti.data_oriented
@@ -72,39 +67,20 @@ class FusedGasForces:
             for i in range(n):
                 if state.active[i] == 1:
                     count += 1
-                    v = state.velocity[i]
-                    psi = surface_fraction(state.position[i][0])
-                    phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
-                    f = quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g)
-                    state.force[i] += f
-                    if ti.static(state.force_components):
-                        state.f_qs[i] = f
+                    add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
         if ti.static(pg):  # the loop of PressureGradientForce._add
             for i in range(n):
                 if state.active[i] == 1:
                     if ti.static(not qs):
                         count += 1
-                    psi = surface_fraction(state.position[i][0])
-                    fx = pressure_gradient_force(psi, p0, p1, rho_p)
-                    state.force[i][0] += fx
-                    if ti.static(state.force_components):
-                        state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
+                    add_pressure_gradient(state, i, p0, p1, rho_p)
         if ti.static(iu):  # the loop of InviscidUnsteadyForce._add
             for i in range(n):
                 if state.active[i] == 1:
                     if ti.static(not (qs or pg)):
                         count += 1
-                    psi_new = surface_fraction(state.position[i][0])
-                    dq = shock_source_increment(state.iu_psi[i], psi_new)
-                    g = density_slip_jump(state.velocity[i][0], u0, u1, rho0, rho1) * dq \
-                        * inv_dt
-                    j = advance_history(state.iu_history[i], g, er, ei, cr, ci)
-                    state.iu_history[i] = j
-                    state.iu_psi[i] = psi_new
-                    fx = pref * j[0]
-                    state.force[i][0] += fx
-                    if ti.static(state.force_components):
-                        state.f_iu[i] = ti.Vector([fx, 0.0, 0.0])
+                    add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
+                                          cr, ci)
         if ti.static(not (qs or pg or iu)):
             for i in range(n):
                 count += state.active[i]

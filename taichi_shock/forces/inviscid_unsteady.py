@@ -78,6 +78,23 @@ def advance_history(j, g, er, ei, cr, ci):
     return ti.Vector([j[0] * er - j[1] * ei + g * cr, j[0] * ei + j[1] * er + g * ci])
 
 
+@ti.func
+def add_inviscid_unsteady(state: ti.template(), i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
+                          cr, ci):
+    """Advance particle ``i``'s history one step and add its f_iu to ``state.force`` (and
+    ``f_iu``); shared by this module's kernel and the fused gas kernel."""
+    psi_new = surface_fraction(state.position[i][0])
+    dq = shock_source_increment(state.iu_psi[i], psi_new)
+    g = density_slip_jump(state.velocity[i][0], u0, u1, rho0, rho1) * dq * inv_dt
+    j = advance_history(state.iu_history[i], g, er, ei, cr, ci)
+    state.iu_history[i] = j
+    state.iu_psi[i] = psi_new
+    fx = pref * j[0]
+    state.force[i][0] += fx
+    if ti.static(state.force_components):
+        state.f_iu[i] = ti.Vector([fx, 0.0, 0.0])
+
+
 @ti.data_oriented
 class InviscidUnsteadyForce:
     """Advances each particle's history J over one step of ``dt`` and adds f_iu to ``force``
@@ -120,16 +137,7 @@ class InviscidUnsteadyForce:
              ci: float):
         for i in range(n):
             if state.active[i] == 1:
-                psi_new = surface_fraction(state.position[i][0])
-                dq = shock_source_increment(state.iu_psi[i], psi_new)
-                g = density_slip_jump(state.velocity[i][0], u0, u1, rho0, rho1) * dq * inv_dt
-                j = advance_history(state.iu_history[i], g, er, ei, cr, ci)
-                state.iu_history[i] = j
-                state.iu_psi[i] = psi_new
-                fx = pref * j[0]
-                state.force[i][0] += fx
-                if ti.static(state.force_components):
-                    state.f_iu[i] = ti.Vector([fx, 0.0, 0.0])
+                add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei, cr, ci)
 
 
 # ----------------------------------------------------------------------------- NumPy twins

@@ -25,6 +25,17 @@ def pressure_gradient_force(psi, p0, p1, rho_p):
     return -6.0 / rho_p * psi * (1.0 - psi) * (p1 - p0)
 
 
+@ti.func
+def add_pressure_gradient(state: ti.template(), i, p0, p1, rho_p):
+    """Particle ``i``'s f_pg added to ``state.force`` (and written to ``f_pg``); shared by this
+    module's kernel and the fused gas kernel."""
+    psi = surface_fraction(state.position[i][0])
+    fx = pressure_gradient_force(psi, p0, p1, rho_p)
+    state.force[i][0] += fx
+    if ti.static(state.force_components):
+        state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
+
+
 @ti.data_oriented
 class PressureGradientForce:
     """Maps :func:`pressure_gradient_force` over a ParticleState (adds to ``force``, writes
@@ -42,11 +53,7 @@ class PressureGradientForce:
     def _add(self, state: ti.template(), n: ti.i32, p0: float, p1: float, rho_p: float):
         for i in range(n):
             if state.active[i] == 1:
-                psi = surface_fraction(state.position[i][0])
-                fx = pressure_gradient_force(psi, p0, p1, rho_p)
-                state.force[i][0] += fx
-                if ti.static(state.force_components):
-                    state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
+                add_pressure_gradient(state, i, p0, p1, rho_p)
 
 
 def pressure_gradient_force_np(psi, p0, p1, rho_p):

@@ -96,6 +96,20 @@ def quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g):
     return (18.0 * nu_g / rho_p * drag_correction(re, phi)) * m
 
 
+@ti.func
+def add_quasi_steady(state: ti.template(), i, u0, u1, rho0, rho1, rho_p, nu_g, phi0,
+                     mode: ti.template()):
+    """Particle ``i``'s f_qs added to ``state.force`` (and written to ``f_qs``); the one
+    per-particle body of both this module's kernel and the fused gas kernel."""
+    v = state.velocity[i]
+    psi = surface_fraction(state.position[i][0])
+    phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
+    f = quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g)
+    state.force[i] += f
+    if ti.static(state.force_components):
+        state.f_qs[i] = f
+
+
 @ti.data_oriented
 class QuasiSteadyDrag:
     """Maps :func:`quasi_steady_force` over a ParticleState (adds to ``force``, writes
@@ -120,13 +134,7 @@ class QuasiSteadyDrag:
              rho1: float, rho_p: float, nu_g: float, phi0: float, mode: ti.template()):
         for i in range(n):
             if state.active[i] == 1:
-                v = state.velocity[i]
-                psi = surface_fraction(state.position[i][0])
-                phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
-                f = quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g)
-                state.force[i] += f
-                if ti.static(state.force_components):
-                    state.f_qs[i] = f
+                add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
 
 
 # ----------------------------------------------------------------------------- NumPy twins
