@@ -1,6 +1,6 @@
 """DEMEngine: neighbour list + Hertz contacts + velocity Verlet over a ParticleState.
 
-The simulation calls, each step (docs/HELPERS.md step order)::
+The simulation calls, each step (docs/architecture.md step order)::
 
     engine.first_half()       # v += dt/2 f; x += dt v; wrap periodic axes
     ... boundaries: delete / insert / compact, then engine.invalidate() if slots changed

@@ -6,7 +6,7 @@ open boundaries and the observers; the order of one step lives in :meth:`Simulat
     sim.run(1000)
     arrays = sim.snapshot()          # NumPy copies of the active particles
 
-One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/HELPERS.md):
+One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/architecture.md):
 
 1. half kick + drift, wrap y and z                    (DEMEngine.first_half)
 2. outflow removal, inflow insertion, compaction       (OutflowRemover, InflowInserter)

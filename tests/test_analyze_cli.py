@@ -1,6 +1,6 @@
 """`taichi-shock analyze` and `taichi-shock threegamma` on a synthetic run file.
 
-The run file is written here with h5py following docs/HELPERS.md ("Run file layout contract"):
+The run file is written here with h5py following docs/architecture.md ("Run file layout contract"):
 a bed whose volume fraction rises from 0.1 upstream to 0.3 downstream, particles drawn with
 that density, Voronoi volumes from the engine's Voro++ binding (walls in x, periodic y, z),
 velocities Maxwellian (T = 0.01 in every component) about a mean that decelerates behind x = 0.

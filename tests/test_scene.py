@@ -109,7 +109,7 @@ def test_repository_scenes_are_valid():
 def test_docs_scenes_md_is_generated_from_schema():
     doc = (REPO / "docs" / "scenes.md").read_text()
     assert doc.strip() == schema_markdown().strip(), "run: taichi-shock scene-doc > docs/scenes.md"
-    for table, keys in SCHEMA.items():
+    for keys in SCHEMA.values():
         for k in keys:
             assert f"`{k.name}`" in doc
 

@@ -12,7 +12,7 @@ Two sources:
       python tools/upstream_structure.py --scene scenes/case2_e0.7.toml --width 30 \
           --length 600 --out case2_upstream.png
 
-* ``--run RUN_DIR/run.h5``: the statistics samples of a real run (docs/HELPERS.md layout),
+* ``--run RUN_DIR/run.h5``: the statistics samples of a real run (docs/architecture.md layout),
   restricted to the upstream part x in [x_in, 0 - 1 d) (before the shock acts)::
 
       python tools/upstream_structure.py --run runs/default/run.h5 --out up.png

@@ -1,6 +1,6 @@
 """``taichi-shock analyze RUN_DIR``: the paper's statistics from a run's ``/samples``.
 
-Reads ``RUN_DIR/run.h5`` (layout: docs/HELPERS.md, "Run file layout contract"), computes
+Reads ``RUN_DIR/run.h5`` (layout: docs/architecture.md, "Run file layout contract"), computes
 
 * <phi> by counting (eq 27) and one plane average, <phi> from Voronoi volumes (eq 28),
 * <v> and one plane average of v_x, the smooth <v_x>(x) fit,

@@ -8,7 +8,7 @@ kernel class that maps it over a :class:`~taichi_shock.state.ParticleState`:
 - :mod:`.inviscid_unsteady`  :class:`InviscidUnsteadyForce`  (eqs 15, 16, 20; recursive history)
 - :mod:`.gas`                psi, surface-averaged slips shared by the three
 
-:class:`GasForces` is what the simulation calls (step 4 of docs/HELPERS.md):
+:class:`GasForces` is what the simulation calls (step 4 of docs/architecture.md):
 
     gas = GasForces(state, params, scene.forces)     # params = nondimensionalize(scene)
     gas.prime()                                      # once, after the initial fill

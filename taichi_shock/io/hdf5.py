@@ -1,6 +1,6 @@
 """The run file ``RUN_DIR/run.h5``: writer (observer) and a Taichi-free reader.
 
-Layout: ``docs/output.md`` (the contract of docs/HELPERS.md, extended). Everything is in
+Layout: ``docs/output.md`` (the contract of docs/architecture.md, extended). Everything is in
 engine units (:mod:`taichi_shock.units`).
 
 Crash safety (SIGKILL, an exception, a node going away while the OS survives)
