@@ -144,8 +144,9 @@ SCHEMA: dict[str, list[Key]] = {
            "grown on overflow.", "-", lo=1, hi=10),
     ],
     "voronoi": [
-        _k("interval", int, 100, "Refresh each particle's Voronoi volume fraction every N "
-           "steps.", "steps", lo=1, hi=1e9),
+        _k("interval", int, 30, "Refresh each particle's Voronoi volume fraction every N "
+           "steps (30: profiles within 2 % of N = 10; docs/refresh_interval.md).", "steps",
+           lo=1, hi=1e9),
         _k("backend", str, "auto", "Tessellation backend: 'voro++' (host, pyvoro2), 'taichi' "
            "(kernels, CPU or CUDA), or 'auto' (the faster one that passes its self-check).",
            choices=("auto", "voro++", "taichi")),
@@ -249,7 +250,7 @@ class NumericsConfig:
 
 @dataclass(frozen=True)
 class VoronoiConfig:
-    interval: int = 100
+    interval: int = 30
     backend: str = "auto"
 
 

@@ -57,9 +57,6 @@ delta = {delta}
 flow_throughs = {flow}
 warmup_flow_throughs = {warm}
 
-[voronoi]
-interval = 100
-
 [output]
 stats_interval = 500
 snapshot_interval = {20000 if not reduced else 5000}
