@@ -46,20 +46,19 @@ class StationarityMonitor:
 
     def record(self, step: int, active: int) -> None:
         """Call after every step; decides once when sampling may begin."""
-        if self.sampling_from is not None or step % self.every:
+        if self.sampling_from is not None:
             return
-        self.counts.append(int(active))
-        if step < self.min_steps:
-            return
-        n = self.window_steps // self.every
-        if len(self.counts) >= 2 * n and n > 0:
-            a = sum(self.counts[-2 * n:-n]) / n
-            b = sum(self.counts[-n:]) / n
-            self.relative_change = abs(b - a) / max(0.5 * (a + b), 1e-300)
-            if self.relative_change < self.tolerance:
-                self.sampling_from, self.stationary = step, True
-                return
-        if step >= self.max_steps:
+        if step % self.every == 0:
+            self.counts.append(int(active))
+            n = self.window_steps // self.every
+            if step >= self.min_steps and n > 0 and len(self.counts) >= 2 * n:
+                a = sum(self.counts[-2 * n:-n]) / n
+                b = sum(self.counts[-n:]) / n
+                self.relative_change = abs(b - a) / max(0.5 * (a + b), 1e-300)
+                if self.relative_change < self.tolerance:
+                    self.sampling_from, self.stationary = step, True
+                    return
+        if step >= self.max_steps:  # checked every step: the cap never waits for a record
             self.sampling_from, self.stationary = step, False
 
     def sampling(self, step: int) -> bool:

@@ -29,3 +29,13 @@ def test_no_warmup_samples_from_start_and_state_round_trips():
     assert mon.sampling(0) and mon.stationary is None
     again = StationarityMonitor.from_state_dict(mon.state_dict())
     assert again == mon
+
+
+def test_cap_reached_between_records_still_starts_sampling():
+    # a short run: the recording stride (window / 25) is longer than the warm-up cap
+    mon = StationarityMonitor.for_run(warm_steps=299, steps_per_flow_through=14153,
+                                      total_steps=300)
+    assert mon.every > 1 and mon.max_steps % mon.every
+    for step in range(1, 301):
+        mon.record(step, 1000)
+    assert mon.sampling_from == mon.max_steps == 299 and mon.stationary is False
