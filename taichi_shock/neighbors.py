@@ -335,26 +335,34 @@ class VerletList:
 
     @ti.func
     def _scan_func(self):
+        """cell_start = exclusive prefix sum of cell_count (ncell + 1 entries)."""
+        self._exclusive_scan(self.cell_count, self.block_sum, self.cell_start, self.ncell + 1)
+
+    @ti.func
+    def _exclusive_scan(self, count: ti.template(), block_sum: ti.template(),
+                        start: ti.template(), m):
+        """start[k] = sum(count[:k]) for k in [0, m], blocked: parallel block sums, one serial
+        pass over the blocks, parallel fill. Serves the cell list and the CSR rows."""
         B = ti.static(self.SCAN_BLOCK)
-        m = ti.static(self.ncell + 1)
-        for b in range(self.nblocks):
-            s = 0
+        nb = (m + B - 1) // B
+        for b in range(nb):
+            acc = 0
             for k in range(b * B, ti.min((b + 1) * B, m)):
-                s += self.cell_count[k]
-            self.block_sum[b] = s
+                acc += count[k]
+            block_sum[b] = acc
         ti.loop_config(serialize=True)
         for _ in range(1):
             acc = 0
-            for b in range(self.nblocks):
-                v = self.block_sum[b]
-                self.block_sum[b] = acc
+            for b in range(nb):
+                v = block_sum[b]
+                block_sum[b] = acc
                 acc += v
-            self.cell_start[m] = acc
-        for b in range(self.nblocks):
-            acc = self.block_sum[b]
+            start[m] = acc
+        for b in range(nb):
+            acc = block_sum[b]
             for k in range(b * B, ti.min((b + 1) * B, m)):
-                self.cell_start[k] = acc
-                acc += self.cell_count[k]
+                start[k] = acc
+                acc += count[k]
 
     @ti.func
     def _scatter_func(self, n):
@@ -452,27 +460,8 @@ class VerletList:
 
     @ti.func
     def _row_offsets_func(self, n):
-        """row_start = exclusive prefix sum of nbr_count (blocked: parallel, serial, parallel)."""
-        B = ti.static(self.SCAN_BLOCK)
-        nb = (n + B - 1) // B
-        for b in range(nb):
-            acc = 0
-            for k in range(b * B, ti.min((b + 1) * B, n)):
-                acc += self.nbr_count[k]
-            self.pblock_sum[b] = acc
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            acc = 0
-            for b in range(nb):
-                v = self.pblock_sum[b]
-                self.pblock_sum[b] = acc
-                acc += v
-            self.row_start[n] = acc
-        for b in range(nb):
-            acc = self.pblock_sum[b]
-            for k in range(b * B, ti.min((b + 1) * B, n)):
-                self.row_start[k] = acc
-                acc += self.nbr_count[k]
+        """row_start = exclusive prefix sum of nbr_count."""
+        self._exclusive_scan(self.nbr_count, self.pblock_sum, self.row_start, n)
 
     @ti.func
     def _compress_func(self, n, nbr: ti.template(), K, csr: ti.template(), cap):
