@@ -161,7 +161,7 @@ class VerletList:
         narrow = min(self.slab_cells, last) if box.periodic[0] else self.slab_cells
         self.slab_width = narrow * self.h[0]
         if chunk is None:
-            chunk = 16 if ti.lang.impl.current_cfg().arch == ti.cuda else 512
+            chunk = 16 if ti.lang.impl.current_cfg().arch == ti.cuda else 32
         self.chunk = int(chunk)
         cap = state.capacity
         dt = state.dtype
