@@ -207,6 +207,35 @@ class ContactForces:
                                                contact.gn_coefficient], dtype=np_dtype))
 
     @ti.func
+    def row_force(self, i, xi, pos: ti.template(), vel: ti.template(), csr: ti.template()):
+        """Contact force on active slot ``i`` at ``xi`` from its list row, neighbours read
+        from ``pos`` / ``vel`` (the state's fields or the engine's second buffers)."""
+        kn = self.coefficients[0]
+        gn = self.coefficients[1]
+        f = ti.Vector.zero(self.state.dtype, 3)
+        dmax = ti.cast(0.0, self.state.dtype)
+        for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+            j = csr[k]
+            rij = self.nl.min_image(xi - pos[j])
+            if rij.dot(rij) < ti.static(self.rc * self.rc):  # v only on contact
+                fij, delta = pair_contact_force(rij, vel[i] - vel[j], ti.static(self.rc),
+                                                kn, gn)
+                f += fij
+                if ti.static(self.track_overlap):
+                    dmax = ti.max(dmax, delta)
+        if ti.static(self.track_overlap):
+            if dmax > 0:
+                ti.atomic_max(self.max_overlap_seen[None], dmax)
+        return f
+
+    @ti.func
+    def store(self, i, f):
+        """state.force[i] = f (and state.f_contact[i] when the state keeps components)."""
+        self.state.force[i] = f
+        if ti.static(self.state.force_components):
+            self.state.f_contact[i] = f
+
+    @ti.func
     def compute_func(self, n, n_act, csr: ti.template(), skip_if_flagged: ti.template()):
         """The pair-force loop; with ``skip_if_flagged`` it does nothing when the neighbour
         list raised its rebuild flag (the fused step then rebuilds and calls again)."""
@@ -217,26 +246,9 @@ class ContactForces:
             if go:
                 f = ti.Vector.zero(self.state.dtype, 3)
                 if i < n_act:
-                    kn = self.coefficients[0]
-                    gn = self.coefficients[1]
-                    xi = self.state.position[i]
-                    dmax = ti.cast(0.0, self.state.dtype)
-                    for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
-                        j = csr[k]
-                        rij = self.nl.min_image(xi - self.state.position[j])
-                        if rij.dot(rij) < ti.static(self.rc * self.rc):  # v only on contact
-                            fij, delta = pair_contact_force(
-                                rij, self.state.velocity[i] - self.state.velocity[j],
-                                ti.static(self.rc), kn, gn)
-                            f += fij
-                            if ti.static(self.track_overlap):
-                                dmax = ti.max(dmax, delta)
-                    if ti.static(self.track_overlap):
-                        if dmax > 0:
-                            ti.atomic_max(self.max_overlap_seen[None], dmax)
-                self.state.force[i] = f
-                if ti.static(self.state.force_components):
-                    self.state.f_contact[i] = f
+                    f = self.row_force(i, self.state.position[i], self.state.position,
+                                       self.state.velocity, csr)
+                self.store(i, f)
 
     @ti.kernel
     def compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()):

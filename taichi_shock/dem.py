@@ -47,6 +47,9 @@ class DEMEngine:
         self._valid = False
         self._n_built = -1
         self.substeps = ti.field(ti.i32, ())
+        # second position / velocity buffers of run()'s fused passes
+        self._xb = ti.Vector.field(3, state.dtype, state.capacity)
+        self._vb = ti.Vector.field(3, state.dtype, state.capacity)
         self.steps = 0
 
     def set_contact(self, contact: HertzContact) -> None:
@@ -95,46 +98,55 @@ class DEMEngine:
     def run(self, steps: int) -> None:
         """``steps`` pure-DEM steps (forces must be current on entry, as after step()).
 
-        Consecutive kicks are fused (``v += dt f; x += dt v``); up to SUBSTEPS steps (drift,
-        criterion, forces each) run in one kernel launch, which stops moving particles as
-        soon as the criterion fires; the host then rebuilds and computes the forces."""
+        After the first half-step, each step's force pass, the fused kicks (``v += dt f``)
+        and the next drift run as one pass over the particles, reading one position /
+        velocity buffer pair and writing the other (same arithmetic per particle as the
+        separate passes). Up to SUBSTEPS such passes (each followed by the rebuild
+        criterion) run in one kernel launch, which stops as soon as the criterion fires;
+        the host then rebuilds and goes on."""
         if steps <= 0:
             return
         self.first_half()
-        self.compute_forces()
         nl = self.nlist
+        stale = not self._list_current() or nl.needs_rebuild()
         left = steps - 1
         while left > 0:
-            if not self._list_current():  # pragma: no cover - run() never changes slots
-                self.integrator.kick(self.state.n, 0.5 * self.dt)
-                self.first_half()
-                self.compute_forces()
-                left -= 1
-                self.steps += 1
-                continue
-            m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
-            code = self._fused_steps(m, self.dt, self.dt, self.state.n, nl.n_active, nl.csr)
-            done = code if code > 0 else -code
-            if code < 0:  # the criterion fired at the last drift: rebuild, then its forces
+            if stale:
                 self._rebuild()
-                self.forces.compute(self.state.n, nl.n_active, nl.csr)
+            m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
+            code = self._fused_steps(m, self.dt, self.dt, nl.csr)
+            done = code if code > 0 else -code
+            if done % 2 == 1:  # the last pass wrote the second buffers
+                self.integrator.copy_back(nl.n_active, self._xb, self._vb)
+            stale = code < 0
             left -= done
             self.steps += done
+        if stale:
+            self._rebuild()
+        self.forces.compute(self.state.n, nl.n_active, nl.csr)
         self.second_half()
 
     @ti.kernel
-    def _fused_steps(self, m: ti.template(), h: ti.template(), dt: ti.template(), n: ti.i32,
-                     n_act: ti.i32, csr: ti.template()) -> ti.i32:
-        """m x (drift, criterion, forces); returns the number of drifts done, negated when
-        the criterion fired (forces of that last step not computed)."""
+    def _fused_steps(self, m: ti.template(), h: ti.template(), dt: ti.template(),
+                     csr: ti.template()) -> ti.i32:
+        """m x (forces + kick + drift, criterion), alternating between the state's position /
+        velocity and the second buffers; returns the number of passes done, negated when the
+        criterion fired after the last one (its positions need a rebuild)."""
         self.nlist.flag[None] = 0
         self.substeps[None] = 0
-        for _s in ti.static(range(m)):
-            self.integrator.kick_drift_tracked_func(self.nlist, h, dt, True)
+        st = self.state
+        for s in ti.static(range(m)):
             if self.nlist.flag[None] == 0:
                 self.substeps[None] += 1
+            if ti.static(s % 2 == 0):
+                self.integrator.force_kick_drift_func(self.nlist, self.forces, csr, h, dt,
+                                                      st.position, st.velocity,
+                                                      self._xb, self._vb)
+            else:
+                self.integrator.force_kick_drift_func(self.nlist, self.forces, csr, h, dt,
+                                                      self._xb, self._vb,
+                                                      st.position, st.velocity)
             self.nlist.check_func()
-            self.forces.compute_func(n, n_act, csr, True)
         code = self.substeps[None]
         if self.nlist.flag[None] != 0:
             code = -code
@@ -181,4 +193,5 @@ class DEMEngine:
         for f in self.state.per_particle_fields().values():
             n = f.n if isinstance(f, ti.MatrixField) else 1
             per += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
+        per += 2 * 3 * (8 if self.state.dtype == ti.f64 else 4)  # run()'s second buffers
         return per + self.nlist.bytes_per_particle()

@@ -85,3 +85,42 @@ class VelocityVerlet:
     @ti.kernel
     def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
         self.kick_drift_tracked_func(nl, h, dt, False)
+
+    @ti.func
+    def force_kick_drift_func(self, nl: ti.template(), forces: ti.template(), csr: ti.template(),
+                              h: ti.template(), dt: ti.template(), x_in: ti.template(),
+                              v_in: ti.template(), x_out: ti.template(), v_out: ti.template()):
+        """One fused pass over the sorted active slots (chunks of ``nl``), unless ``nl.flag``
+        is set: f = contact force from (x_in, v_in); v_out = v_in + h f;
+        x_out = wrap(x_in + dt v_out); the displacement bounds as in the tracked drift.
+
+        Reading one buffer pair and writing the other keeps every particle's force computed
+        from the old positions and velocities of its neighbours, whatever the thread order,
+        so the arithmetic per particle is that of a force pass followed by a kick-drift pass.
+        Slots in chunks are active (the sort puts holes after them)."""
+        for c in range(nl.nchunks[None]):
+            if nl.flag[None] == 0:
+                s = nl.chunk_slab[c]
+                lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
+                hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
+                m2 = ti.cast(0.0, self.state.dtype)
+                for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+                    xi = x_in[i]
+                    f = forces.row_force(i, xi, x_in, v_in, csr)
+                    forces.store(i, f)
+                    v = v_in[i] + h * f
+                    v_out[i] = v
+                    x = self.wrap(xi + dt * v)
+                    x_out[i] = x
+                    d = nl.min_image(x - nl.x_ref[i])
+                    lo = ti.min(lo, d)
+                    hi = ti.max(hi, d)
+                    m2 = ti.max(m2, d.dot(d))
+                nl.track_chunk(s, lo, hi, m2)
+
+    @ti.kernel
+    def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):
+        """state.position / velocity [0, n) = the second buffers."""
+        for i in range(n):
+            self.state.position[i] = x_from[i]
+            self.state.velocity[i] = v_from[i]
