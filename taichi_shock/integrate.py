@@ -66,7 +66,6 @@ class VelocityVerlet:
             if ti.static(skip_if_flagged):
                 go = nl.flag[None] == 0
             if go:
-                s = nl.chunk_slab[c]
                 lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
                 hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
                 m2 = ti.cast(0.0, self.state.dtype)
@@ -80,7 +79,7 @@ class VelocityVerlet:
                         lo = ti.min(lo, d)
                         hi = ti.max(hi, d)
                         m2 = ti.max(m2, d.dot(d))
-                nl.track_chunk(s, lo, hi, m2)
+                nl.track_chunk(c, lo, hi, m2)
 
     @ti.kernel
     def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
@@ -100,7 +99,6 @@ class VelocityVerlet:
         Slots in chunks are active (the sort puts holes after them)."""
         for c in range(nl.nchunks[None]):
             if nl.flag[None] == 0:
-                s = nl.chunk_slab[c]
                 lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
                 hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
                 m2 = ti.cast(0.0, self.state.dtype)
@@ -116,7 +114,7 @@ class VelocityVerlet:
                     lo = ti.min(lo, d)
                     hi = ti.max(hi, d)
                     m2 = ti.max(m2, d.dot(d))
-                nl.track_chunk(s, lo, hi, m2)
+                nl.track_chunk(c, lo, hi, m2)
 
     @ti.kernel
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):

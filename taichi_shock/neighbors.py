@@ -44,8 +44,8 @@ Then the list is still valid when
 
 Both bounds are rigorous for every pair, so taking the minimum of two of them is too. The
 check costs one reduction fused into the drift (one chunk of contiguous sorted slots lies in
-one slab, so the reduction is a per-chunk register reduction plus 7 atomics per chunk) and
-one tiny kernel per step.
+one slab: each chunk reduces in registers and stores its 7 bounds, no atomics) and one small
+serial pass per step that merges the chunks into their slabs and tests the slabs.
 """
 
 import math
@@ -186,6 +186,10 @@ class VerletList:
         self.disp_lo = ti.Vector.field(3, dt, self.nslab)
         self.disp_hi = ti.Vector.field(3, dt, self.nslab)
         self.disp_max2 = ti.field(dt, self.nslab)
+        # the same per chunk, written by the drift without atomics, merged by the check
+        self.chunk_lo = ti.Vector.field(3, dt, self.max_chunks)
+        self.chunk_hi = ti.Vector.field(3, dt, self.max_chunks)
+        self.chunk_max2 = ti.field(dt, self.max_chunks)
         self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
         self.flag = ti.field(ti.i32, ())  # 1: the list may miss a contact, rebuild
         # compressed rows (CSR): row i is csr[row_start[i] : row_start[i + 1]]
@@ -503,6 +507,9 @@ class VerletList:
                 while k < b:
                     self.chunk_start[w] = k
                     self.chunk_slab[w] = s
+                    self.chunk_lo[w] = ti.Vector([1e30, 1e30, 1e30])
+                    self.chunk_hi[w] = ti.Vector([-1e30, -1e30, -1e30])
+                    self.chunk_max2[w] = 0.0
                     w += 1
                     k = ti.min(k + self.chunk, b)
             self.slab_start[self.nslab] = self.cell_start[self.ncell]
@@ -539,6 +546,11 @@ class VerletList:
         ti.loop_config(serialize=True)
         for _ in range(1):
             if self.flag[None] == 0:  # once fired, it stays fired until reset
+                for c in range(self.nchunks[None]):  # chunks of one slab are consecutive
+                    s = self.chunk_slab[c]
+                    self.disp_lo[s] = ti.min(self.disp_lo[s], self.chunk_lo[c])
+                    self.disp_hi[s] = ti.max(self.disp_hi[s], self.chunk_hi[c])
+                    self.disp_max2[s] = ti.max(self.disp_max2[s], self.chunk_max2[c])
                 flag = 0
                 local = 0.0
                 glo = ti.Vector([1e30, 1e30, 1e30])
@@ -576,9 +588,10 @@ class VerletList:
         return self.flag[None]
 
     @ti.func
-    def track_chunk(self, s, lo, hi, m2):
-        """Merge one chunk's displacement bounds into slab ``s`` (called by the drift)."""
-        for a in ti.static(range(3)):
-            ti.atomic_min(self.disp_lo[s][a], lo[a])
-            ti.atomic_max(self.disp_hi[s][a], hi[a])
-        ti.atomic_max(self.disp_max2[s], m2)
+    def track_chunk(self, c, lo, hi, m2):
+        """Store chunk ``c``'s displacement bounds (called by the drift; the check merges
+        them into the slabs). One writer per chunk: no atomics, no cache-line contention
+        between threads on the few slab entries."""
+        self.chunk_lo[c] = lo
+        self.chunk_hi[c] = hi
+        self.chunk_max2[c] = m2
