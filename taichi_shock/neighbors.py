@@ -429,10 +429,25 @@ class VerletList:
                 r = -1
         return r
 
+    @ti.func
+    def _scan_slots(self, i, xi, a, b, nbr: ti.template(), K, cnt):
+        """Append the slots j in [a, b) within the list cutoff of ``xi`` (j != i) to row i."""
+        rl2 = ti.static(self.list_cutoff * self.list_cutoff)
+        for j in range(a, b):
+            d = self.min_image(xi - self.state.position[j])
+            if d.dot(d) < rl2 and j != i:
+                if cnt < K:
+                    nbr[i * K + cnt] = j
+                cnt += 1
+        return cnt
+
     @ti.kernel
     def _build(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
+        """Rows of the Verlet list. Slots are in cell order, so the three z-neighbour cells
+        of an (x, y) column are one contiguous slot range (two where z wraps): 9 to 18
+        ranges per particle instead of 27 cells; the order of a row is the same as cell by
+        cell (z offsets -1, 0, +1)."""
         self.max_count[None] = 0
-        rl2 = ti.static(self.list_cutoff * self.list_cutoff)
         ny = ti.static(self.nc[1])
         nz = ti.static(self.nc[2])
         for i in range(n):
@@ -440,6 +455,20 @@ class VerletList:
             if i < n_act:
                 xi = self.state.position[i]
                 ci = self.cell_coords(xi)
+                z0 = ci[2] - 1
+                z1 = ci[2] + 1  # inclusive
+                pre = -1  # periodic z: a wrapped cell before [z0, z1] (cell nz - 1)
+                post = -1  # periodic z: a wrapped cell after it (cell 0)
+                if ti.static(self.periodic[2]):
+                    if z0 < 0:
+                        pre = nz - 1
+                        z0 = 0
+                    if z1 >= nz:
+                        post = 0
+                        z1 = nz - 1
+                else:
+                    z0 = ti.max(z0, 0)
+                    z1 = ti.min(z1, nz - 1)
                 for ox in range(-1, 2):
                     jx = self._wrap_cell(ci[0] + ox, 0)
                     if jx >= 0:
@@ -447,17 +476,17 @@ class VerletList:
                             jy = self._wrap_cell(ci[1] + oy, 1)
                             if jy >= 0:
                                 row = (jx * ny + jy) * nz
-                                for oz in range(-1, 2):
-                                    jz = self._wrap_cell(ci[2] + oz, 2)
-                                    if jz >= 0:
-                                        c = row + jz
-                                        for j in range(self.cell_start[c],
-                                                       self.cell_start[c + 1]):
-                                            d = self.min_image(xi - self.state.position[j])
-                                            if d.dot(d) < rl2 and j != i:
-                                                if cnt < K:
-                                                    nbr[i * K + cnt] = j
-                                                cnt += 1
+                                if pre >= 0:
+                                    cnt = self._scan_slots(i, xi, self.cell_start[row + pre],
+                                                           self.cell_start[row + pre + 1],
+                                                           nbr, K, cnt)
+                                cnt = self._scan_slots(i, xi, self.cell_start[row + z0],
+                                                       self.cell_start[row + z1 + 1],
+                                                       nbr, K, cnt)
+                                if post >= 0:
+                                    cnt = self._scan_slots(i, xi, self.cell_start[row + post],
+                                                           self.cell_start[row + post + 1],
+                                                           nbr, K, cnt)
                 if cnt > K:  # rare: only overflowing rows touch the shared counter
                     ti.atomic_max(self.max_count[None], cnt)
             self.nbr_count[i] = ti.min(cnt, K)
