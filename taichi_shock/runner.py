@@ -228,6 +228,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "voronoi_s": timings["voronoi_s"],
         "voronoi_backend": timings["voronoi_backend"],
         "voronoi_calls": timings["voronoi_calls"],
+        "voronoi_refresh": sim.voronoi.stats(),
         "timings": timings,
         "out_dir": str(out),
     }

@@ -150,6 +150,19 @@ SCHEMA: dict[str, list[Key]] = {
         _k("backend", str, "auto", "Tessellation backend: 'voro++' (host, pyvoro2), 'taichi' "
            "(kernels, CPU or CUDA), or 'auto' (the faster one that passes its self-check).",
            choices=("auto", "voro++", "taichi")),
+        _k("refresh", str, "adaptive", "Which cells a refresh rebuilds: 'full' (all), or "
+           "'adaptive' (only the x slabs whose particles moved relative to each other by more "
+           "than tolerance_d since their cells were built; a common translation costs "
+           "nothing; docs/refresh_interval.md).", choices=("adaptive", "full")),
+        _k("tolerance_d", F, 0.002, "Adaptive refresh: relative displacement that makes a slab "
+           "stale; a kept cell's volume is off by at most about 3 * tolerance_d relative.",
+           "d", lo=1e-6, hi=0.1),
+        _k("slab_d", F, 2.0, "Adaptive refresh: width of the x slabs.", "d", lo=0.5, hi=50),
+        _k("reach_d", F, 2.0, "Adaptive refresh: particles within this x distance of a slab "
+           "(in slabs, rounded up) count towards its relative displacement.",
+           "d", lo=1, hi=100),
+        _k("full_every", int, 100, "Adaptive refresh: every this many refreshes rebuild all "
+           "cells anyway.", "refreshes", lo=1, hi=1e9),
     ],
     "inflow": [
         _k("batch_width_d", F, 5.0, "Width of each batch of particles generated upstream of "
@@ -252,6 +265,11 @@ class NumericsConfig:
 class VoronoiConfig:
     interval: int = 30
     backend: str = "auto"
+    refresh: str = "adaptive"
+    tolerance_d: float = 0.002
+    slab_d: float = 2.0
+    reach_d: float = 2.0
+    full_every: int = 100
 
 
 @dataclass(frozen=True)

@@ -99,8 +99,11 @@ class Simulation:
             rng=self.rng)
         self.outflow = OutflowRemover(p.x_out, slack=1.5)  # batch deletions (docs/boundaries.md)
         self.ledger = ParticleLedger()
-        self.voronoi = VoronoiVolumeFraction(make_backend(scene.voronoi.backend), p.x_in,
-                                             p.x_out, w, outside_value=p.phi0)
+        vc = scene.voronoi
+        self.voronoi = VoronoiVolumeFraction(make_backend(vc.backend), p.x_in, p.x_out, w,
+                                             outside_value=p.phi0, policy=vc.refresh,
+                                             tolerance_d=vc.tolerance_d, slab_d=vc.slab_d,
+                                             reach_d=vc.reach_d, full_every=vc.full_every)
         self.timer = PhaseTimer(sync=ti.sync if self.arch == "cuda" else None)
         self.observers: list[Observer] = []
         self.step_count = 0
@@ -240,6 +243,10 @@ class Simulation:
         t["particle_steps"] = self.particle_steps
         t["voronoi_calls"] = self.voronoi.calls
         t["voronoi_backend"] = getattr(self.voronoi.backend, "name", "?")
+        st = self.voronoi.stats()
+        t["voronoi_refresh"] = st["policy"]
+        t["voronoi_built_fraction"] = st["built_fraction"]
+        t["voronoi_s_per_call"] = self.voronoi.seconds / max(1, self.voronoi.calls)
         return t
 
     # ---------------------------------------------------------------- checkpoints
@@ -252,6 +259,7 @@ class Simulation:
             "time": self.time,
             "next_id": self.state.next_id,
             "last_voronoi_step": self.last_voronoi_step,
+            "voronoi": self.voronoi.state_dict(),
             "rng": self.rng.bit_generator.state,
             "ledger": self.ledger.as_dict(),
             "inflow": self.inflow.state_dict(),
@@ -268,6 +276,7 @@ class Simulation:
         self.step_count = int(meta["step"])
         self.time = float(meta["time"])
         self.last_voronoi_step = int(meta["last_voronoi_step"])
+        self.voronoi.load_state_dict(meta.get("voronoi"))
         self.rng.bit_generator.state = meta["rng"]
         self.ledger.load_dict(meta["ledger"])
         self.inflow.load_state_dict(meta["inflow"])

@@ -30,6 +30,8 @@ class ParticleState:
 
     - ``position``, ``velocity``, ``force``: 3-vectors (force = acceleration, m = 1)
     - ``phi_v``: Voronoi volume fraction V_p / V_i, refreshed every N steps
+    - ``x_vcheck``: position at the previous Voronoi refresh (NaN before the first; the
+      adaptive refresh compares displacements since then)
     - ``iu_history``: 2-vector, the complex inviscid-unsteady convolution J (re, im)
     - ``iu_psi``: shock surface fraction psi at the previous step (for the iu source term)
     - ``pid``: unique particle id (int64), ``active``: 1 in use, 0 free
@@ -47,6 +49,7 @@ class ParticleState:
         self.velocity = ti.Vector.field(3, dtype, self.capacity)
         self.force = ti.Vector.field(3, dtype, self.capacity)
         self.phi_v = ti.field(dtype, self.capacity)
+        self.x_vcheck = ti.Vector.field(3, dtype, self.capacity)
         self.iu_history = ti.Vector.field(2, dtype, self.capacity)
         self.iu_psi = ti.field(dtype, self.capacity)
         self.pid = ti.field(ti.i64, self.capacity)
@@ -68,6 +71,7 @@ class ParticleState:
             "velocity": self.velocity,
             "force": self.force,
             "phi_v": self.phi_v,
+            "x_vcheck": self.x_vcheck,
             "iu_history": self.iu_history,
             "iu_psi": self.iu_psi,
             "pid": self.pid,
@@ -112,6 +116,7 @@ class ParticleState:
             "velocity": np.zeros((n, 3)),
             "force": np.zeros((n, 3)),
             "phi_v": np.zeros(n),
+            "x_vcheck": np.full((n, 3), np.nan),
             "iu_history": np.zeros((n, 2)),
             "iu_psi": np.zeros(n),
             "pid": np.arange(n, dtype=np.int64),
@@ -156,6 +161,7 @@ class ParticleState:
                 self.velocity[i][c] = vel[j, c]
                 self.force[i][c] = 0.0
             self.phi_v[i] = 0.0
+            self.x_vcheck[i] = ti.Vector([ti.math.nan, ti.math.nan, ti.math.nan])
             self.iu_history[i] = ti.Vector([0.0, 0.0])
             self.iu_psi[i] = 0.0
             self.pid[i] = ids[j]
@@ -192,6 +198,7 @@ class ParticleState:
         self.velocity[dst] = self.velocity[src]
         self.force[dst] = self.force[src]
         self.phi_v[dst] = self.phi_v[src]
+        self.x_vcheck[dst] = self.x_vcheck[src]
         self.iu_history[dst] = self.iu_history[src]
         self.iu_psi[dst] = self.iu_psi[src]
         self.pid[dst] = self.pid[src]

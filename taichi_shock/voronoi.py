@@ -29,7 +29,8 @@ class VoronoiBackend(Protocol):
     name: str
 
     def volumes(self, positions: np.ndarray, bounds: Bounds,
-                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray: ...
+                periodic: tuple[bool, bool, bool] = (False, True, True),
+                subset: np.ndarray | None = None) -> np.ndarray: ...
 
 
 def wrap_into(positions: np.ndarray, bounds: Bounds,
@@ -73,7 +74,15 @@ class HostVoronoi:
         self.fast = fast
 
     def volumes(self, positions: np.ndarray, bounds: Bounds,
-                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray:
+                periodic: tuple[bool, bool, bool] = (False, True, True),
+                subset: np.ndarray | None = None) -> np.ndarray:
+        """Cell volumes of all positions, or of ``positions[subset]`` only (Voro++ builds
+        every cell anyway; the Taichi backend builds just the subset)."""
+        vol = self._volumes(positions, bounds, periodic)
+        return vol if subset is None else vol[np.asarray(subset, dtype=np.int64)]
+
+    def _volumes(self, positions: np.ndarray, bounds: Bounds,
+                 periodic: tuple[bool, bool, bool]) -> np.ndarray:
         p = wrap_into(positions, bounds, periodic)
         n = len(p)
         if n == 0:
@@ -171,46 +180,205 @@ def make_backend(name: str) -> VoronoiBackend:
     raise ValueError(f"unknown Voronoi backend {name!r}; choose 'auto', 'voro++' or 'taichi'")
 
 
+REFRESH_POLICIES = ("adaptive", "full")
+
+
+def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
+    """out[s] = sum of a[s - k .. s + k] (clipped at the ends), along the first axis."""
+    c = np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
+    n = len(a)
+    hi = np.minimum(np.arange(n) + k + 1, n)
+    lo = np.maximum(np.arange(n) - k, 0)
+    return c[hi] - c[lo]
+
+
 class VoronoiVolumeFraction:
     """Refreshes each particle's Voronoi volume fraction in a :class:`ParticleState`.
 
     Particles between the walls ``x_in <= x <= x_out`` are tessellated; any outside
     (being inserted upstream, or past the outflow before deletion) get ``outside_value``.
+
+    Policies (scene key ``voronoi.refresh``, docs/refresh_interval.md):
+
+    * ``full``: every refresh rebuilds every cell.
+    * ``adaptive``: the domain is cut into x slabs of width ``slab_d``. At each refresh the
+      displacement of every particle since the previous refresh is taken, and for each window
+      of slabs ``s - k .. s + k`` (k slabs = ``reach_d``) its spread: the root-mean-square
+      deviation from the window's mean, the typical displacement of a particle relative to its
+      neighbours (it includes the mean-flow compression across the window). A common
+      translation has no spread. Near a wall, which never moves, the window's mean x
+      displacement is added. Slab s sums these over the refreshes since its cells were last
+      built, and is rebuilt once the sum exceeds ``tolerance_d``, or when a particle entered or
+      left the tessellated region within its window. A kept cell's faces have then moved by
+      about ``tolerance_d / 2`` or less, typically, which changes its volume by about (area /
+      volume) * that, or 3 * tolerance_d relative for a cell of one diameter. Behind the shock
+      the sum passes the tolerance within a refresh or two; upstream (rigid) and far downstream
+      (cold) it takes many. Every ``full_every``-th refresh rebuilds all cells, and one whose
+      volumes do not sum to the domain volume within 3 * tolerance_d is redone in full.
     """
 
     def __init__(self, backend: VoronoiBackend, x_in: float, x_out: float, width: float,
-                 outside_value: float = 0.0):
+                 outside_value: float = 0.0, policy: str = "full", tolerance_d: float = 0.002,
+                 slab_d: float = 2.0, reach_d: float = 2.0, full_every: int = 100):
+        if policy not in REFRESH_POLICIES:
+            raise ValueError(f"voronoi refresh policy must be one of {REFRESH_POLICIES}, "
+                             f"got {policy!r}")
         self.backend = backend
         half = width / 2.0
+        self.width = float(width)
         self.bounds: Bounds = ((x_in, x_out), (-half, half), (-half, half))
         self.periodic = (False, True, True)
         self.outside_value = outside_value
+        self.policy = policy
+        self.tolerance = float(tolerance_d)
+        self.slab = float(slab_d)
+        self.nslab = max(1, int(math.ceil((x_out - x_in) / self.slab)))
+        self.reach = max(1, int(math.ceil(reach_d / self.slab)))
+        self.full_every = max(1, int(full_every))
         self.calls = 0
         self.seconds = 0.0
+        self.cells_built = 0  # cells built over all calls (adaptive: a fraction of them)
+        self.cells_seen = 0  # cells that a full refresh would have built
+        self.full_refreshes = 0
+        self.guard_refreshes = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the accumulated spreads: the next refresh rebuilds every cell."""
+        self.accumulated = np.full(self.nslab, np.inf)
+        self._since_full = 0
 
     def compute(self, positions: np.ndarray) -> np.ndarray:
-        """phi_v for every position (outside_value for those outside the walls)."""
+        """phi_v for every position (outside_value for those outside the walls), all cells."""
         t0 = time.perf_counter()
-        x = positions[:, 0]
-        inside = (x >= self.bounds[0][0]) & (x <= self.bounds[0][1])
+        inside = self._inside(positions)
         phi = np.full(len(positions), self.outside_value)
         if inside.any():
             phi[inside] = volume_fraction(
                 self.backend.volumes(positions[inside], self.bounds, self.periodic))
         self.calls += 1
+        self.cells_built += int(inside.sum())
+        self.cells_seen += int(inside.sum())
         self.seconds += time.perf_counter() - t0
         return phi
 
+    def _inside(self, positions: np.ndarray) -> np.ndarray:
+        x = positions[:, 0]
+        return (x >= self.bounds[0][0]) & (x <= self.bounds[0][1])
+
     def refresh(self, state) -> None:
-        """Recompute phi_v for the used slots of ``state`` and write it back."""
+        """Recompute phi_v for the used slots of ``state`` (all, or the stale slabs)."""
         n = state.n
         if n == 0:
             return
         pos = state.position.to_numpy()[:n]
         active = state.active.to_numpy()[:n] == 1
-        phi = np.full(n, self.outside_value)
-        if active.any():
-            phi[active] = self.compute(pos[active])
-        buf = state.phi_v.to_numpy()
-        buf[:n] = phi
-        state.phi_v.from_numpy(buf)
+        if self.policy == "full":
+            phi = np.full(n, self.outside_value)
+            if active.any():
+                phi[active] = self.compute(pos[active])
+            self._write(state.phi_v, phi, n)
+            return
+        t0 = time.perf_counter()
+        prev = state.x_vcheck.to_numpy()[:n]
+        phi = state.phi_v.to_numpy()[:n].copy()
+        inside = active & self._inside(pos)
+        stale_slab = self._stale_slabs(pos, prev, active, inside)
+        slab = self._slab_of(pos[:, 0])
+        todo = inside & stale_slab[slab]
+        idx_in = np.flatnonzero(inside)
+        if todo.any():
+            sub = np.flatnonzero(todo[idx_in])
+            vol = self.backend.volumes(pos[idx_in], self.bounds, self.periodic, subset=sub)
+            phi[idx_in[sub]] = volume_fraction(vol)
+        phi[~inside] = self.outside_value
+        if not stale_slab.all() and not self._sum_ok(phi[idx_in]):
+            self.guard_refreshes += 1
+            phi[idx_in] = volume_fraction(
+                self.backend.volumes(pos[idx_in], self.bounds, self.periodic))
+            todo = inside.copy()
+            stale_slab[:] = True
+        self.accumulated[stale_slab] = 0.0
+        self._write(state.phi_v, phi, n)
+        self._write(state.x_vcheck, np.where(active[:, None], pos, np.nan), n)
+        self.calls += 1
+        self.cells_built += int(todo.sum())
+        self.cells_seen += int(inside.sum())
+        self.seconds += time.perf_counter() - t0
+
+    # -- adaptive policy --------------------------------------------------------------------
+    def _slab_of(self, x: np.ndarray) -> np.ndarray:
+        s = np.floor((x - self.bounds[0][0]) / self.slab).astype(np.int64)
+        return np.clip(s, 0, self.nslab - 1)
+
+    def _stale_slabs(self, pos, prev, active, inside) -> np.ndarray:
+        """Add this interval's relative displacement to each slab's sum; True where stale."""
+        self._since_full += 1
+        if self._since_full >= self.full_every or not np.isfinite(self.accumulated).all():
+            self._since_full = 0
+            self.full_refreshes += 1
+            return np.ones(self.nslab, dtype=bool)
+        k, ns = self.reach, self.nslab
+        with np.errstate(invalid="ignore"):
+            was_inside = (active & (prev[:, 0] >= self.bounds[0][0])
+                          & (prev[:, 0] <= self.bounds[0][1]))
+        both = inside & was_inside
+        # displacement since the previous refresh (minimum image across y and z)
+        d = pos[both] - prev[both]
+        for a in (1, 2):
+            d[:, a] -= self.width * np.round(d[:, a] / self.width)
+        s = self._slab_of(pos[both, 0])
+        cnt = np.bincount(s, minlength=ns).astype(float)
+        mom1 = np.stack([np.bincount(s, d[:, a], minlength=ns) for a in range(3)], axis=1)
+        mom2 = np.bincount(s, (d * d).sum(axis=1), minlength=ns)
+        # window sums over slabs s - k .. s + k (prefix sums)
+        c = _window_sum(cnt, k)
+        m1 = _window_sum(mom1, k)
+        m2 = _window_sum(mom2, k)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            mean = m1 / c[:, None]
+            var = np.maximum(m2 / c - (mean * mean).sum(axis=1), 0.0)
+        rms = np.sqrt(np.where(c > 0, var, 0.0))  # typical relative displacement, window
+        # the walls do not move: slabs within reach of one also see the mean x displacement
+        wall = np.zeros(ns)
+        near = min(k + 1, ns)
+        wall[:near] = np.abs(np.nan_to_num(mean[:near, 0]))
+        wall[ns - near:] = np.maximum(wall[ns - near:], np.abs(np.nan_to_num(mean[ns - near:, 0])))
+        self.accumulated += rms + wall
+        # entries and exits (through the walls) change the set of generators
+        event = np.zeros(ns)
+        changed = inside != was_inside
+        if changed.any():
+            xs = np.where(inside, pos[:, 0], prev[:, 0])[changed]
+            event[np.unique(self._slab_of(xs))] = 1.0
+        return (_window_sum(event, k) > 0) | (self.accumulated > self.tolerance)
+
+    def _sum_ok(self, phi_inside: np.ndarray) -> bool:
+        """The volumes sum to the domain volume within the policy's bound (plus rounding)."""
+        total = float(np.prod([hi - lo for lo, hi in self.bounds]))
+        got = float((PARTICLE_VOLUME / phi_inside).sum())
+        return abs(got - total) <= (3.0 * self.tolerance + 1e-9) * total
+
+    @staticmethod
+    def _write(field, values: np.ndarray, n: int) -> None:
+        buf = field.to_numpy()
+        buf[:n] = values
+        field.from_numpy(buf)
+
+    def state_dict(self) -> dict:
+        acc = [None if not np.isfinite(a) else float(a) for a in self.accumulated]
+        return {"accumulated": acc, "since_full": self._since_full}
+
+    def load_state_dict(self, d: dict | None) -> None:
+        if not d:
+            self.reset()
+            return
+        acc = np.array([np.inf if a is None else a for a in d["accumulated"]], dtype=float)
+        self.accumulated = acc if len(acc) == self.nslab else np.full(self.nslab, np.inf)
+        self._since_full = int(d.get("since_full", 0))
+
+    def stats(self) -> dict:
+        return {"policy": self.policy, "calls": self.calls, "cells_built": self.cells_built,
+                "cells_seen": self.cells_seen,
+                "built_fraction": self.cells_built / self.cells_seen if self.cells_seen else 0.0,
+                "full_refreshes": self.full_refreshes, "guard_refreshes": self.guard_refreshes}

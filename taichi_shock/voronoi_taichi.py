@@ -58,6 +58,7 @@ STATUS_NAMES = {OK: "ok", PLANE_OVERFLOW: "plane overflow", TRIANGLE_OVERFLOW: "
                 TOPOLOGY: "topology", DEGENERATE: "degenerate", NONPOSITIVE: "non-positive volume"}
 
 _INF = 1.0e300
+_CPU_BLOCK = 512  # measured: 512 workers ran on one thread, 1024 on two
 
 # layout of the float (fp) and int (ip) parameter arrays passed to the kernel
 _FP = dict(x0=0, y0=1, z0=2, hx=3, hy=4, hz=5, lx=6, ly=7, lz=8,
@@ -585,8 +586,14 @@ class TaichiVoronoi:
         if self.workers is not None:
             w = int(self.workers)
         else:
-            arch = ti.lang.impl.current_cfg().arch
-            w = 1 << 15 if arch == ti.cuda else 256
+            cfg = ti.lang.impl.current_cfg()
+            if cfg.arch == ti.cuda:
+                w = 1 << 15
+            else:
+                # Taichi's CPU backend hands a range-for to its threads in blocks of up to
+                # _CPU_BLOCK iterations (loop_config(block_dim) is not honoured here), so
+                # fewer workers than that run on one thread: give every thread four blocks.
+                w = _CPU_BLOCK * 4 * max(1, int(cfg.cpu_max_num_threads))
         return max(1, min(w, n))
 
     def _get_scratch(self, batch: int, p: int, t: int, k: int) -> _Scratch:
@@ -643,7 +650,10 @@ class TaichiVoronoi:
 
     # -- interface ----------------------------------------------------------------------------
     def volumes(self, positions: np.ndarray, bounds: Bounds,
-                periodic: tuple[bool, bool, bool] = (False, True, True)) -> np.ndarray:
+                periodic: tuple[bool, bool, bool] = (False, True, True),
+                subset: np.ndarray | None = None) -> np.ndarray:
+        """Cell volumes of all positions, or of ``positions[subset]`` only (every position
+        is still a generator; only the chosen cells are built)."""
         t0 = time.perf_counter()
         p = wrap_into(positions, bounds, periodic)
         n = len(p)
@@ -655,12 +665,24 @@ class TaichiVoronoi:
         vol = np.zeros(n, dtype=np.float64)
         status = np.zeros(n, dtype=np.int32)
         diag = np.zeros((n, 4), dtype=np.int32)
-        self._run(pos, start, None, fp, ip, n, self.max_planes, self.max_triangles,
+        sub_sorted = None
+        if subset is not None:
+            rank = np.empty(n, dtype=np.int64)
+            rank[order] = np.arange(n)
+            sub_sorted = np.ascontiguousarray(rank[np.asarray(subset, dtype=np.int64)],
+                                              dtype=np.int32)
+            if len(sub_sorted) == 0:
+                return np.zeros(0)
+        items = n if sub_sorted is None else len(sub_sorted)
+        self._run(pos, start, sub_sorted, fp, ip, items, self.max_planes, self.max_triangles,
                   self.max_candidates, self.max_rings, vol, status, diag)
         self.last_diag = np.empty_like(diag)
         self.last_diag[order] = diag
         if ti.lang.impl.current_cfg().arch != ti.cpu:
             ti.sync()
+        if sub_sorted is not None:
+            return self._finish_subset(pos, bounds, periodic, start, fp, ip, sub_sorted,
+                                       vol, status, diag, t0)
         first_status = status.copy()
         bad = np.flatnonzero(status != OK).astype(np.int32)
         n_retry = len(bad)
@@ -699,6 +721,34 @@ class TaichiVoronoi:
                 self.stats["host"] = n
                 out = HostVoronoi().volumes(p, bounds, periodic)
         return out
+
+
+    def _finish_subset(self, pos, bounds, periodic, start, fp, ip, sub, vol, status, diag,
+                       t0) -> np.ndarray:
+        """Retry and host fallback for a subset (no volume-sum guard: not a whole domain)."""
+        first = status[sub].copy()
+        bad = sub[first != OK]
+        n_host = 0
+        if len(bad):
+            f = self.retry_factor
+            fp = fp.copy()
+            fp[16] = _INF
+            self._run(pos, start, bad, fp, ip, len(bad), self.max_planes * f,
+                      self.max_triangles * f, self.max_candidates * f,
+                      self.max_rings * f, vol, status, diag)
+            still = bad[status[bad] != OK]
+            n_host = len(still)
+            if n_host:
+                if not self.host_fallback:
+                    raise RuntimeError(f"{n_host} Voronoi cells failed in the Taichi backend "
+                                       f"(statuses {np.unique(status[still])})")
+                vol[still] = HostVoronoi().volumes(pos, bounds, periodic, subset=still)
+        codes, cnt = np.unique(first, return_counts=True)
+        self.stats = {"n": len(pos), "built": len(sub), "retried": len(bad), "host": n_host,
+                      "first_pass_status": {STATUS_NAMES[int(c)]: int(m)
+                                            for c, m in zip(codes, cnt, strict=True)},
+                      "seconds": time.perf_counter() - t0}
+        return vol[sub]
 
 
 # -- choosing a backend ----------------------------------------------------------------------

@@ -3,13 +3,17 @@
 
     python tools/refresh_study.py run  --base scenes/case1_reduced_e0.7.toml \
         --intervals 10 30 100 300 1000 --out runs/nstudy      # the runs (a Dask sweep)
+    python tools/refresh_study.py run  --intervals 10 30 --adaptive 0.002 \
+        --out runs/nstudy                                       # adaptive refresh variants
     python tools/refresh_study.py plot --out runs/nstudy --fig docs/refresh_interval.png
 
-``run`` writes one scene per interval N (the base scene with ``voronoi.interval = N`` and
-a name ending in ``_N<N>``), and runs them with ``taichi-shock sweep`` (reruns skip finished
-runs). ``plot`` reads each run's /statistics and draws <phi>(x), <v_x>(x), T(x) and
-var(phi_v)(x) for every N, and prints the largest deviation of each profile from the
-run with the smallest N (in units of that profile's maximum).
+``run`` writes one scene per interval N (the base scene with ``voronoi.interval = N`` and a
+name ending in ``_N<N>``, every cell rebuilt: ``voronoi.refresh = "full"``); with ``--adaptive
+TOL`` it writes the adaptive-refresh variants instead (``voronoi.refresh = "adaptive"``,
+``tolerance_d = TOL``, names ending in ``_A<N>_tol<TOL>``), and runs them with ``taichi-shock
+sweep`` (reruns skip finished runs). ``plot`` reads each run's /statistics and draws <phi>(x),
+<v_x>(x), T(x) and var(phi_v)(x) for every N, and prints the largest deviation of each profile
+from the run with the smallest N (in units of that profile's maximum).
 """
 
 from __future__ import annotations
@@ -29,13 +33,18 @@ PROFILES = (("phi", "<phi>"), ("vx", "<v_x> / a0"), ("T", "T / a0^2"),
             ("phi_v_var", "var(phi_v)"))
 
 
-def write_scenes(base: str, intervals: list[int], out: Path) -> list[Path]:
+def write_scenes(base: str, intervals: list[int], out: Path,
+                 adaptive: float | None = None) -> list[Path]:
     scene = load_scene(base)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for n in intervals:
-        s = scene.with_overrides({"voronoi.interval": n,
-                                  "scene.name": f"{scene.name}_N{n}"})
+        if adaptive is None:
+            over = {"voronoi.refresh": "full", "scene.name": f"{scene.name}_N{n}"}
+        else:
+            over = {"voronoi.refresh": "adaptive", "voronoi.tolerance_d": adaptive,
+                    "scene.name": f"{scene.name}_A{n}_tol{adaptive:g}"}
+        s = scene.with_overrides({"voronoi.interval": n, **over})
         p = out / f"{s.name}.toml"
         p.write_text(s.to_toml())
         paths.append(p)
@@ -48,7 +57,15 @@ def read_profiles(run_dir: Path) -> dict:
         return {"x": st["slab_centre"][...], "phi": st["phi"][...],
                 "vx": st["velocity_mean"][...][:, 0], "T": st["T"][...],
                 "phi_v_var": st["phi_v_var"][...],
-                "interval": int(f["scene"].attrs["voronoi.interval"])}
+                "interval": int(f["scene"].attrs["voronoi.interval"]),
+                "label": _label(f["scene"].attrs)}
+
+
+def _label(attrs) -> str:
+    n = int(attrs["voronoi.interval"])
+    if str(attrs.get("voronoi.refresh", "full")) == "adaptive":
+        return f"adaptive N = {n}, tol {float(attrs['voronoi.tolerance_d']):g} d"
+    return f"N = {n}"
 
 
 def plot(out: Path, fig_path: Path) -> dict:
@@ -58,20 +75,22 @@ def plot(out: Path, fig_path: Path) -> dict:
     import matplotlib.pyplot as plt
 
     runs = sorted((read_profiles(d) for d in out.iterdir()
-                   if (d / "summary.json").exists()), key=lambda r: r["interval"])
+                   if (d / "summary.json").exists()),
+                  key=lambda r: (r["interval"], r["label"] != f"N = {r['interval']}"))
     ref = runs[0]
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     deviations = {}
     for r in runs:
         for ax, (key, label) in zip(axes.flat, PROFILES, strict=False):
-            ax.plot(r["x"], r[key], label=f"N = {r['interval']}")
+            ax.plot(r["x"], r[key], label=r["label"],
+                    ls="--" if r["label"].startswith("adaptive") else "-")
             ax.set_xlabel("x / d")
             ax.set_ylabel(label)
         dev = {}
         for key, _ in PROFILES:
             scale = np.nanmax(np.abs(ref[key]))
             dev[key] = float(np.nanmax(np.abs(r[key] - ref[key])) / scale)
-        deviations[r["interval"]] = dev
+        deviations[r["label"]] = dev
     for ax in axes.flat:
         ax.axvline(0.0, color="g", lw=0.8)
     axes[0, 0].legend(fontsize=8)
@@ -86,12 +105,14 @@ def main() -> None:
     ap.add_argument("what", choices=("run", "plot"))
     ap.add_argument("--base", default="scenes/case1_reduced_e0.7.toml")
     ap.add_argument("--intervals", type=int, nargs="+", default=[10, 30, 100, 300, 1000])
+    ap.add_argument("--adaptive", type=float, default=None, metavar="TOL",
+                    help="write adaptive-refresh variants with this tolerance (d)")
     ap.add_argument("--out", default="runs/nstudy")
     ap.add_argument("--fig", default="docs/refresh_interval.png")
     args = ap.parse_args()
     out = Path(args.out)
     if args.what == "run":
-        scenes = write_scenes(args.base, args.intervals, out / "scenes")
+        scenes = write_scenes(args.base, args.intervals, out / "scenes", args.adaptive)
         cmd = [sys.executable, "-m", "taichi_shock.cli", "sweep", *map(str, scenes),
                "--out", str(out / "runs")]
         sys.exit(subprocess.call(cmd))
