@@ -92,7 +92,7 @@ class DEMEngine:
         self.compute_forces()
         self.second_half()
 
-    SUBSTEPS = 4
+    SUBSTEPS = 8
     """Pure-DEM steps per kernel launch in :meth:`run` (amortises launch and sync costs)."""
 
     def run(self, steps: int) -> None:
