@@ -111,6 +111,7 @@ class Simulation:
         self.phase = "warm-up"
         self.time = 0.0
         self.last_voronoi_step = -1
+        self._voronoi_exact = False
         self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi)
         self._initialised = False
         self._t_created = time.perf_counter()
@@ -191,15 +192,17 @@ class Simulation:
         if check:
             self.ledger.check(self.state)
 
-    def refresh_voronoi(self) -> None:
-        self.voronoi.refresh(self.state)
+    def refresh_voronoi(self, full: bool = False) -> None:
+        self.voronoi.refresh(self.state, full=full)
         self.last_voronoi_step = self.step_count
+        self._voronoi_exact = full or self.voronoi.policy == "full"
 
     def ensure_fresh_voronoi(self) -> None:
-        """Samplers call this: phi_v computed at this very step."""
-        if self.last_voronoi_step != self.step_count:
+        """Samplers call this: every cell's phi_v computed at this very step (an adaptive
+        refresh keeps some cells from earlier steps; statistics of phi_v must not)."""
+        if self.last_voronoi_step != self.step_count or not self._voronoi_exact:
             with self.timer("voronoi"):
-                self.refresh_voronoi()
+                self.refresh_voronoi(full=True)
 
     def run(self, steps: int, callback: Callable[[Simulation], None] | None = None) -> None:
         """Advance ``steps`` steps; ``callback(sim)`` after each (e.g. a progress bar)."""

@@ -215,6 +215,7 @@ class VoronoiVolumeFraction:
       the sum passes the tolerance within a refresh or two; upstream (rigid) and far downstream
       (cold) it takes many. Every ``full_every``-th refresh rebuilds all cells, and one whose
       volumes do not sum to the domain volume within 3 * tolerance_d is redone in full.
+      Samples and snapshots ask for ``full=True``: statistics of phi_v use exact volumes.
     """
 
     def __init__(self, backend: VoronoiBackend, x_in: float, x_out: float, width: float,
@@ -266,8 +267,9 @@ class VoronoiVolumeFraction:
         x = positions[:, 0]
         return (x >= self.bounds[0][0]) & (x <= self.bounds[0][1])
 
-    def refresh(self, state) -> None:
-        """Recompute phi_v for the used slots of ``state`` (all, or the stale slabs)."""
+    def refresh(self, state, full: bool = False) -> None:
+        """Recompute phi_v for the used slots of ``state``: the stale slabs, or every cell
+        with ``full`` (samples of phi_v statistics use exact volumes)."""
         n = state.n
         if n == 0:
             return
@@ -283,7 +285,11 @@ class VoronoiVolumeFraction:
         prev = state.x_vcheck.to_numpy()[:n]
         phi = state.phi_v.to_numpy()[:n].copy()
         inside = active & self._inside(pos)
-        stale_slab = self._stale_slabs(pos, prev, active, inside)
+        if full:
+            self.full_refreshes += 1
+            stale_slab = np.ones(self.nslab, dtype=bool)
+        else:
+            stale_slab = self._stale_slabs(pos, prev, active, inside)
         slab = self._slab_of(pos[:, 0])
         todo = inside & stale_slab[slab]
         idx_in = np.flatnonzero(inside)
