@@ -18,6 +18,9 @@ FORCE_COMPONENTS = ("qs", "pg", "iu", "contact")
 """Names of the optional per-particle force-component fields (diagnostics)."""
 
 
+_NP_DTYPES = {ti.f64: np.float64, ti.f32: np.float32, ti.i64: np.int64, ti.i32: np.int32}
+
+
 class CapacityError(RuntimeError):
     """More particles than the state can hold; nothing was dropped."""
 
@@ -103,6 +106,48 @@ class ParticleState:
             keep = out["active"] == 1
             out = {k: v[keep] for k, v in out.items()}
         return out
+
+    def read_slots(self, name: str) -> np.ndarray:
+        """Slots [0, n) of one per-particle field as a new NumPy array (holes included)."""
+        f = self.per_particle_fields()[name]
+        vec = isinstance(f, ti.MatrixField)
+        np_dtype = _NP_DTYPES[f.dtype]
+        out = np.empty((self.n, f.n) if vec else (self.n,), dtype=np_dtype)
+        if self.n:
+            (self._read_vec if vec else self._read_scalar)(f, self.n, out)
+        return out
+
+    def write_slots(self, name: str, values: np.ndarray) -> None:
+        """Overwrite slots [0, n) of one per-particle field (e.g. phi_v after a refresh)."""
+        f = self.per_particle_fields()[name]
+        vec = isinstance(f, ti.MatrixField)
+        values = np.ascontiguousarray(values, dtype=_NP_DTYPES[f.dtype])
+        if values.shape[0] != self.n:
+            raise ValueError(f"{name}: {values.shape[0]} values for {self.n} slots")
+        if self.n:
+            (self._write_vec if vec else self._write_scalar)(f, self.n, values)
+
+    @ti.kernel
+    def _read_scalar(self, f: ti.template(), n: ti.i32, out: ti.types.ndarray()):
+        for i in range(n):
+            out[i] = f[i]
+
+    @ti.kernel
+    def _read_vec(self, f: ti.template(), n: ti.i32, out: ti.types.ndarray()):
+        for i in range(n):
+            for c in ti.static(range(f.n)):
+                out[i, c] = f[i][c]
+
+    @ti.kernel
+    def _write_scalar(self, f: ti.template(), n: ti.i32, v: ti.types.ndarray()):
+        for i in range(n):
+            f[i] = v[i]
+
+    @ti.kernel
+    def _write_vec(self, f: ti.template(), n: ti.i32, v: ti.types.ndarray()):
+        for i in range(n):
+            for c in ti.static(range(f.n)):
+                f[i][c] = v[i, c]
 
     def load_numpy(self, arrays: dict[str, np.ndarray], next_id: int | None = None) -> None:
         """Replace the whole state by ``arrays`` (as from :meth:`to_numpy`). Missing optional

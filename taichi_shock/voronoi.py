@@ -273,17 +273,17 @@ class VoronoiVolumeFraction:
         n = state.n
         if n == 0:
             return
-        pos = state.position.to_numpy()[:n]
-        active = state.active.to_numpy()[:n] == 1
+        t0 = time.perf_counter()
+        pos = state.read_slots("position").astype(np.float64, copy=False)
+        active = state.read_slots("active") == 1
         if self.policy == "full":
             phi = np.full(n, self.outside_value)
             if active.any():
                 phi[active] = self.compute(pos[active])
-            self._write(state.phi_v, phi, n)
+            state.write_slots("phi_v", phi)
             return
-        t0 = time.perf_counter()
-        prev = state.x_vcheck.to_numpy()[:n]
-        phi = state.phi_v.to_numpy()[:n].copy()
+        prev = state.read_slots("x_vcheck").astype(np.float64, copy=False)
+        phi = state.read_slots("phi_v").astype(np.float64)
         inside = active & self._inside(pos)
         if full:
             self.full_refreshes += 1
@@ -305,8 +305,8 @@ class VoronoiVolumeFraction:
             todo = inside.copy()
             stale_slab[:] = True
         self.accumulated[stale_slab] = 0.0
-        self._write(state.phi_v, phi, n)
-        self._write(state.x_vcheck, np.where(active[:, None], pos, np.nan), n)
+        state.write_slots("phi_v", phi)
+        state.write_slots("x_vcheck", np.where(active[:, None], pos, np.nan))
         self.calls += 1
         self.cells_built += int(todo.sum())
         self.cells_seen += int(inside.sum())
@@ -364,12 +364,6 @@ class VoronoiVolumeFraction:
         total = float(np.prod([hi - lo for lo, hi in self.bounds]))
         got = float((PARTICLE_VOLUME / phi_inside).sum())
         return abs(got - total) <= (3.0 * self.tolerance + 1e-9) * total
-
-    @staticmethod
-    def _write(field, values: np.ndarray, n: int) -> None:
-        buf = field.to_numpy()
-        buf[:n] = values
-        field.from_numpy(buf)
 
     def state_dict(self) -> dict:
         acc = [None if not np.isfinite(a) else float(a) for a in self.accumulated]
