@@ -154,7 +154,7 @@ SCHEMA: dict[str, list[Key]] = {
            "'adaptive' (only the x slabs whose particles moved relative to each other by more "
            "than tolerance_d since their cells were built; a common translation costs "
            "nothing; docs/refresh_interval.md).", choices=("adaptive", "full")),
-        _k("tolerance_d", F, 0.002, "Adaptive refresh: relative displacement that makes a slab "
+        _k("tolerance_d", F, 0.02, "Adaptive refresh: relative displacement that makes a slab "
            "stale; a kept cell's volume is off by at most about 3 * tolerance_d relative.",
            "d", lo=1e-6, hi=0.1),
         _k("slab_d", F, 2.0, "Adaptive refresh: width of the x slabs.", "d", lo=0.5, hi=50),
@@ -266,7 +266,7 @@ class VoronoiConfig:
     interval: int = 30
     backend: str = "auto"
     refresh: str = "adaptive"
-    tolerance_d: float = 0.002
+    tolerance_d: float = 0.02
     slab_d: float = 2.0
     reach_d: float = 2.0
     full_every: int = 100

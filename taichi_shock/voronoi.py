@@ -219,7 +219,7 @@ class VoronoiVolumeFraction:
     """
 
     def __init__(self, backend: VoronoiBackend, x_in: float, x_out: float, width: float,
-                 outside_value: float = 0.0, policy: str = "full", tolerance_d: float = 0.002,
+                 outside_value: float = 0.0, policy: str = "full", tolerance_d: float = 0.02,
                  slab_d: float = 2.0, reach_d: float = 2.0, full_every: int = 100):
         if policy not in REFRESH_POLICIES:
             raise ValueError(f"voronoi refresh policy must be one of {REFRESH_POLICIES}, "
