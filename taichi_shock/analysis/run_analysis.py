@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io.hdf5 import read_samples_group
 from .averages import (
     PARTICLE_VOLUME,
     SLAB_WIDTH,
@@ -83,27 +84,18 @@ def read_samples(path: Path) -> Samples:
                 x_in, x_out, width = (float(dom[k]) for k in ("x_in", "x_out", "width"))
             except KeyError as exc:
                 raise RunFileError(f"{path}: /domain lacks attribute {exc}") from None
-            # Only committed records (the writer's counters, docs/output.md): a file left by a
-            # killed run reads as of its last flush, as io.hdf5.read_run does.
-            offset = np.asarray(g["offset"][...], dtype=np.int64)
-            if "count" in g.attrs:
-                offset = offset[: int(g.attrs["count"]) + 1]
-            L = len(offset) - 1
-            rows = int(offset[-1]) if len(offset) else 0
-            s = Samples(
-                step=np.asarray(g["step"][:L]) if "step" in g else np.arange(L),
-                time=np.asarray(g["time"][:L]) if "time" in g else np.arange(L, dtype=float),
-                offset=offset,
-                position=np.asarray(g["position"][:rows], dtype=np.float64),
-                velocity=np.asarray(g["velocity"][:rows], dtype=np.float64),
-                phi_v=np.asarray(g["phi_v"][:rows], dtype=np.float64),
-                x_in=x_in, x_out=x_out, width=width)
+            # only committed records, through the one /samples reader (docs/output.md)
+            base = read_samples_group(g, dtype=np.float64)
+            s = Samples(step=np.asarray(base.step), time=np.asarray(base.time),
+                        offset=base.offset, position=base.position, velocity=base.velocity,
+                        phi_v=base.phi_v, x_in=x_in, x_out=x_out, width=width)
             if "shock" in f and "phi0" in f["shock"].attrs:
                 s.phi0 = float(f["shock"].attrs["phi0"])
     except OSError as exc:
         raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
     m = len(s.phi_v)
-    if L < 1 or offset[0] != 0 or offset[-1] != m or np.any(np.diff(offset) < 0):
+    offset = s.offset
+    if len(offset) < 2 or offset[0] != 0 or offset[-1] != m or np.any(np.diff(offset) < 0):
         raise RunFileError(f"{path}: /samples/offset is not 0 .. {m} non-decreasing")
     if s.position.shape != (m, 3) or s.velocity.shape != (m, 3):
         raise RunFileError(f"{path}: /samples position/velocity are not ({m}, 3)")

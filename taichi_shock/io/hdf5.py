@@ -486,6 +486,28 @@ def _steps_text(steps: list[int]) -> str:
         ", ".join(map(str, steps[-3:]))
 
 
+def read_samples_group(g: h5py.Group, rows: bool = True, dtype=None) -> Samples:
+    """The committed records of a ``/samples`` group (its ``count`` attribute; see the module
+    docstring), so a file left by a killed run reads as of its last flush. ``rows=False``
+    reads only the index (step, time, offset); ``dtype`` converts the particle rows. The one
+    reader of ``/samples``: :func:`read_run` and the analysis both use it."""
+    offset = np.asarray(g["offset"][...], dtype=np.int64)
+    count = int(g.attrs.get("count", len(offset) - 1))
+    offset = offset[: count + 1]
+    n_rows = int(offset[-1]) if len(offset) else 0
+
+    def rows_of(name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
+        if not rows:
+            return np.zeros((0,) + shape_tail, dtype or np.float32)
+        a = g[name][:n_rows]
+        return a if dtype is None else np.asarray(a, dtype=dtype)
+
+    step = g["step"][:count] if "step" in g else np.arange(count)
+    time = g["time"][:count] if "time" in g else np.arange(count, dtype=float)
+    return Samples(step=step, time=time, offset=offset, position=rows_of("position", (3,)),
+                   velocity=rows_of("velocity", (3,)), phi_v=rows_of("phi_v", ()))
+
+
 def read_run(path: str | os.PathLike, snapshots: str | list[int] = "all",
              samples: bool = True) -> RunData:
     """Read a run file (``RUN_DIR`` or its ``run.h5``) into :class:`RunData`.
@@ -496,19 +518,7 @@ def read_run(path: str | os.PathLike, snapshots: str | list[int] = "all",
     run reads as of its last flush.
     """
     with _open(path) as f:
-        s = f["samples"]
-        count = int(s.attrs.get("count", len(s["step"])))
-        offset = s["offset"][: count + 1].astype(np.int64)
-        rows = int(offset[-1]) if len(offset) else 0
-
-        def rows_of(name: str, shape_tail: tuple[int, ...]) -> np.ndarray:
-            if not samples:
-                return np.zeros((0,) + shape_tail, np.float32)
-            return s[name][:rows]
-
-        smp = Samples(step=s["step"][:count], time=s["time"][:count], offset=offset,
-                      position=rows_of("position", (3,)), velocity=rows_of("velocity", (3,)),
-                      phi_v=rows_of("phi_v", ()))
+        smp = read_samples_group(f["samples"], rows=samples)
         lg = f["ledger"]
         lcount = int(lg.attrs.get("count", len(lg["step"])))
         ledger = {c: lg[c][:lcount] for c in LEDGER_COLUMNS}
