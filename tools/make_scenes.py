@@ -31,7 +31,9 @@ def scene_text(case: int, e: float, reduced: bool) -> str:
     flow, warm = 4.0, 1.0
     if reduced:
         up, down, width = REDUCED[case]
-        flow, warm = 2.0, 1.0
+        # cases 2 and 3 relax over most of their 200 d: one flow-through of warm-up left a
+        # 2-4 % drift of the particle count, so they warm up for two (docs/reproduction.md)
+        flow, warm = (2.0, 1.0) if case == 1 else (3.0, 2.0)
     size = "reduced" if reduced else "full"
     name = f"case{case}_{size}_e{e:.1f}"
     size_text = f"{up + down:g} d x {width:g} d x {width:g} d"
