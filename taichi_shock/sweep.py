@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from .io.checkpoint import list_checkpoints
 from .scene import SceneError, load_scene
 
 
@@ -31,8 +32,7 @@ def plan_run(scene_path: str, out_dir: Path) -> tuple[str, Path, list[str]]:
     run_dir = out_dir / scene.name
     if (run_dir / "summary.json").exists():
         return scene.name, run_dir, ["SKIP"]
-    ckpts = list((run_dir / "checkpoints").glob("*.ckpt")) if run_dir.exists() else []
-    if ckpts:
+    if list_checkpoints(run_dir / "checkpoints"):
         return scene.name, run_dir, ["--resume"]
     if run_dir.exists() and any(run_dir.iterdir()):
         return scene.name, run_dir, ["--overwrite"]

@@ -1,12 +1,12 @@
 """`taichi-shock sweep`: runs scenes on a Dask LocalCluster, reports failures without
-stopping the others, and a second sweep skips finished runs."""
+stopping the others, and a second sweep skips finished runs and resumes interrupted ones."""
 
 import json
 
 from test_run_cli import TINY
 
 from taichi_shock.backend import cuda_available
-from taichi_shock.sweep import sweep
+from taichi_shock.sweep import plan_run, sweep
 
 
 def test_sweep_runs_skips_and_reports(tmp_path):
@@ -29,3 +29,20 @@ def test_sweep_runs_skips_and_reports(tmp_path):
         assert res["c"]["status"] == "failed"
     again = {r["scene"]: r for r in sweep([str(a)], out, threads_per_run=1)}
     assert again["a"]["status"] == "skipped"
+
+
+def test_sweep_resumes_an_interrupted_run_from_its_checkpoints(tmp_path):
+    from test_resume import CHECKPOINT_EVERY, SCENE, _kill_after_checkpoint
+
+    from taichi_shock.scene import load_scene
+
+    scene = tmp_path / "k.toml"
+    scene.write_text(SCENE)
+    out = tmp_path / "runs"
+    run_dir = out / load_scene(str(scene)).name
+    _kill_after_checkpoint(scene, run_dir, CHECKPOINT_EVERY, 0.0)  # SIGKILLed mid-run
+    assert plan_run(str(scene), out)[2] == ["--resume"]
+    again = sweep([str(scene)], out, threads_per_run=1)[0]
+    assert again["status"] == "done" and again["resumed"]
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["steps"] == load_scene(str(scene)).numerics.steps
