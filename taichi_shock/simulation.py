@@ -38,20 +38,30 @@ PHASES = ("dem", "gas", "boundaries", "voronoi", "observers")
 
 @dataclass
 class PhaseTimer:
-    """Wall seconds per phase of the step (synchronising the device when asked)."""
+    """Wall seconds per phase of the step (synchronising the device when asked).
+
+    Phases nest without double counting: time spent in an inner phase (a sampler's full
+    Voronoi refresh inside "observers") counts for the inner phase only, so the phases and
+    ``other_s`` add up to the wall time."""
 
     sync: Callable[[], None] | None = None
     seconds: dict[str, float] = field(default_factory=lambda: dict.fromkeys(PHASES, 0.0))
+    _stack: list = field(default_factory=list)
 
     @contextmanager
     def __call__(self, phase: str):
         t0 = time.perf_counter()
+        self._stack.append(0.0)  # seconds of phases nested in this one
         try:
             yield
         finally:
             if self.sync is not None:
                 self.sync()
-            self.seconds[phase] = self.seconds.get(phase, 0.0) + time.perf_counter() - t0
+            total = time.perf_counter() - t0
+            inner = self._stack.pop()
+            self.seconds[phase] = self.seconds.get(phase, 0.0) + total - inner
+            if self._stack:
+                self._stack[-1] += total
 
 
 @dataclass

@@ -58,6 +58,9 @@ def test_summary_and_json_line(tiny_run):
     assert summary["inserted"] - summary["deleted"] == summary["active"] > 0
     t = summary["timings"]
     assert t["wall_s"] >= t["dem_s"] + t["voronoi_s"] > 0  # the breakdown covers the phases
+    # nested phases (a sample's full Voronoi refresh inside "observers") are not counted twice
+    phases = sum(t[f"{p}_s"] for p in ("dem", "gas", "boundaries", "voronoi", "observers"))
+    assert phases <= t["wall_s"] and t["other_s"] >= 0.0
     with h5py.File(out / "run.h5", "r") as f:
         assert list(f["samples/step"][: f["samples"].attrs["count"]]) == [40, 80, 120]
         led = f["ledger"]
