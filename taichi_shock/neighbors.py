@@ -161,7 +161,13 @@ class VerletList:
         narrow = min(self.slab_cells, last) if box.periodic[0] else self.slab_cells
         self.slab_width = narrow * self.h[0]
         if chunk is None:
-            chunk = 16 if ti.lang.impl.current_cfg().arch == ti.cuda else 32
+            if ti.lang.impl.current_cfg().arch == ti.cuda:
+                chunk = 16
+            else:
+                # Taichi's CPU backend runs a loop of <= 512 iterations whose bound is read
+                # from a field on one thread: keep more than 1024 chunks when the state allows
+                # (32 particles per chunk from 32k slots up, down to 4 for small states)
+                chunk = max(4, min(32, state.capacity // 1024))
         self.chunk = int(chunk)
         cap = state.capacity
         dt = state.dtype
