@@ -708,23 +708,7 @@ class TaichiVoronoi:
         first_status = status.copy()
         bad = np.flatnonzero(status != OK).astype(np.int32)
         n_retry = len(bad)
-        n_host = 0
-        if n_retry:
-            f = self.retry_factor
-            fp = fp.copy()
-            fp[16] = _INF
-            self._run(pos, start, bad, fp, ip, len(bad), self.max_planes * f,
-                      self.max_triangles * f, self.max_candidates * f,
-                      self.max_rings * f, vol, status, diag)
-            still = bad[status[bad] != OK]
-            n_host = len(still)
-            if n_host:
-                if not self.host_fallback:
-                    raise RuntimeError(f"{n_host} Voronoi cells failed in the Taichi backend "
-                                       f"(statuses {np.unique(status[still])})")
-                host = HostVoronoi().volumes(pos, bounds, periodic)
-                vol[still] = host[still]
-                status[still] = OK
+        n_host = self._retry(pos, bounds, periodic, start, fp, ip, bad, vol, status, diag)
         out = np.empty(n)
         out[order] = vol
         st_out = np.empty(n, dtype=np.int32)
@@ -744,27 +728,32 @@ class TaichiVoronoi:
                 out = HostVoronoi().volumes(p, bounds, periodic)
         return out
 
+    def _retry(self, pos, bounds, periodic, start, fp, ip, bad, vol, status, diag) -> int:
+        """Redo the failed cells ``bad`` (sorted indices) with larger storage and no starting
+        box; the ones still failing come from the host. Returns how many came from the host."""
+        if len(bad) == 0:
+            return 0
+        f = self.retry_factor
+        fp = fp.copy()
+        fp[16] = _INF
+        self._run(pos, start, bad, fp, ip, len(bad), self.max_planes * f,
+                  self.max_triangles * f, self.max_candidates * f, self.max_rings * f, vol,
+                  status, diag)
+        still = bad[status[bad] != OK]
+        if len(still):
+            if not self.host_fallback:
+                raise RuntimeError(f"{len(still)} Voronoi cells failed in the Taichi backend "
+                                   f"(statuses {np.unique(status[still])})")
+            vol[still] = HostVoronoi().volumes(pos, bounds, periodic, subset=still)
+            status[still] = OK
+        return len(still)
 
     def _finish_subset(self, pos, bounds, periodic, start, fp, ip, sub, vol, status, diag,
                        t0) -> np.ndarray:
         """Retry and host fallback for a subset (no volume-sum guard: not a whole domain)."""
         first = status[sub].copy()
         bad = sub[first != OK]
-        n_host = 0
-        if len(bad):
-            f = self.retry_factor
-            fp = fp.copy()
-            fp[16] = _INF
-            self._run(pos, start, bad, fp, ip, len(bad), self.max_planes * f,
-                      self.max_triangles * f, self.max_candidates * f,
-                      self.max_rings * f, vol, status, diag)
-            still = bad[status[bad] != OK]
-            n_host = len(still)
-            if n_host:
-                if not self.host_fallback:
-                    raise RuntimeError(f"{n_host} Voronoi cells failed in the Taichi backend "
-                                       f"(statuses {np.unique(status[still])})")
-                vol[still] = HostVoronoi().volumes(pos, bounds, periodic, subset=still)
+        n_host = self._retry(pos, bounds, periodic, start, fp, ip, bad, vol, status, diag)
         codes, cnt = np.unique(first, return_counts=True)
         self.stats = {"n": len(pos), "built": len(sub), "retried": len(bad), "host": n_host,
                       "first_pass_status": {STATUS_NAMES[int(c)]: int(m)
