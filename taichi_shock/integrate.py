@@ -56,6 +56,12 @@ class VelocityVerlet:
                 self.state.position[i] = self.wrap(self.state.position[i] + dt * v)
 
     @ti.func
+    def _widen(self, nl: ti.template(), i, x, lo, hi, m2):
+        """A chunk's displacement bounds widened by slot i, now at x (against ``nl.x_ref``)."""
+        d = nl.min_image(x - nl.x_ref[i])
+        return ti.min(lo, d), ti.max(hi, d), ti.max(m2, d.dot(d))
+
+    @ti.func
     def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template(),
                                 skip_if_flagged: ti.template()):
         """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
@@ -75,10 +81,7 @@ class VelocityVerlet:
                         self.state.velocity[i] = v
                         x = self.wrap(self.state.position[i] + dt * v)
                         self.state.position[i] = x
-                        d = nl.min_image(x - nl.x_ref[i])
-                        lo = ti.min(lo, d)
-                        hi = ti.max(hi, d)
-                        m2 = ti.max(m2, d.dot(d))
+                        lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
                 nl.track_chunk(c, lo, hi, m2)
 
     @ti.kernel
@@ -110,10 +113,7 @@ class VelocityVerlet:
                     v_out[i] = v
                     x = self.wrap(xi + dt * v)
                     x_out[i] = x
-                    d = nl.min_image(x - nl.x_ref[i])
-                    lo = ti.min(lo, d)
-                    hi = ti.max(hi, d)
-                    m2 = ti.max(m2, d.dot(d))
+                    lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
                 nl.track_chunk(c, lo, hi, m2)
 
     @ti.kernel
