@@ -325,9 +325,8 @@ class VoronoiVolumeFraction:
             self.full_refreshes += 1
             return np.ones(self.nslab, dtype=bool)
         k, ns = self.reach, self.nslab
-        with np.errstate(invalid="ignore"):
-            was_inside = (active & (prev[:, 0] >= self.bounds[0][0])
-                          & (prev[:, 0] <= self.bounds[0][1]))
+        with np.errstate(invalid="ignore"):  # prev is NaN before a particle's first refresh
+            was_inside = active & self._inside(prev)
         both = inside & was_inside
         # displacement since the previous refresh (minimum image across y and z)
         d = pos[both] - prev[both]
