@@ -22,6 +22,9 @@ import numpy as np
 
 from .scene import Scene, SceneError, load_scene
 
+SAMPLE_FIELDS = ("position", "velocity", "phi_v")
+"""What a statistics sample stores per particle (run.h5 ``/samples``)."""
+
 
 class RunFolderError(RuntimeError):
     """The output folder cannot be used as asked (exists, or nothing to resume)."""
@@ -152,7 +155,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             return
         s.phase = "sampling"
         s.ensure_fresh_voronoi()
-        a = s.snapshot()
+        a = s.snapshot(fields=SAMPLE_FIELDS)
         keep = s.in_domain(a)
         writer.append_sample(s.step_count, s.time, a["position"][keep], a["velocity"][keep],
                              a["phi_v"][keep])

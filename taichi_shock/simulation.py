@@ -224,9 +224,10 @@ class Simulation:
                 callback(self)
 
     # ---------------------------------------------------------------- views
-    def snapshot(self) -> dict[str, np.ndarray]:
-        """NumPy copies of every active particle's fields (engine units)."""
-        return self.state.to_numpy(only_active=True)
+    def snapshot(self, fields: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """NumPy copies of the active particles' fields (engine units): all of them, or
+        only ``fields`` (e.g. ``("position", "velocity", "phi_v")``)."""
+        return self.state.to_numpy(only_active=True, fields=fields)
 
     def in_domain(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
         x = arrays["position"][:, 0]

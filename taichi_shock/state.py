@@ -37,6 +37,11 @@ class ParticleState:
       adaptive refresh compares displacements since then)
     - ``iu_history``: 2-vector, the complex inviscid-unsteady convolution J (re, im)
     - ``iu_psi``: shock surface fraction psi at the previous step (for the iu source term)
+    - ``wen_yu_cache``: 2-vector (phi, (1 - phi)^-3.7) of the quasi-steady drag's last
+      Wen-Yu factor; phi only changes at a Voronoi refresh, so the drag kernel recomputes the
+      power only when the phi it is given differs from the cached one (phi = -1: nothing cached;
+      not NaN, which comparisons under Taichi's fast math do not see).
+      The entry is a pure function of its key, so it is valid wherever it moves.
     - ``pid``: unique particle id (int64), ``active``: 1 in use, 0 free
     - ``f_qs``, ``f_pg``, ``f_iu``, ``f_contact``: 3-vectors, only when
       ``force_components`` is true
@@ -55,6 +60,7 @@ class ParticleState:
         self.x_vcheck = ti.Vector.field(3, dtype, self.capacity)
         self.iu_history = ti.Vector.field(2, dtype, self.capacity)
         self.iu_psi = ti.field(dtype, self.capacity)
+        self.wen_yu_cache = ti.Vector.field(2, dtype, self.capacity)
         self.pid = ti.field(ti.i64, self.capacity)
         self.active = ti.field(ti.i32, self.capacity)
         # Component fields always exist (kernels can be written once); length 1 when unused.
@@ -77,6 +83,7 @@ class ParticleState:
             "x_vcheck": self.x_vcheck,
             "iu_history": self.iu_history,
             "iu_psi": self.iu_psi,
+            "wen_yu_cache": self.wen_yu_cache,
             "pid": self.pid,
             "active": self.active,
         }
@@ -99,11 +106,14 @@ class ParticleState:
         return c
 
     # ------------------------------------------------------------------ host I/O
-    def to_numpy(self, only_active: bool = True) -> dict[str, np.ndarray]:
-        """Copy the used slots to NumPy; with ``only_active``, holes are dropped."""
-        out = {k: f.to_numpy()[: self.n] for k, f in self.per_particle_fields().items()}
+    def to_numpy(self, only_active: bool = True,
+                 fields: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """Copy the used slots to NumPy; with ``only_active``, holes are dropped.
+        ``fields``: only these (default: every per-particle field)."""
+        names = list(self.per_particle_fields()) if fields is None else list(fields)
+        out = {k: self.read_slots(k) for k in names}
         if only_active:
-            keep = out["active"] == 1
+            keep = (out["active"] if "active" in out else self.read_slots("active")) == 1
             out = {k: v[keep] for k, v in out.items()}
         return out
 
@@ -164,6 +174,7 @@ class ParticleState:
             "x_vcheck": np.full((n, 3), np.nan),
             "iu_history": np.zeros((n, 2)),
             "iu_psi": np.zeros(n),
+            "wen_yu_cache": np.full((n, 2), -1.0),
             "pid": np.arange(n, dtype=np.int64),
             "active": np.ones(n, dtype=np.int32),
         }
@@ -209,6 +220,7 @@ class ParticleState:
             self.x_vcheck[i] = ti.Vector([ti.math.nan, ti.math.nan, ti.math.nan])
             self.iu_history[i] = ti.Vector([0.0, 0.0])
             self.iu_psi[i] = 0.0
+            self.wen_yu_cache[i] = ti.Vector([-1.0, 0.0])
             self.pid[i] = ids[j]
             self.active[i] = 1
 
@@ -246,6 +258,7 @@ class ParticleState:
         self.x_vcheck[dst] = self.x_vcheck[src]
         self.iu_history[dst] = self.iu_history[src]
         self.iu_psi[dst] = self.iu_psi[src]
+        self.wen_yu_cache[dst] = self.wen_yu_cache[src]
         self.pid[dst] = self.pid[src]
         self.active[dst] = self.active[src]
         if ti.static(self.force_components):

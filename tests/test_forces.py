@@ -56,6 +56,40 @@ def _random_particles(rng, n):
 
 
 # ----------------------------------------------------------------------------- kernels vs twins
+def test_wen_yu_cache_follows_phi_v_and_slot_moves(arch, params, gas):
+    """The drag's cached Wen-Yu power is used only while phi is unchanged: after a refresh
+    writes new phi_v, and after slots are permuted (a rebuild's sort), f_qs is still the
+    NumPy twin's for the particle's own phi."""
+    rng = np.random.default_rng(7)
+    n = 48
+    pos, vel, phi = _random_particles(rng, n)
+    pos[:, 0] = rng.uniform(1.0, 2.0, n)  # behind the shock: f_pg, f_iu steady
+    st = ParticleState(n, force_components=True)
+    st.load_numpy({"position": pos, "velocity": vel, "phi_v": phi})
+    gf = GasForces(st, params, ForcesConfig(pressure_gradient=False, inviscid_unsteady=False))
+
+    def check(phi_now):
+        st.force.fill(0.0)
+        gf.apply()
+        psi = surface_fraction_np(pos[:, 0])
+        eff = effective_volume_fraction_np(phi_now, vel[:, 0], gas.phi0, gas.u0, gas.u1)
+        ref = quasi_steady_force_np(vel, psi, eff, gas.u0, gas.u1, gas.rho0, gas.rho1,
+                                    gas.rho_p, gas.nu_g)
+        np.testing.assert_allclose(st.f_qs.to_numpy(), ref, rtol=1e-12, atol=1e-15)
+        cache = st.wen_yu_cache.to_numpy()
+        np.testing.assert_array_equal(cache[:, 0], eff)
+
+    check(phi)
+    check(phi)  # from the cache
+    phi2 = np.where(phi > 0, rng.uniform(0.05, 0.7, n), 0.0)
+    st.write_slots("phi_v", phi2)
+    check(phi2)
+    order = rng.permutation(n)
+    st.permute(order)
+    pos, vel, phi2 = pos[order], vel[order], phi2[order]
+    check(phi2)
+
+
 def test_gas_forces_add_components_and_match_numpy_twins(arch, params, gas):
     rng = np.random.default_rng(1)
     n = 64

@@ -88,12 +88,18 @@ def effective_volume_fraction(phi_v, vx, phi0, u0, u1, mode: ti.template()):
 
 
 @ti.func
-def quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g):
-    """f_qs (3-vector, engine units) for velocity ``v``, surface fraction ``psi``, phi."""
+def quasi_steady_force_wy(v, psi, wen_yu, u0, u1, rho0, rho1, rho_p, nu_g):
+    """f_qs for velocity ``v``, surface fraction ``psi`` and Wen-Yu factor ``wen_yu``."""
     w = surface_slip(v, psi, u0, u1)
     m = momentum_slip(v, psi, u0, u1, rho0, rho1)
     re = w.norm() / nu_g
-    return (18.0 * nu_g / rho_p * drag_correction(re, phi)) * m
+    return (18.0 * nu_g / rho_p * (rowe_factor(re) * wen_yu)) * m
+
+
+@ti.func
+def quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g):
+    """f_qs (3-vector, engine units) for velocity ``v``, surface fraction ``psi``, phi."""
+    return quasi_steady_force_wy(v, psi, wen_yu_factor(phi), u0, u1, rho0, rho1, rho_p, nu_g)
 
 
 @ti.func
@@ -104,7 +110,14 @@ def add_quasi_steady(state: ti.template(), i, u0, u1, rho0, rho1, rho_p, nu_g, p
     v = state.velocity[i]
     psi = surface_fraction(state.position[i][0])
     phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
-    f = quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g)
+    # The Wen-Yu power from the particle's cache unless its phi changed (a Voronoi refresh,
+    # or an unset phi_v following v_x): one pow instead of two on most steps, same value.
+    cache = state.wen_yu_cache[i]
+    wy = cache[1]
+    if cache[0] != phi:
+        wy = wen_yu_factor(phi)
+        state.wen_yu_cache[i] = ti.Vector([phi, wy])
+    f = quasi_steady_force_wy(v, psi, wy, u0, u1, rho0, rho1, rho_p, nu_g)
     state.force[i] += f
     if ti.static(state.force_components):
         state.f_qs[i] = f
