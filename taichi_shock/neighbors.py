@@ -325,10 +325,8 @@ class VerletList:
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
                 L = ti.static(self.length[a])
-                if d[a] > ti.static(0.5 * L):
-                    d[a] -= L
-                elif d[a] < ti.static(-0.5 * L):
-                    d[a] += L
+                d[a] += ti.select(d[a] > ti.static(0.5 * L), -L, 0.0) \
+                    + ti.select(d[a] < ti.static(-0.5 * L), L, 0.0)
         return d
 
     # ------------------------------------------------------------------ kernels

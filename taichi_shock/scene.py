@@ -138,8 +138,10 @@ SCHEMA: dict[str, list[Key]] = {
            choices=("f64", "f32")),
         _k("seed", int, 12345, "Seed of every random stream (insertion, initial state).", "-",
            lo=0, hi=2**63 - 1),
-        _k("neighbor_skin_d", F, 0.1, "Verlet skin: neighbour lists are rebuilt once some "
-           "particle has moved skin/2.", "d", lo=0, hi=2),
+        _k("neighbor_skin_d", F, 0.3, "Verlet skin: the list holds pairs closer than 1 + skin "
+           "and is rebuilt when the rigorous relative-displacement bound reaches the skin "
+           "(0.3: fastest of 0.1/0.2/0.3 on full-size case 1, docs/performance.md).", "d",
+           lo=0, hi=2),
         _k("capacity_factor", F, 1.5, "Particle storage as a multiple of the expected count; "
            "grown on overflow.", "-", lo=1, hi=10),
     ],
@@ -257,7 +259,7 @@ class NumericsConfig:
     arch: str = "auto"
     precision: str = "f64"
     seed: int = 12345
-    neighbor_skin_d: float = 0.1
+    neighbor_skin_d: float = 0.3
     capacity_factor: float = 1.5
 
 

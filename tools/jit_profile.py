@@ -13,7 +13,7 @@ from the scratch fields, divisions, the loop compare) tells which loop they are.
 
 Workloads: ``voronoi``: the Taichi Voronoi backend on the shock-like 149k configuration of
 ``tools/voronoi_bench.py`` (cached in /tmp/shock_final.npy when present); ``dem``: the bench
-workload, 100k particles. Needs ``perf`` and ``gdb`` (Debian: linux-perf, gdb).
+workload (``--particles``, default 100k). Needs ``perf`` and ``gdb`` (Debian: linux-perf, gdb).
 """
 
 from __future__ import annotations
@@ -53,13 +53,21 @@ if {workload!r} == "voronoi":
     while time.time() < t_end:
         tv.volumes(pts, vb.BOUNDS, vb.PERIODIC)
 else:
-    from taichi_shock.bench import bench_workload, run_bench
-    w = bench_workload(100_000)
-    run_bench(steps=50, arch="cpu", workload=w, threads=1)
+    import taichi as ti
+    from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact
+    from taichi_shock.dem import Box, DEMEngine
+    from taichi_shock.state import ParticleState
+    w = bench_workload({particles})
+    state = ParticleState(len(w.positions_d), dtype=ti.f64)
+    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
+    engine = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
+                       dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+    engine.compute_forces()
+    engine.run(50)
     open(ready, "w").write("1")
     t_end = time.time() + {run_s}
     while time.time() < t_end:
-        run_bench(steps=200, arch="cpu", workload=w, threads=1)
+        engine.run(200)
 '''
 
 
@@ -69,11 +77,13 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--windows", type=int, default=6)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--particles", type=int, default=100_000, help="dem: particle count")
     a = ap.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix="jitprof_"))
     ready = tmp / "ready"
     src = CHILD.format(root=str(ROOT), tools=str(ROOT / "tools"), ready=str(ready),
-                       workload=a.workload, run_s=a.seconds + 60)
+                       workload=a.workload, run_s=a.seconds + 60,
+                       particles=a.particles)
     child = subprocess.Popen([sys.executable, "-c", src], stdout=subprocess.DEVNULL,
                              stderr=subprocess.DEVNULL)
     try:
@@ -92,11 +102,12 @@ def main(argv=None) -> int:
         for addr, k in count.items():
             if addr < 0x7FFF00000000:  # user space (JIT pages live there)
                 pages[addr >> 12] += k
-        hot = [p for p, k in pages.most_common(8) if k / total > 0.02]
-        lo, hi = min(hot) << 12, (max(hot) + 1) << 12
-        dis = subprocess.run(["gdb", "-p", str(child.pid), "-batch", "-ex",
-                              f"disassemble {lo:#x},{hi:#x}"], capture_output=True,
-                             text=True).stdout
+        hot = sorted(p for p, k in pages.most_common(8) if k / total > 0.02)
+        cmds = []
+        for p in hot:  # page by page: JIT code of different kernels lies far apart
+            cmds += ["-ex", f"disassemble {p << 12:#x},{(p + 1) << 12:#x}"]
+        dis = subprocess.run(["gdb", "-p", str(child.pid), "-batch", *cmds],
+                             capture_output=True, text=True, timeout=300).stdout
     finally:
         child.kill()
     rows = []
