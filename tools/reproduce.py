@@ -9,8 +9,10 @@ Each RUN_DIR must hold run.h5 with /statistics (``taichi-shock run`` analyses at
 relaxation length (where the slip <v_x> - u1 falls to 5 % of its value behind the shock),
 <phi> far downstream against phie, the peak granular temperature and its location, the T_x
 share at the peak, the downstream Voronoi variance, the largest plane-average deviation of
-phi from the ensemble mean downstream, and the upstream 3Gamma KS distance. It writes figures
-across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only (no Taichi).
+phi from the ensemble mean downstream (with the Poisson counting noise of a slab of that many
+particles, and the rms deviation in excess of it), and the upstream 3Gamma KS distance. It
+writes figures across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only
+(no Taichi).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ def run_numbers(run_dir: Path) -> dict:
         e = float(f["scene"].attrs.get("particles.restitution", np.nan))
         name = str(f["scene"].attrs.get("name", Path(run_dir).name))
         timings = dict(f["timings"].attrs) if "timings" in f else {}
+        width = float(f["domain"].attrs["width"])
     u1 = float(sh.get("gas_u1", sh.get("ue_u0", np.nan)))
     phie = float(sh["phie"])
     down = centre > 0
@@ -64,6 +67,12 @@ def run_numbers(run_dir: Path) -> dict:
     ip = int(a["plane_sample"])
     rel = (phi_plane - phi[None, :]) / phi[None, :]  # (samples, slabs)
     far = down & (centre > 10)
+    # counting noise of a plane average: a slab holds N = phi w A / V_p particles on average,
+    # and a Poisson count has relative sd 1/sqrt(N) (an upper bound for an equilibrium fluid,
+    # whose S(0) < 1; a clustering granular gas can exceed it)
+    n_slab = phi * float(a["slab_width"]) * width**2 / (np.pi / 6.0)
+    noise_rms = float(np.sqrt(np.nanmean(1.0 / n_slab[far])))
+    dev_rms = float(np.sqrt(np.nanmean(rel[:, far] ** 2)))
     return {
         "run": name, "e": e, "x_relax_d": x_relax,
         "phi_downstream": float(a["phi_downstream"]), "phie": phie,
@@ -74,7 +83,9 @@ def run_numbers(run_dir: Path) -> dict:
         "phi_v_var_downstream": float(np.nanmean(var[win])),
         "phi_v_var_scaled_downstream": float(np.nanmean(var_scaled[win])),
         "plane_dev_max_downstream": float(np.nanmax(np.abs(rel[ip, far]))),
-        "plane_dev_rms_downstream": float(np.sqrt(np.nanmean(rel[:, far] ** 2))),
+        "plane_dev_rms_downstream": dev_rms,
+        "plane_noise_rms_downstream": noise_rms,
+        "plane_excess_rms_downstream": float(np.sqrt(max(dev_rms**2 - noise_rms**2, 0.0))),
         "ks_upstream": float(a.get("ks_upstream", np.nan)),
         "n_samples": int(a["n_samples"]),
         "wall_s": float(timings.get("wall_s", np.nan)) if timings else float("nan"),
@@ -120,15 +131,17 @@ def figures(rows: list[dict], out: Path) -> list[Path]:
 
 def markdown(rows: list[dict]) -> str:
     head = ("| run | e | relax. length (d) | <phi> downstream / phie | peak T (a0^2) | x peak (d) "
-            "| T_x share at peak | var(phi_v) downstream (scaled) | plane dev. max / rms | KS up |")
-    lines = [head, "|" + "---|" * 10]
+            "| T_x share at peak | var(phi_v) downstream (scaled) | plane dev. max / rms "
+            "| Poisson noise rms / excess rms | KS up |")
+    lines = [head, "|" + "---|" * 11]
     for r in sorted(rows, key=lambda r: (r["run"], r["e"])):
         lines.append(
             f"| {r['run']} | {r['e']:.1f} | {r['x_relax_d']:.0f} | {r['phi_downstream']:.3f} / "
             f"{r['phie']:.4f} | {r['T_peak']:.3g} | {r['x_peak_d']:.1f} | "
             f"{r['Tx_share_at_peak']:.2f} | {r['phi_v_var_downstream']:.3g} "
             f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} / "
-            f"{r['plane_dev_rms_downstream']:.1%} | {r['ks_upstream']:.3f} |")
+            f"{r['plane_dev_rms_downstream']:.1%} | {r['plane_noise_rms_downstream']:.1%} / "
+            f"{r['plane_excess_rms_downstream']:.1%} | {r['ks_upstream']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
