@@ -1,5 +1,6 @@
 """GasForces.apply (one fused kernel) against the per-force kernels run one after the other
-(GasForces.apply_separate): bitwise equal, over several steps (iu history), with holes."""
+(GasForces.apply_separate), over several steps (iu history), with holes: bitwise equal with
+one loop per force (``single_pass=False``), equal to rounding with the default single pass."""
 
 import numpy as np
 import pytest
@@ -32,7 +33,8 @@ def _random_state(rng, n, components, dtype=None):
     return st, arrays
 
 
-def _compare(params, config, components, mode="continuity", dtype=None, steps=3):
+def _compare(params, config, components, mode="continuity", dtype=None, steps=3,
+             single_pass=False):
     rng = np.random.default_rng(7)
     n = 300
     a, arrays = _random_state(rng, n, components, dtype)
@@ -40,13 +42,18 @@ def _compare(params, config, components, mode="continuity", dtype=None, steps=3)
     fused = GasForces(a, params, config, unset_phi_v=mode)
     separate = GasForces(b, params, config, unset_phi_v=mode)
     for _ in range(steps):
-        count = fused.apply()
+        count = fused.apply(single_pass=single_pass)
         separate.apply_separate()
         assert count == a.n_active == n - 3
         oa, ob = a.to_numpy(only_active=False), b.to_numpy(only_active=False)
         for k in FIELDS:
             if k in oa:
-                np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
+                if single_pass:
+                    rtol = 1e-12 if oa[k].dtype == np.float64 else 1e-5
+                    np.testing.assert_allclose(oa[k], ob[k], rtol=rtol, atol=rtol * 1e-3,
+                                               err_msg=k)
+                else:
+                    np.testing.assert_array_equal(oa[k], ob[k], err_msg=k)
         # next "step": move the particles a little (history sees new psi), new contacts
         for st in (a, b):
             d = st.to_numpy(only_active=False)
@@ -70,15 +77,22 @@ def test_fused_gas_kernel_is_bitwise_the_separate_kernels(arch, config, componen
     _compare(case_parameters(1, dt=0.01), config, components)
 
 
+@pytest.mark.parametrize("config,components", CONFIGS)
+def test_single_pass_gas_kernel_equals_the_separate_kernels(arch, config, components):
+    _compare(case_parameters(1, dt=0.01), config, components, single_pass=True)
+
+
 def test_fused_gas_kernel_bitwise_unset_modes_and_f32():
     init_taichi("cpu", "f64")
     params = case_parameters(2, dt=0.005)
-    for mode in ("phi0", "isolated"):
-        _compare(params, ForcesConfig(), True, mode=mode, steps=2)
+    for single_pass in (False, True):
+        for mode in ("phi0", "isolated"):
+            _compare(params, ForcesConfig(), True, mode=mode, steps=2, single_pass=single_pass)
     import taichi as ti
 
     init_taichi("cpu", "f32")
-    _compare(params, ForcesConfig(), True, dtype=ti.f32, steps=2)
+    for single_pass in (False, True):
+        _compare(params, ForcesConfig(), True, dtype=ti.f32, steps=2, single_pass=single_pass)
 
 
 def test_fused_gas_kernel_counts_active_slots_even_with_no_force(cpu64):

@@ -15,9 +15,10 @@ kernel class that maps it over a :class:`~taichi_shock.state.ParticleState`:
     ...each step, after contact forces were written to state.force:
     gas.apply()                                      # force += f_qs + f_pg + f_iu
 
-``apply()`` is ONE kernel launch (:mod:`.fused`) calling the same laws as the per-force kernels,
-bitwise equal to running them one after the other (``apply_separate()``, kept for tests and
-diagnostics); it returns the active count the simulation's ledger check uses.
+``apply()`` is ONE kernel launch (:mod:`.fused`) making one pass over the particles with the
+same laws as the per-force kernels: equal to running them one after the other
+(``apply_separate()``, kept for tests and diagnostics) to rounding, and bitwise with
+``apply(single_pass=False)``; it returns the active count the simulation's ledger check uses.
 
 The viscous-unsteady (Basset) force is neglected, as in the paper. See docs/model.md.
 """
@@ -78,13 +79,15 @@ class GasForces:
         return [f for f in (self.quasi_steady, self.pressure_gradient, self.inviscid_unsteady)
                 if f is not None]
 
-    def apply(self) -> int:
+    def apply(self, single_pass: bool = True) -> int:
         """Add the enabled gas forces to ``state.force``; advance the iu history one step.
 
-        One kernel launch for all enabled forces. Returns the number of active slots in
+        One kernel launch for all enabled forces, one pass over the particles (equal to the
+        per-force kernels to rounding; ``single_pass=False``: one loop per force in the
+        launch, bitwise equal to them). Returns the number of active slots in
         ``[0, state.n)``, counted from the ``active`` flags by that same kernel (the
         simulation's per-step ledger check uses it; no extra launch)."""
-        return self.fused.apply(self.state)
+        return self.fused.apply(self.state, single_pass)
 
     def apply_separate(self) -> None:
         """As :meth:`apply` with one kernel per force (the reference the fused kernel is

@@ -1,19 +1,21 @@
 """All enabled gas forces in ONE kernel launch per step (what :meth:`GasForces.apply` runs).
 
-The kernel runs the loops of the per-force kernels (:class:`~.quasi_steady.QuasiSteadyDrag`,
-:class:`~.pressure_gradient.PressureGradientForce`,
-:class:`~.inviscid_unsteady.InviscidUnsteadyForce`), each calling the same per-particle
-``@ti.func`` body as its own kernel (``add_quasi_steady``, ``add_pressure_gradient``,
-``add_inviscid_unsteady``), one top-level loop each, in that order, so ``force`` ends up as
-``((f_contact + f_qs) + f_pg) + f_iu`` exactly as after the three separate launches (bitwise:
-tests/test_fused_forces.py compares the two paths on every arch). Disabled forces are compiled
-out (``ti.static``). The top-level loops are offloaded tasks of ONE launch: what is saved is
-the Python and launch overhead of two kernels (about 0.3 ms each on the 2-core CPU), not the
-passes over memory.
+Two forms of the same launch, both calling the per-particle ``@ti.func`` bodies of the
+per-force kernels (``add_quasi_steady``, ``add_pressure_gradient``, ``add_inviscid_unsteady``,
+in that order, so ``force`` ends up as ``((f_contact + f_qs) + f_pg) + f_iu``):
 
-It also counts the active slots of ``[0, n)`` it visited and returns that count: the
-simulation's ledger check uses it instead of a separate counting launch (the count is still
-made from the ``active`` flags, at every step).
+- **single pass** (the default, ``_apply_one``): one loop over the particles doing the three
+  laws for each. The pass is bound by memory traffic, and the three loops below stream
+  position, velocity and force three times. Under Taichi's fast math the compiler may share
+  and reassociate subexpressions across the laws, so this equals the separate kernels to
+  rounding (1-ulp differences), not bitwise; tests/test_fused_forces.py checks both forms.
+- **one loop per law** (``single_pass=False``, ``_apply``): each loop is its own offloaded
+  task, compiled as in its own kernel, so the result is bitwise that of the three separate
+  launches.
+
+Disabled forces are compiled out (``ti.static``). Either way the kernel also counts the active
+slots of ``[0, n)`` and returns that count: the simulation's ledger check uses it instead of a
+separate counting launch (the count is still made from the ``active`` flags, at every step).
 """
 
 import taichi as ti
@@ -40,16 +42,43 @@ class FusedGasForces:
         self._mode = UNSET_PHI_MODES.index(unset_phi_v)
         self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
 
-    def apply(self, state) -> int:
-        """Add the enabled forces; returns the number of active slots in [0, state.n)."""
+    def apply(self, state, single_pass: bool = True) -> int:
+        """Add the enabled forces; returns the number of active slots in [0, state.n).
+        ``single_pass``: the three laws in one loop over the particles (default); False:
+        one loop per law, bitwise the per-force kernels."""
         if state.n == 0:
             return 0
         g = self.gas
         er, ei, cr, ci = self.factors
         qs, pg, iu = self.enabled
-        return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
-                               g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
-                               er, ei, cr, ci, qs, pg, iu, self._mode))
+        kernel = self._apply_one if single_pass else self._apply
+        return int(kernel(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
+                          g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
+                          er, ei, cr, ci, qs, pg, iu, self._mode))
+
+    @ti.kernel
+    def _apply_one(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
+                   rho1: float, p0: float, p1: float, rho_p: float, nu_g: float, phi0: float,
+                   pref: float, inv_dt: float, er: float, ei: float, cr: float, ci: float,
+                   qs: ti.template(), pg: ti.template(), iu: ti.template(),
+                   mode: ti.template()) -> ti.i32:
+        # One pass: each particle's state is read once for the three laws (the separate
+        # loops streamed position, velocity and force three times; the pass is bound by
+        # memory traffic). Same laws, same order of the additions to ``force``; the
+        # compiler may share subexpressions across them (fast math), so the result equals
+        # the per-force kernels to rounding, not bitwise (tests/test_fused_forces.py).
+        count = 0
+        for i in range(n):
+            if state.active[i] == 1:
+                count += 1
+                if ti.static(qs):
+                    add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
+                if ti.static(pg):
+                    add_pressure_gradient(state, i, p0, p1, rho_p)
+                if ti.static(iu):
+                    add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
+                                          cr, ci)
+        return count
 
     @ti.kernel
     def _apply(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
