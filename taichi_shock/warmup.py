@@ -48,17 +48,22 @@ class StationarityMonitor:
         """Call after every step; decides once when sampling may begin."""
         if self.sampling_from is not None:
             return
-        if step % self.every == 0:
+        recorded = step % self.every == 0
+        if recorded:
             self.counts.append(int(active))
-            n = self.window_steps // self.every
-            if step >= self.min_steps and n > 0 and len(self.counts) >= 2 * n:
-                a = sum(self.counts[-2 * n:-n]) / n
-                b = sum(self.counts[-n:]) / n
-                self.relative_change = abs(b - a) / max(0.5 * (a + b), 1e-300)
-                if self.relative_change < self.tolerance:
-                    self.sampling_from, self.stationary = step, True
-                    return
-        if step >= self.max_steps:  # checked every step: the cap never waits for a record
+        n = self.window_steps // self.every
+        capped = step >= self.max_steps  # checked every step: the cap never waits for a record
+        # the windows are tested at every record, and once more at the cap (so a run whose
+        # cap is its warm-up, max_steps == min_steps, is still tested and reports the change)
+        if (recorded or capped) and step >= self.min_steps and n > 0 \
+                and len(self.counts) >= 2 * n:
+            a = sum(self.counts[-2 * n:-n]) / n
+            b = sum(self.counts[-n:]) / n
+            self.relative_change = abs(b - a) / max(0.5 * (a + b), 1e-300)
+            if self.relative_change < self.tolerance:
+                self.sampling_from, self.stationary = step, True
+                return
+        if capped:
             self.sampling_from, self.stationary = step, False
 
     def sampling(self, step: int) -> bool:

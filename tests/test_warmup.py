@@ -39,3 +39,19 @@ def test_cap_reached_between_records_still_starts_sampling():
     for step in range(1, 301):
         mon.record(step, 1000)
     assert mon.sampling_from == mon.max_steps == 299 and mon.stationary is False
+
+
+def test_cap_equal_to_the_warmup_is_still_tested():
+    # the reduced cases 2 and 3: warm-up 2 of 3 flow-throughs, so the cap (half the run, but
+    # never below the warm-up) is the warm-up itself; the windows must be tested there even
+    # when the cap step is not a recording step
+    for counts, stationary in ((lambda s: 1000, True), (lambda s: 100 + s, False)):
+        mon = StationarityMonitor.for_run(warm_steps=62442, steps_per_flow_through=31221,
+                                          total_steps=93663)
+        assert mon.max_steps == mon.min_steps == 62442 and 62442 % mon.every
+        for step in range(1, 62443):
+            mon.record(step, counts(step))
+        assert mon.sampling_from == 62442
+        assert mon.stationary is stationary
+        assert mon.relative_change is not None
+        assert (mon.relative_change < mon.tolerance) is stationary
