@@ -10,9 +10,9 @@ relaxation length (where the slip <v_x> - u1 falls to 5 % of its value behind th
 <phi> far downstream against phie, the peak granular temperature and its location, the T_x
 share at the peak, the downstream Voronoi variance, the largest plane-average deviation of
 phi from the ensemble mean downstream (with the Poisson counting noise of a slab of that many
-particles, and the rms deviation in excess of it), and the upstream 3Gamma KS distance. It
-writes figures across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only
-(no Taichi).
+particles, and the rms deviation in excess of it), the upstream 3Gamma KS distance, and the
+drift of the particle count over the samples (last quarter against first). It writes figures
+across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only (no Taichi).
 """
 
 from __future__ import annotations
@@ -43,6 +43,9 @@ def run_numbers(run_dir: Path) -> dict:
         name = str(f["scene"].attrs.get("name", Path(run_dir).name))
         timings = dict(f["timings"].attrs) if "timings" in f else {}
         width = float(f["domain"].attrs["width"])
+        lg = f["ledger"]
+        nl = int(lg.attrs["count"])
+        led_step, led_active = lg["step"][:nl], lg["active"][:nl]
     u1 = float(sh.get("gas_u1", sh.get("ue_u0", np.nan)))
     phie = float(sh["phie"])
     down = centre > 0
@@ -73,8 +76,13 @@ def run_numbers(run_dir: Path) -> dict:
     n_slab = phi * float(a["slab_width"]) * width**2 / (np.pi / 6.0)
     noise_rms = float(np.sqrt(np.nanmean(1.0 / n_slab[far])))
     dev_rms = float(np.sqrt(np.nanmean(rel[:, far] ** 2)))
+    # stationarity during sampling: the active count (ledger rows, one per sample) in the last
+    # quarter of the samples against the first quarter
+    act = led_active[led_step > 0].astype(float)
+    q = max(1, len(act) // 4)
+    drift = float((act[-q:].mean() - act[:q].mean()) / act.mean()) if len(act) else float("nan")
     return {
-        "run": name, "e": e, "x_relax_d": x_relax,
+        "run": name, "e": e, "x_relax_d": x_relax, "count_drift_sampling": drift,
         "phi_downstream": float(a["phi_downstream"]), "phie": phie,
         "T_peak": float(a["T_peak"]), "x_peak_d": x_peak,
         "Tx_share_at_peak": float(shares[i_peak, 0]),
@@ -132,8 +140,8 @@ def figures(rows: list[dict], out: Path) -> list[Path]:
 def markdown(rows: list[dict]) -> str:
     head = ("| run | e | relax. length (d) | <phi> downstream / phie | peak T (a0^2) | x peak (d) "
             "| T_x share at peak | var(phi_v) downstream (scaled) | plane dev. max / rms "
-            "| Poisson noise rms / excess rms | KS up |")
-    lines = [head, "|" + "---|" * 11]
+            "| Poisson noise rms / excess rms | KS up | count drift while sampling |")
+    lines = [head, "|" + "---|" * 12]
     for r in sorted(rows, key=lambda r: (r["run"], r["e"])):
         lines.append(
             f"| {r['run']} | {r['e']:.1f} | {r['x_relax_d']:.0f} | {r['phi_downstream']:.3f} / "
@@ -141,7 +149,8 @@ def markdown(rows: list[dict]) -> str:
             f"{r['Tx_share_at_peak']:.2f} | {r['phi_v_var_downstream']:.3g} "
             f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} / "
             f"{r['plane_dev_rms_downstream']:.1%} | {r['plane_noise_rms_downstream']:.1%} / "
-            f"{r['plane_excess_rms_downstream']:.1%} | {r['ks_upstream']:.3f} |")
+            f"{r['plane_excess_rms_downstream']:.1%} | {r['ks_upstream']:.3f} | "
+            f"{r['count_drift_sampling']:+.1%} |")
     return "\n".join(lines) + "\n"
 
 
