@@ -23,6 +23,25 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
+def simulation_at(run_dir: Path, checkpoint: int | None = None, overrides=(), **kw):
+    """A Simulation of ``run_dir``'s scene (with ``--set``-style overrides) loaded from the
+    checkpoint of step ``checkpoint`` (default: the latest); returns (sim, step)."""
+    from taichi_shock.io.checkpoint import list_checkpoints, read_checkpoint
+    from taichi_shock.runner import parse_overrides
+    from taichi_shock.scene import load_scene
+    from taichi_shock.simulation import Simulation
+
+    scene = load_scene(run_dir / "scene.toml")
+    if overrides:
+        scene = scene.with_overrides(parse_overrides(list(overrides)))
+    ckpts = dict(list_checkpoints(run_dir / "checkpoints"))
+    step = checkpoint if checkpoint is not None else max(ckpts)
+    arrays, meta = read_checkpoint(ckpts[step])
+    sim = Simulation(scene, **kw)
+    sim.load_state_dict(arrays, meta)
+    return sim, step
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", type=Path)
@@ -37,26 +56,13 @@ def main(argv=None) -> int:
 
     import taichi as ti
 
-    from taichi_shock.io.checkpoint import list_checkpoints, read_checkpoint
-    from taichi_shock.runner import parse_overrides
-    from taichi_shock.scene import load_scene
-    from taichi_shock.simulation import Simulation
     from taichi_shock.triggers import Periodic
 
-    scene = load_scene(a.run_dir / "scene.toml")
-    if a.set:
-        scene = scene.with_overrides(parse_overrides(a.set))
-    ckpts = dict(list_checkpoints(a.run_dir / "checkpoints"))
-    step = a.checkpoint if a.checkpoint is not None else max(ckpts)
-    ck = read_checkpoint(ckpts[step])
-    arrays, meta = ck.arrays, ck.meta
     if a.kernels:  # Simulation initialises Taichi; ask it for the kernel profiler
         init = ti.init
         ti.init = lambda **kw: init(**kw, kernel_profiler=True)
-    sim = Simulation(scene, arch=a.arch, threads=a.threads)
-    sim.load_state_dict(arrays, meta)
-    sim.timer.seconds = dict.fromkeys(sim.timer.seconds, 0.0)
-    stats = scene.output.stats_interval
+    sim, step = simulation_at(a.run_dir, a.checkpoint, a.set, arch=a.arch, threads=a.threads)
+    stats = sim.scene.output.stats_interval
     if stats:
         sim.add_observer("sample", Periodic(stats), lambda s: s.ensure_fresh_voronoi())
     sim.run(40)  # compile

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
 def main(argv=None) -> int:
@@ -27,16 +28,9 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
 
     import taichi as ti
+    from full_profile import simulation_at
 
-    from taichi_shock.io.checkpoint import list_checkpoints, read_checkpoint
-    from taichi_shock.scene import load_scene
-    from taichi_shock.simulation import Simulation
-
-    ckpts = dict(list_checkpoints(a.run_dir / "checkpoints"))
-    step = a.checkpoint if a.checkpoint is not None else max(ckpts)
-    arrays, meta = read_checkpoint(ckpts[step])
-    sim = Simulation(load_scene(a.run_dir / "scene.toml"), threads=a.threads)
-    sim.load_state_dict(arrays, meta)
+    sim, step = simulation_at(a.run_dir, a.checkpoint, threads=a.threads)
     sim.run(5)
     fused = sim.gas.fused
     print(f"{a.run_dir} step {step}: {sim.state.n} particles")

@@ -4,12 +4,12 @@ Two forms of the same launch, both calling the per-particle ``@ti.func`` bodies 
 per-force kernels (``add_quasi_steady``, ``add_pressure_gradient``, ``add_inviscid_unsteady``,
 in that order, so ``force`` ends up as ``((f_contact + f_qs) + f_pg) + f_iu``):
 
-- **single pass** (the default, ``_apply_one``): one loop over the particles doing the three
+- **single pass** (the default): one loop over the particles doing the three
   laws for each. The pass is bound by memory traffic, and the three loops below stream
   position, velocity and force three times. Under Taichi's fast math the compiler may share
   and reassociate subexpressions across the laws, so this equals the separate kernels to
   rounding (1-ulp differences), not bitwise; tests/test_fused_forces.py checks both forms.
-- **one loop per law** (``single_pass=False``, ``_apply``): each loop is its own offloaded
+- **one loop per law** (``single_pass=False``): each loop is its own offloaded
   task, compiled as in its own kernel, so the result is bitwise that of the three separate
   launches.
 
@@ -51,66 +51,57 @@ class FusedGasForces:
         g = self.gas
         er, ei, cr, ci = self.factors
         qs, pg, iu = self.enabled
-        kernel = self._apply_one if single_pass else self._apply
-        return int(kernel(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
-                          g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
-                          er, ei, cr, ci, qs, pg, iu, self._mode))
-
-    @ti.kernel
-    def _apply_one(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
-                   rho1: float, p0: float, p1: float, rho_p: float, nu_g: float, phi0: float,
-                   pref: float, inv_dt: float, er: float, ei: float, cr: float, ci: float,
-                   qs: ti.template(), pg: ti.template(), iu: ti.template(),
-                   mode: ti.template()) -> ti.i32:
-        # One pass: each particle's state is read once for the three laws (the separate
-        # loops streamed position, velocity and force three times; the pass is bound by
-        # memory traffic). Same laws, same order of the additions to ``force``; the
-        # compiler may share subexpressions across them (fast math), so the result equals
-        # the per-force kernels to rounding, not bitwise (tests/test_fused_forces.py).
-        count = 0
-        for i in range(n):
-            if state.active[i] == 1:
-                count += 1
-                if ti.static(qs):
-                    add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
-                if ti.static(pg):
-                    add_pressure_gradient(state, i, p0, p1, rho_p)
-                if ti.static(iu):
-                    add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
-                                          cr, ci)
-        return count
+        return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
+                               g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
+                               er, ei, cr, ci, qs, pg, iu, self._mode, bool(single_pass)))
 
     @ti.kernel
     def _apply(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
                rho1: float, p0: float, p1: float, rho_p: float, nu_g: float, phi0: float,
                pref: float, inv_dt: float, er: float, ei: float, cr: float, ci: float,
                qs: ti.template(), pg: ti.template(), iu: ti.template(),
-               mode: ti.template()) -> ti.i32:
-        # One top-level loop per force: each is its own offloaded task (compiled on its own,
-        # exactly as the per-force kernel's loop), all in one launch. A single loop doing the
-        # three laws per particle is NOT bitwise the separate kernels: under Taichi's fast
-        # math the compiler shares and reassociates subexpressions across the laws (seen:
-        # 1-ulp differences in f_pg, f_iu and the iu history).
+               mode: ti.template(), single: ti.template()) -> ti.i32:
         count = 0  # active slots, counted in the first loop (no extra task)
-        if ti.static(qs):  # the loop of QuasiSteadyDrag._add
+        if ti.static(single):
+            # One pass: each particle's state is read once for the three laws (the loops
+            # below stream position, velocity and force three times; the pass is bound by
+            # memory traffic). Same laws, same order of the additions to ``force``; the
+            # compiler may share subexpressions across them (fast math), so the result
+            # equals the per-force kernels to rounding, not bitwise.
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    if ti.static(qs):
+                        add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0,
+                                         mode)
+                    if ti.static(pg):
+                        add_pressure_gradient(state, i, p0, p1, rho_p)
+                    if ti.static(iu):
+                        add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er,
+                                              ei, cr, ci)
+        # Otherwise one top-level loop per force: each is its own offloaded task (compiled on
+        # its own, exactly as the per-force kernel's loop), all in one launch: bitwise the
+        # separate kernels (seen with the single pass: 1-ulp differences in f_pg, f_iu and
+        # the iu history).
+        if ti.static(not single and qs):  # the loop of QuasiSteadyDrag._add
             for i in range(n):
                 if state.active[i] == 1:
                     count += 1
                     add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
-        if ti.static(pg):  # the loop of PressureGradientForce._add
+        if ti.static(not single and pg):  # the loop of PressureGradientForce._add
             for i in range(n):
                 if state.active[i] == 1:
                     if ti.static(not qs):
                         count += 1
                     add_pressure_gradient(state, i, p0, p1, rho_p)
-        if ti.static(iu):  # the loop of InviscidUnsteadyForce._add
+        if ti.static(not single and iu):  # the loop of InviscidUnsteadyForce._add
             for i in range(n):
                 if state.active[i] == 1:
                     if ti.static(not (qs or pg)):
                         count += 1
                     add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
                                           cr, ci)
-        if ti.static(not (qs or pg or iu)):
+        if ti.static(not single and not (qs or pg or iu)):
             for i in range(n):
                 count += state.active[i]
         return count
