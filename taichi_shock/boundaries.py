@@ -34,6 +34,7 @@ import numpy as np
 import taichi as ti
 
 from .insertion import (
+    MC_BACKENDS,
     SPHERE_VOLUME,
     cs_structure_factor_zero,
     sample_slab,
@@ -126,7 +127,9 @@ class InflowInserter:
     plane see their upstream neighbours). ``count_fluctuations``: batch counts fluctuate as in
     the equilibrium fluid (Var N = <N> S(0), Carnahan-Starling); False gives the mean count
     exactly (fractional remainder carried), which suppresses density fluctuations longer
-    than a batch.
+    than a batch. ``mc_backend``: ``"numpy"`` (any arch) or ``"taichi"`` (one serial kernel,
+    CPU runtime only; what :class:`~taichi_shock.simulation.Simulation` uses on the CPU), see
+    :func:`~taichi_shock.insertion.mc_sweeps`.
 
     Particles the inserter has generated lie in ``[lowest_x, ...)`` with
     ``lowest_x = x_in - margin - batch_width`` (and ``frontier`` >= ``lowest_x`` is the
@@ -135,7 +138,8 @@ class InflowInserter:
 
     def __init__(self, x_in: float, width: float, phi0: float, u0: float,
                  batch_width: float = 5.0, mc_sweeps: int = 30, rng=None, *,
-                 margin: float = 2.0, count_fluctuations: bool = True):
+                 margin: float = 2.0, count_fluctuations: bool = True,
+                 mc_backend: str = "numpy"):
         problems = []
         if not (0.0 < phi0 <= MAX_INFLOW_PHI0):
             problems.append(
@@ -152,6 +156,8 @@ class InflowInserter:
             problems.append(f"mc_sweeps = {mc_sweeps}: must be >= 0")
         if not margin >= 0.0:
             problems.append(f"margin = {margin}: must be >= 0")
+        if mc_backend not in MC_BACKENDS:
+            problems.append(f"mc_backend = {mc_backend!r}: one of {MC_BACKENDS}")
         if problems:
             raise ValueError("InflowInserter: " + "; ".join(problems))
         self.x_in = float(x_in)
@@ -162,6 +168,7 @@ class InflowInserter:
         self.mc_sweeps = int(mc_sweeps)
         self.margin = float(margin)
         self.count_fluctuations = bool(count_fluctuations)
+        self.mc_backend = mc_backend
         self.rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         self.s0 = float(cs_structure_factor_zero(self.phi0))
         # mutable state (state_dict)
@@ -204,7 +211,8 @@ class InflowInserter:
         n = self._draw_count(length)
         pos, self.mc_step = sample_slab(
             n, x_hi - length, x_hi, self.width, layer, self.rng, self.mc_sweeps,
-            step=self.mc_step, obstacles=obstacles, periodic=layer is None)
+            step=self.mc_step, obstacles=obstacles, periodic=layer is None,
+            backend=self.mc_backend)
         self.batches += 1
         self.generated += n
         x_lo = x_hi - length
@@ -328,18 +336,26 @@ class OutflowRemover:
 
     ``slack`` >= 0 batches deletions: nothing is marked until some particle is beyond
     ``x_out + slack``; then every particle beyond ``x_out`` is. 0 (default) deletes at every
-    step. The caller compacts the state and invalidates neighbour lists when the count > 0.
+    step. ``check_every`` >= 1: look only on steps that are multiples of it (``apply(state,
+    step)``; the others return 0 without a launch, and the step number, not a call count,
+    decides, so a resumed run checks on the same steps); with a slack, a particle then gets
+    at most ``check_every`` steps of motion past ``x_out + slack`` before it goes. The caller
+    compacts the state and invalidates neighbour lists when the count > 0.
     """
 
-    def __init__(self, x_out: float, slack: float = 0.0):
+    def __init__(self, x_out: float, slack: float = 0.0, check_every: int = 1):
         if slack < 0:
             raise ValueError(f"slack must be >= 0, got {slack}")
+        if int(check_every) < 1:
+            raise ValueError(f"check_every must be >= 1, got {check_every}")
         self.x_out = float(x_out)
         self.slack = float(slack)
+        self.check_every = int(check_every)
 
-    def apply(self, state) -> int:
-        """Mark the particles past the outflow plane inactive; returns how many."""
-        if state.n == 0:
+    def apply(self, state, step: int | None = None) -> int:
+        """Mark the particles past the outflow plane inactive; returns how many. ``step``:
+        the step number (checked only when a multiple of ``check_every``; None: always)."""
+        if state.n == 0 or (step is not None and step % self.check_every):
             return 0
         if self.slack > 0:  # count beyond x_out + slack and mark beyond x_out: one launch
             return int(_remove_beyond(state.position, state.active, state.n, self.x_out,

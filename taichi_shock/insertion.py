@@ -50,6 +50,9 @@ MIN_DISTANCE = 1.0 + 1e-9
 
 _CELL_MIN = 1.0 + 1e-6  # checkerboard cell width: > MIN_DISTANCE with room for rounding
 
+MC_BACKENDS = ("numpy", "taichi")
+"""Implementations of the Monte Carlo sweeps (:func:`mc_sweeps`)."""
+
 
 # ---------------------------------------------------------------------------------------------
 # equilibrium hard-sphere references
@@ -225,7 +228,7 @@ def _cells(length: float) -> tuple[int, float]:
 def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
               rng: np.random.Generator, step: float = 0.3,
               adapt: bool = True, target: float = 0.4,
-              jumps: bool = True) -> tuple[np.ndarray, float, float]:
+              jumps: bool = True, backend: str = "numpy") -> tuple[np.ndarray, float, float]:
     """Metropolis hard-sphere Monte Carlo of ``free`` with ``fixed`` held still (checkerboard).
 
     Free particles stay in the slab (x in [x_lo, x_hi), or x periodic). Returns (positions,
@@ -237,7 +240,14 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
     width, which relaxes the near-contact structure of the random-sequential-addition start
     several times faster than small steps). Overlap tests use a padded cell table of all
     particles, built once a sweep.
+
+    ``backend``: ``"numpy"`` (this function, any arch) or ``"taichi"``: the same chain with a
+    random sequential visiting order instead of the checkerboard, as one serial Taichi kernel
+    on an initialised CPU runtime (:mod:`taichi_shock.insertion_kernel`, ~30x faster at the
+    inflow's sizes). Both draw every random number from ``rng``.
     """
+    if backend not in MC_BACKENDS:
+        raise ValueError(f"mc backend must be one of {MC_BACKENDS}, got {backend!r}")
     free = np.array(free, dtype=float).reshape(-1, 3)
     n_free = len(free)
     if n_free == 0 or sweeps <= 0:
@@ -248,6 +258,12 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
         fixed = fixed[near]
     # internal coordinates: y, z in [0, W); x in [0, L) when periodic, else as given
     q = slab.to_tree_coords(np.concatenate([free, fixed]))
+    if backend == "taichi":
+        from .insertion_kernel import mc_sweeps_taichi
+
+        q, step, acc = mc_sweeps_taichi(q, n_free, slab, int(sweeps), rng, step, adapt,
+                                        target, jumps, MIN_DISTANCE, _CELL_MIN)
+        return _from_internal(q[:n_free], slab), step, acc
     w = slab.width
     ny, sy = _cells(w)
     if slab.x_periodic:
@@ -354,11 +370,16 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
                 step = min(step * 1.15, 0.5 * min(sx, sy))
             elif acc < target - 0.05:
                 step = max(step / 1.15, 0.02)
-    out = q[:n_free].copy()
+    return _from_internal(q[:n_free], slab), step, acc
+
+
+def _from_internal(q: np.ndarray, slab: _Slab) -> np.ndarray:
+    """Inverse of :meth:`_Slab.to_tree_coords` (x back from [0, L) when periodic)."""
+    out = np.array(q, dtype=float)
     if slab.x_periodic:
         out[:, 0] += slab.x_lo
-    out[:, 1:] -= 0.5 * w
-    return out, step, acc
+    out[:, 1:] -= 0.5 * slab.width
+    return out
 
 
 def mirror_image(layer: np.ndarray, x_hi: float, x_lo: float, width: float,
@@ -375,14 +396,14 @@ def mirror_image(layer: np.ndarray, x_hi: float, x_lo: float, width: float,
 def sample_slab(n: int, x_lo: float, x_hi: float, width: float, fixed_layer: np.ndarray | None,
                 rng: np.random.Generator, sweeps: int, step: float = 0.3,
                 obstacles: np.ndarray | None = None,
-                periodic: bool | None = None) -> tuple[np.ndarray, float]:
+                periodic: bool | None = None, backend: str = "numpy") -> tuple[np.ndarray, float]:
     """n equilibrium hard spheres with centres in [x_lo, x_hi) x [-W/2, W/2)^2.
 
     ``fixed_layer``: the particles with centres in [x_hi, x_hi + 1) (held fixed; mirrored as
     the upstream image). ``periodic`` (default: no fixed layer given) samples the slab
     periodic in x instead (a bulk sample; the fixed layer is then ignored).
-    ``obstacles``: further fixed particles to respect (never mirrored). Returns (positions,
-    tuned step).
+    ``obstacles``: further fixed particles to respect (never mirrored). ``backend``: of the
+    Monte Carlo sweeps (:func:`mc_sweeps`). Returns (positions, tuned step).
     """
     layer = np.zeros((0, 3)) if fixed_layer is None else np.asarray(
         fixed_layer, dtype=float).reshape(-1, 3)
@@ -397,7 +418,7 @@ def sample_slab(n: int, x_lo: float, x_hi: float, width: float, fixed_layer: np.
         [layer, mirror_image(layer, x_hi, x_lo, width, rng)])
     fixed = np.concatenate([fixed, extra])
     pos = random_sequential_addition(n, slab, fixed, rng)
-    pos, step, _ = mc_sweeps(pos, fixed, slab, sweeps, rng, step=step)
+    pos, step, _ = mc_sweeps(pos, fixed, slab, sweeps, rng, step=step, backend=backend)
     return pos, step
 
 

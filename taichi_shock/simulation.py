@@ -106,8 +106,9 @@ class Simulation:
         self.inflow = InflowInserter(
             x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
             batch_width=scene.inflow.batch_width_d, mc_sweeps=scene.inflow.mc_sweeps,
-            rng=self.rng)
-        self.outflow = OutflowRemover(p.x_out, slack=1.5)  # batch deletions (docs/boundaries.md)
+            rng=self.rng, mc_backend="taichi" if self.arch == "cpu" else "numpy")
+        # batch deletions, looked for every 8th step (docs/boundaries.md)
+        self.outflow = OutflowRemover(p.x_out, slack=1.5, check_every=8)
         self.ledger = ParticleLedger()
         vc = scene.voronoi
         self.voronoi = VoronoiVolumeFraction(make_backend(vc.backend), p.x_in, p.x_out, w,
@@ -190,7 +191,7 @@ class Simulation:
     def update_boundaries(self, check: bool = True) -> None:
         """Step 2; ``check=False`` leaves the ledger check to the caller (step() makes it
         after the forces, with the active count the gas kernel returns)."""
-        removed = self.outflow.apply(self.state)
+        removed = self.outflow.apply(self.state, self.step_count)
         pos, vel = self.inflow.advance(self.params.dt, self.state)
         if removed:
             self.state.compact()

@@ -15,6 +15,11 @@ import numpy as np
 import taichi as ti
 
 FORCE_COMPONENTS = ("qs", "pg", "iu", "contact")
+
+VCHECK_UNSET = -1.0e30
+"""``x_vcheck`` of a particle not yet seen by a Voronoi refresh: far outside every domain, so
+it never counts as having been inside (a finite sentinel: kernels compile with fast math,
+where NaN tests are not reliable)."""
 """Names of the optional per-particle force-component fields (diagnostics)."""
 
 
@@ -33,8 +38,8 @@ class ParticleState:
 
     - ``position``, ``velocity``, ``force``: 3-vectors (force = acceleration, m = 1)
     - ``phi_v``: Voronoi volume fraction V_p / V_i, refreshed every N steps
-    - ``x_vcheck``: position at the previous Voronoi refresh (NaN before the first; the
-      adaptive refresh compares displacements since then)
+    - ``x_vcheck``: position at the previous Voronoi refresh (``VCHECK_UNSET`` before the
+      first; the adaptive refresh compares displacements since then)
     - ``iu_history``: 2-vector, the complex inviscid-unsteady convolution J (re, im)
     - ``iu_psi``: shock surface fraction psi at the previous step (for the iu source term)
     - ``wen_yu_cache``: 2-vector (phi, (1 - phi)^-3.7) of the quasi-steady drag's last
@@ -171,7 +176,7 @@ class ParticleState:
             "velocity": np.zeros((n, 3)),
             "force": np.zeros((n, 3)),
             "phi_v": np.zeros(n),
-            "x_vcheck": np.full((n, 3), np.nan),
+            "x_vcheck": np.full((n, 3), VCHECK_UNSET),
             "iu_history": np.zeros((n, 2)),
             "iu_psi": np.zeros(n),
             "wen_yu_cache": np.full((n, 2), -1.0),
@@ -182,6 +187,8 @@ class ParticleState:
             src = arrays.get(k, defaults.get(k))
             if src is None:
                 src = np.zeros((n, 3))
+            if k == "x_vcheck":  # checkpoints of earlier versions marked unset with NaN
+                src = np.where(np.isfinite(src), src, VCHECK_UNSET)
             buf = np.zeros_like(f.to_numpy())
             buf[:n] = src
             f.from_numpy(buf)
@@ -217,7 +224,7 @@ class ParticleState:
                 self.velocity[i][c] = vel[j, c]
                 self.force[i][c] = 0.0
             self.phi_v[i] = 0.0
-            self.x_vcheck[i] = ti.Vector([ti.math.nan, ti.math.nan, ti.math.nan])
+            self.x_vcheck[i] = ti.Vector([VCHECK_UNSET, VCHECK_UNSET, VCHECK_UNSET])
             self.iu_history[i] = ti.Vector([0.0, 0.0])
             self.iu_psi[i] = 0.0
             self.wen_yu_cache[i] = ti.Vector([-1.0, 0.0])

@@ -11,13 +11,15 @@ checked against it. :class:`VoronoiVolumeFraction` is the observer that refreshe
 ``ParticleState.phi_v`` every N steps and keeps its own timing.
 """
 
-from __future__ import annotations
 
 import math
 import time
 from typing import Protocol
 
 import numpy as np
+import taichi as ti
+
+from .state import VCHECK_UNSET
 
 PARTICLE_VOLUME = math.pi / 6.0
 """Volume of a unit-diameter sphere (engine units)."""
@@ -35,11 +37,21 @@ class VoronoiBackend(Protocol):
 
 def wrap_into(positions: np.ndarray, bounds: Bounds,
               periodic: tuple[bool, bool, bool]) -> np.ndarray:
-    """Wrap periodic coordinates into [lo, hi); non-periodic ones are left as they are."""
-    p = np.array(positions, dtype=np.float64, copy=True)
+    """Wrap periodic coordinates into [lo, hi); non-periodic ones are left as they are.
+
+    Returns f64 positions: ``positions`` itself when it is f64 and already wrapped (the
+    usual case: the engine wraps at every drift), else a new array. Do not write to it."""
+    p = np.asarray(positions, dtype=np.float64)
+    copied = p is not positions and not np.shares_memory(p, positions)
     for a in range(3):
         if periodic[a]:
             lo, hi = bounds[a]
+            col = p[:, a]
+            if len(col) == 0 or (col.min() >= lo and col.max() < hi):
+                continue  # np.mod would leave every value as it is
+            if not copied:
+                p = p.copy()
+                copied = True
             p[:, a] = lo + np.mod(p[:, a] - lo, hi - lo)
             p[p[:, a] >= hi, a] = lo  # mod can round up to exactly hi
     return p
@@ -83,7 +95,7 @@ class HostVoronoi:
 
     def _volumes(self, positions: np.ndarray, bounds: Bounds,
                  periodic: tuple[bool, bool, bool]) -> np.ndarray:
-        p = wrap_into(positions, bounds, periodic)
+        p = np.array(wrap_into(positions, bounds, periodic))  # its own copy: edited below
         n = len(p)
         if n == 0:
             return np.zeros(0)
@@ -192,6 +204,54 @@ def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
     return c[hi] - c[lo]
 
 
+@ti.kernel
+def _slab_moments(pos: ti.template(), prev: ti.template(), active: ti.template(), n: ti.i32,
+                  x_lo: ti.f64, x_hi: ti.f64, slab: ti.f64, width: ti.f64,
+                  mom: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                  event: ti.types.ndarray(dtype=ti.i32, ndim=1), serial: ti.template()):
+    """Per x slab (of the current position) of the active particles inside the walls now and
+    at the previous refresh: count, sum of the displacement since then (3, minimum image in
+    y and z) and of its square, into mom[s, 0:5]; event[s] = 1 where a particle entered or
+    left (slab of its position inside). ``serial`` (the CPU): in slot order, so the sums are
+    NumPy's bincount's bit for bit; else (a GPU) parallel with atomic adds (the sums may
+    differ in the last bits from run to run). No copy of the state to the host either way."""
+    if ti.static(serial):
+        ti.loop_config(serialize=True)
+    for i in range(n):
+        if active[i] == 1:
+            x = ti.cast(pos[i][0], ti.f64)
+            px = ti.cast(prev[i][0], ti.f64)
+            inside = x >= x_lo and x <= x_hi
+            was = px >= x_lo and px <= x_hi
+            if inside and was:
+                s = ti.min(ti.max(ti.cast(ti.floor((x - x_lo) / slab), ti.i32), 0),
+                           mom.shape[0] - 1)
+                d = ti.Vector([x - px, 0.0, 0.0], dt=ti.f64)
+                for a in ti.static(range(1, 3)):
+                    da = ti.cast(pos[i][a], ti.f64) - ti.cast(prev[i][a], ti.f64)
+                    d[a] = da - width * ti.round(da / width)
+                mom[s, 0] += 1.0
+                for a in ti.static(range(3)):
+                    mom[s, 1 + a] += d[a]
+                mom[s, 4] += d.dot(d)
+            elif inside != was:
+                xs = x if inside else px
+                s = ti.min(ti.max(ti.cast(ti.floor((xs - x_lo) / slab), ti.i32), 0),
+                           event.shape[0] - 1)
+                event[s] = 1
+
+
+@ti.kernel
+def _mark_refreshed(pos: ti.template(), prev: ti.template(), active: ti.template(),
+                    n: ti.i32):
+    """x_vcheck = position (active slots) or VCHECK_UNSET (holes)."""
+    for i in range(n):
+        if active[i] == 1:
+            prev[i] = pos[i]
+        else:
+            prev[i] = ti.Vector([VCHECK_UNSET, VCHECK_UNSET, VCHECK_UNSET])
+
+
 class VoronoiVolumeFraction:
     """Refreshes each particle's Voronoi volume fraction in a :class:`ParticleState`.
 
@@ -213,7 +273,8 @@ class VoronoiVolumeFraction:
       about ``tolerance_d / 2`` or less, typically, which changes its volume by about (area /
       volume) * that, or 3 * tolerance_d relative for a cell of one diameter. Behind the shock
       the sum passes the tolerance within a refresh or two; upstream (rigid) and far downstream
-      (cold) it takes many. Every ``full_every``-th refresh rebuilds all cells, and one whose
+      (cold) it takes many. Every ``full_every``-th refresh since the last full one (asked
+      for or periodic) rebuilds all cells, and one whose
       volumes do not sum to the domain volume within 3 * tolerance_d is redone in full.
       Samples and snapshots ask for ``full=True``: statistics of phi_v use exact volumes.
     """
@@ -282,14 +343,14 @@ class VoronoiVolumeFraction:
                 phi[active] = self.compute(pos[active])
             state.write_slots("phi_v", phi)
             return
-        prev = state.read_slots("x_vcheck").astype(np.float64, copy=False)
         phi = state.read_slots("phi_v").astype(np.float64)
         inside = active & self._inside(pos)
         if full:
             self.full_refreshes += 1
+            self._since_full = 0  # every cell is new: the next periodic full one can wait
             stale_slab = np.ones(self.nslab, dtype=bool)
         else:
-            stale_slab = self._stale_slabs(pos, prev, active, inside)
+            stale_slab = self._stale_slabs(state)
         slab = self._slab_of(pos[:, 0])
         todo = inside & stale_slab[slab]
         idx_in = np.flatnonzero(inside)
@@ -306,7 +367,7 @@ class VoronoiVolumeFraction:
             stale_slab[:] = True
         self.accumulated[stale_slab] = 0.0
         state.write_slots("phi_v", phi)
-        state.write_slots("x_vcheck", np.where(active[:, None], pos, np.nan))
+        _mark_refreshed(state.position, state.x_vcheck, state.active, n)
         self.calls += 1
         self.cells_built += int(todo.sum())
         self.cells_seen += int(inside.sum())
@@ -317,7 +378,7 @@ class VoronoiVolumeFraction:
         s = np.floor((x - self.bounds[0][0]) / self.slab).astype(np.int64)
         return np.clip(s, 0, self.nslab - 1)
 
-    def _stale_slabs(self, pos, prev, active, inside) -> np.ndarray:
+    def _stale_slabs(self, state) -> np.ndarray:
         """Add this interval's relative displacement to each slab's sum; True where stale."""
         self._since_full += 1
         if self._since_full >= self.full_every or not np.isfinite(self.accumulated).all():
@@ -325,17 +386,15 @@ class VoronoiVolumeFraction:
             self.full_refreshes += 1
             return np.ones(self.nslab, dtype=bool)
         k, ns = self.reach, self.nslab
-        with np.errstate(invalid="ignore"):  # prev is NaN before a particle's first refresh
-            was_inside = active & self._inside(prev)
-        both = inside & was_inside
-        # displacement since the previous refresh (minimum image across y and z)
-        d = pos[both] - prev[both]
-        for a in (1, 2):
-            d[:, a] -= self.width * np.round(d[:, a] / self.width)
-        s = self._slab_of(pos[both, 0])
-        cnt = np.bincount(s, minlength=ns).astype(float)
-        mom1 = np.stack([np.bincount(s, d[:, a], minlength=ns) for a in range(3)], axis=1)
-        mom2 = np.bincount(s, (d * d).sum(axis=1), minlength=ns)
+        # per slab: count, displacement sums and squares of the particles inside now and at
+        # the previous refresh (minimum image across y and z); entries and exits
+        mom = np.zeros((ns, 5))
+        event = np.zeros(ns, dtype=np.int32)
+        (x_lo, x_hi) = self.bounds[0]
+        _slab_moments(state.position, state.x_vcheck, state.active, state.n, x_lo, x_hi,
+                      self.slab, self.width, mom, event,
+                      ti.lang.impl.current_cfg().arch == ti.cpu)
+        cnt, mom1, mom2 = mom[:, 0], mom[:, 1:4], mom[:, 4]
         # window sums over slabs s - k .. s + k (prefix sums)
         c = _window_sum(cnt, k)
         m1 = _window_sum(mom1, k)
@@ -351,11 +410,6 @@ class VoronoiVolumeFraction:
         wall[ns - near:] = np.maximum(wall[ns - near:], np.abs(np.nan_to_num(mean[ns - near:, 0])))
         self.accumulated += rms + wall
         # entries and exits (through the walls) change the set of generators
-        event = np.zeros(ns)
-        changed = inside != was_inside
-        if changed.any():
-            xs = np.where(inside, pos[:, 0], prev[:, 0])[changed]
-            event[np.unique(self._slab_of(xs))] = 1.0
         return (_window_sum(event, k) > 0) | (self.accumulated > self.tolerance)
 
     def _sum_ok(self, phi_inside: np.ndarray) -> bool:

@@ -522,6 +522,45 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                     diag[i, q] = int(res[2 + q])
 
 
+@ti.kernel
+def _grid_kernel(p: ti.types.ndarray(dtype=F64, ndim=2), org: ti.types.vector(3, F64),
+                 h: ti.types.vector(3, F64), g: ti.types.vector(3, I32),
+                 cell_of: ti.types.ndarray(dtype=I32, ndim=1),
+                 start: ti.types.ndarray(dtype=I32, ndim=1),
+                 fill: ti.types.ndarray(dtype=I32, ndim=1),
+                 order: ti.types.ndarray(dtype=I32, ndim=1),
+                 out: ti.types.ndarray(dtype=F64, ndim=2)):
+    """Counting sort of the points into the uniform grid, stable (ties in point order, as
+    NumPy's stable argsort): start[c] = first sorted slot of cell c (ncell + 1 entries),
+    order[k] = point in sorted slot k, out[k] = its position. Serial: one pass to bin, one
+    prefix sum, one pass to place (~1 ms for 1.5e5 points, no host round trips)."""
+    ti.loop_config(serialize=True)
+    for _ in range(1):
+        ncell = g[0] * g[1] * g[2]
+        for c in range(ncell + 1):
+            fill[c] = 0
+        for i in range(p.shape[0]):
+            ix = ti.min(ti.max(ti.cast(ti.floor((p[i, 0] - org[0]) / h[0]), I32), 0), g[0] - 1)
+            iy = ti.min(ti.max(ti.cast(ti.floor((p[i, 1] - org[1]) / h[1]), I32), 0), g[1] - 1)
+            iz = ti.min(ti.max(ti.cast(ti.floor((p[i, 2] - org[2]) / h[2]), I32), 0), g[2] - 1)
+            c = (ix * g[1] + iy) * g[2] + iz
+            cell_of[i] = c
+            fill[c] += 1
+        acc = 0
+        for c in range(ncell):
+            start[c] = acc
+            acc += fill[c]
+            fill[c] = 0
+        start[ncell] = acc
+        for i in range(p.shape[0]):
+            c = cell_of[i]
+            k = start[c] + fill[c]
+            fill[c] += 1
+            order[k] = i
+            for a in ti.static(range(3)):
+                out[k, a] = p[i, a]
+
+
 class _Scratch:
     """Per-worker storage for one batch of cells (device resident).
 
@@ -627,6 +666,8 @@ class TaichiVoronoi:
         return _CPU_BLOCK * 4 * max(1, int(cfg.cpu_max_num_threads))
 
     def _grid(self, p: np.ndarray, bounds: Bounds, periodic) -> tuple:
+        """The uniform search grid over the points: (order, cell_start, fp, ip, the points
+        in cell order); a stable counting sort (a serial kernel on the CPU, NumPy else)."""
         n = len(p)
         lengths = np.array([hi - lo for lo, hi in bounds], dtype=np.float64)
         h_target = (float(np.prod(lengths)) * self.points_per_cell / max(n, 1)) ** (1.0 / 3.0)
@@ -634,13 +675,22 @@ class TaichiVoronoi:
         g = np.minimum(g, 1024)
         h = lengths / g
         org = np.array([lo for lo, _ in bounds], dtype=np.float64)
-        idx = np.floor((p - org) / h).astype(np.int64)
-        idx = np.clip(idx, 0, g - 1)
-        cid = (idx[:, 0] * g[1] + idx[:, 1]) * g[2] + idx[:, 2]
-        order = np.argsort(cid, kind="stable")
-        counts = np.bincount(cid, minlength=int(np.prod(g)))
-        start = np.zeros(len(counts) + 1, dtype=np.int32)
-        np.cumsum(counts, out=start[1:])
+        ncell = int(np.prod(g))
+        if ti.lang.impl.current_cfg().arch == ti.cpu:  # serial kernel: CPU only
+            start = np.empty(ncell + 1, dtype=np.int32)
+            order = np.empty(n, dtype=np.int32)
+            pos = np.empty((n, 3), dtype=np.float64)
+            _grid_kernel(np.ascontiguousarray(p, dtype=np.float64), ti.Vector(list(org)),
+                         ti.Vector(list(h)), ti.Vector([int(x) for x in g]),
+                         np.empty(n, dtype=np.int32), start,
+                         np.empty(ncell + 1, dtype=np.int32), order, pos)
+        else:  # the same stable sort in NumPy
+            idx = np.clip(np.floor((p - org) / h).astype(np.int64), 0, g - 1)
+            cid = (idx[:, 0] * g[1] + idx[:, 1]) * g[2] + idx[:, 2]
+            order = np.argsort(cid, kind="stable")
+            start = np.zeros(ncell + 1, dtype=np.int32)
+            np.cumsum(np.bincount(cid, minlength=ncell), out=start[1:])
+            pos = np.ascontiguousarray(p[order], dtype=np.float64)
         fp = np.zeros(17, dtype=np.float64)
         fp[0:3] = org
         fp[3:6] = h
@@ -653,7 +703,7 @@ class TaichiVoronoi:
         ip[8] = self.first_block
         ip[0:3] = g
         ip[3:6] = [1 if x else 0 for x in periodic]
-        return order, start, fp, ip
+        return order, start, fp, ip, pos
 
     def _run(self, pos, start, subset, fp, ip, n_items, p, t, k, rings, vol, status, diag):
         ip = ip.copy()
@@ -682,8 +732,7 @@ class TaichiVoronoi:
         if n == 0:
             return np.zeros(0)
         check_walls(p, bounds, periodic)
-        order, start, fp, ip = self._grid(p, bounds, periodic)
-        pos = np.ascontiguousarray(p[order])
+        order, start, fp, ip, pos = self._grid(p, bounds, periodic)
         vol = np.zeros(n, dtype=np.float64)
         status = np.zeros(n, dtype=np.int32)
         diag = np.zeros((n, 4), dtype=np.int32)

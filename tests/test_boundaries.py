@@ -24,6 +24,7 @@ from taichi_shock.boundaries import (
     ParticleLedger,
 )
 from taichi_shock.insertion import (
+    MC_BACKENDS,
     SPHERE_VOLUME,
     bin_average,
     carnahan_starling_contact,
@@ -81,6 +82,23 @@ def test_phi0_above_the_supported_limit_is_refused():
         default_scene().with_overrides({"gas.phi0": 0.35})
 
 
+def test_unknown_monte_carlo_backend_is_refused_by_name():
+    with pytest.raises(ValueError, match="mc_backend = 'cuda'.*numpy"):
+        InflowInserter(X_IN, 8.0, 0.1, 1.0, mc_backend="cuda")
+
+
+def test_taichi_monte_carlo_depends_only_on_the_generator(cpu64):
+    """Same generator state, same batch (what resuming from a checkpoint relies on)."""
+    a = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=3.0, mc_sweeps=6, rng=4,
+                       mc_backend="taichi")
+    b = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=3.0, mc_sweeps=6, rng=4,
+                       mc_backend="taichi")
+    pa, _ = a.initial_fill(X_IN, X_IN + 6.0)
+    pb, _ = b.initial_fill(X_IN, X_IN + 6.0)
+    np.testing.assert_array_equal(pa, pb)
+    assert minimum_pair_distance(pa, 8.0) >= 1.0
+
+
 def test_ledger_detects_lost_particles(cpu64):
     state = ParticleState(16)
     ledger = ParticleLedger()
@@ -118,6 +136,17 @@ def test_outflow_remover_marks_past_the_plane(arch):
     assert OutflowRemover(2.0).apply(state) == 0
 
 
+def test_outflow_checks_only_on_multiples_of_check_every(cpu64):
+    state = ParticleState(8)
+    state.add(np.array([[0.0, 0, 0], [3.0, 0, 0]]), np.zeros((2, 3)))
+    rem = OutflowRemover(2.0, check_every=4)
+    assert [rem.apply(state, s) for s in (1, 2, 3)] == [0, 0, 0]  # not looked at
+    assert state.n_active == 2
+    assert rem.apply(state, 4) == 1
+    with pytest.raises(ValueError, match="check_every must be >= 1, got 0"):
+        OutflowRemover(2.0, check_every=0)
+
+
 def test_counts_are_exact_without_fluctuations():
     ins = InflowInserter(X_IN, 6.0, 0.1, 1.0, batch_width=2.0, mc_sweeps=2, rng=7,
                          count_fluctuations=False)
@@ -149,11 +178,11 @@ def test_state_dict_round_trip_continues_identically():
 # streaming through a force-free domain
 
 
-def _stream_run(phi0: float, length_d: float, seed: int) -> dict:
+def _stream_run(phi0: float, length_d: float, seed: int, backend: str = "numpy") -> dict:
     """Fill [x_in, x_out], then stream ``length_d`` of material through it."""
     init_taichi("cpu", "f64")
     ins = InflowInserter(X_IN, WIDTH, phi0, 1.0, batch_width=5.0, mc_sweeps=30,
-                         rng=np.random.default_rng(seed))
+                         rng=np.random.default_rng(seed), mc_backend=backend)
     rem = OutflowRemover(X_OUT)
     cap = int(1.3 * ins.mean_count(X_OUT - ins.lowest_x)) + 256
     fs = ForceFreeStream(ParticleState(cap), ins, rem)
@@ -206,10 +235,15 @@ def _stream_run(phi0: float, length_d: float, seed: int) -> dict:
 RUNS = {0.05: (1200.0, 11), 0.10: (420.0, 12)}
 
 
-@pytest.fixture(scope="module", params=sorted(RUNS))
+@pytest.fixture(scope="module", params=[(phi, be) for phi in sorted(RUNS)
+                                         for be in MC_BACKENDS],
+                ids=lambda p: f"{p[0]}-{p[1]}")
 def run(request):
-    length, seed = RUNS[request.param]
-    return _stream_run(request.param, length, seed)
+    """Each inflow volume fraction with each Monte Carlo backend (the NumPy checkerboard and
+    the Taichi kernel that simulations on the CPU use)."""
+    phi0, backend = request.param
+    length, seed = RUNS[phi0]
+    return _stream_run(phi0, length, seed, backend)
 
 
 def test_ledger_identity_held_at_every_step(run):
@@ -311,11 +345,15 @@ def test_count_fluctuations_are_those_of_the_equilibrium_fluid(run):
     assert abs(ratio - 1.0) < 3.0 * spread + 0.05, (ratio, spread, k)
 
 
-def test_phi030_is_supported_without_layering():
+@pytest.mark.parametrize("backend", MC_BACKENDS)
+def test_phi030_is_supported_without_layering(backend):
     """The densest supported inflow: no overlaps, flat seams, contact value of the
     equilibrium fluid (host-driven: the inserter's own seam layer)."""
+    if backend == "taichi":
+        init_taichi("cpu", "f64")
     phi0, w = 0.30, 12.0
-    ins = InflowInserter(X_IN, w, phi0, 1.0, batch_width=5.0, mc_sweeps=30, rng=5)
+    ins = InflowInserter(X_IN, w, phi0, 1.0, batch_width=5.0, mc_sweeps=30, rng=5,
+                         mc_backend=backend)
     pos, _ = ins.initial_fill(X_IN, X_IN + 10.0)
     xi0 = ins.frontier
     out, t = [pos], 0.0

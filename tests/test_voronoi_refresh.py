@@ -209,3 +209,67 @@ def test_subset_equals_the_full_tessellation(cpu64, bed, backend):
 def test_unknown_policy_is_refused():
     with pytest.raises(ValueError, match="adaptive"):
         VoronoiVolumeFraction(HostVoronoi(), X_IN, X_OUT, W, policy="sometimes")
+
+
+def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
+    """The per-slab displacement moments and entry/exit events, taken on the device from
+    the state's fields, against NumPy over host copies: equal bit for bit. Holes, particles
+    never refreshed (VCHECK_UNSET), entries, exits and displacements across the periodic
+    y and z boundaries are all present."""
+    from taichi_shock.state import VCHECK_UNSET
+    from taichi_shock.voronoi import _slab_moments
+
+    rng = np.random.default_rng(11)
+    n, nslab, slab = 3000, 20, 2.0
+    pos = np.column_stack([rng.uniform(-3, 43, n), rng.uniform(-W / 2, W / 2, (n, 2))])
+    prev = pos + rng.normal(0, 0.4, (n, 3))
+    prev[:, 1:] = np.mod(prev[:, 1:] + W / 2, W) - W / 2  # wrapped: minimum image needed
+    prev[rng.random(n) < 0.05] = VCHECK_UNSET
+    active = (rng.random(n) > 0.1).astype(np.int32)
+    state = ParticleState(n)
+    state.load_numpy({"position": pos, "x_vcheck": prev, "active": active})
+    mom = np.zeros((nslab, 5))
+    event = np.zeros(nslab, dtype=np.int32)
+    _slab_moments(state.position, state.x_vcheck, state.active, n, X_IN, X_OUT, slab, W, mom,
+                  event, True)
+    act = active == 1
+    inside = act & (pos[:, 0] >= X_IN) & (pos[:, 0] <= X_OUT)
+    was = act & (prev[:, 0] >= X_IN) & (prev[:, 0] <= X_OUT)
+    both = inside & was
+    d = pos[both] - prev[both]
+    d[:, 1:] -= W * np.round(d[:, 1:] / W)
+    s = np.clip(np.floor((pos[both, 0] - X_IN) / slab).astype(int), 0, nslab - 1)
+    ref = np.column_stack([np.bincount(s, minlength=nslab)]
+                          + [np.bincount(s, d[:, a], minlength=nslab) for a in range(3)]
+                          + [np.bincount(s, (d * d).sum(axis=1), minlength=nslab)])
+    np.testing.assert_array_equal(mom, ref)
+    changed = inside != was
+    xs = np.where(inside, pos[:, 0], prev[:, 0])[changed]
+    ref_event = np.zeros(nslab, dtype=np.int32)
+    ref_event[np.clip(np.floor((xs - X_IN) / slab).astype(int), 0, nslab - 1)] = 1
+    assert changed.sum() > 50 and both.sum() > 1000
+    np.testing.assert_array_equal(event, ref_event)
+    # the parallel form (GPUs): the same up to the order of the additions
+    mom2 = np.zeros((nslab, 5))
+    event2 = np.zeros(nslab, dtype=np.int32)
+    _slab_moments(state.position, state.x_vcheck, state.active, n, X_IN, X_OUT, slab, W, mom2,
+                  event2, False)
+    np.testing.assert_allclose(mom2, ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(event2, ref_event)
+
+
+def test_periodic_full_rebuild_counts_from_the_last_full_refresh(cpu64, bed):
+    """full_every bounds how many refreshes a cell can be kept; a full refresh asked for (a
+    sample) restarts that count, so the periodic one is not spent on cells just built."""
+    state, vf = make(bed, tol=1e9)  # nothing ever goes stale by displacement
+    vf.full_every = 3
+    vf.refresh(state)  # first: everything (accumulated sums unknown)
+    assert vf.full_refreshes == 1
+    vf.refresh(state)
+    vf.refresh(state, full=True)  # a sample
+    assert vf.full_refreshes == 2
+    vf.refresh(state)
+    vf.refresh(state)
+    assert vf.full_refreshes == 2  # two since the sample's
+    vf.refresh(state)
+    assert vf.full_refreshes == 3  # the third since it

@@ -213,3 +213,24 @@ def test_f32_scene_precision_still_gives_f64_volumes():
         assert_matches_host(uniform(1000, BOUNDS, 11), BOUNDS, backend=tv)
     finally:
         init_taichi("cpu", "f64")
+
+
+def test_grid_counting_sort_equals_a_stable_argsort(arch):
+    """The device counting sort of the points into grid cells is NumPy's stable argsort of
+    the cell index (ties in point order), so the kernel sees the same point order as before;
+    points on cell faces and on the far walls are included."""
+    rng = np.random.default_rng(5)
+    bounds = ((0.0, 12.0), (-3.0, 3.0), (-3.0, 3.0))
+    p = np.column_stack([rng.uniform(0, 12, 4000), rng.uniform(-3, 3, (4000, 2))])
+    p[:50, 0] = np.round(p[:50, 0])  # on cell faces and walls (0 and 12)
+    p[50:60, 0] = 12.0
+    be = TaichiVoronoi()
+    order, start, fp, ip, pos = be._grid(p, bounds, (False, True, True))
+    org, h, g = fp[0:3], fp[3:6], ip[0:3].astype(np.int64)
+    idx = np.clip(np.floor((p - org) / h).astype(np.int64), 0, g - 1)
+    cid = (idx[:, 0] * g[1] + idx[:, 1]) * g[2] + idx[:, 2]
+    ref = np.argsort(cid, kind="stable")
+    np.testing.assert_array_equal(order, ref)
+    np.testing.assert_array_equal(pos, p[ref])
+    counts = np.bincount(cid, minlength=int(np.prod(g)))
+    np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(counts)]))
