@@ -2,9 +2,13 @@
 """Time per particle-step of the bench workload from 1e4 to 1e6 particles, in one process.
 
     python tools/dem_scaling.py [--sizes 10000 100000 1000000] [--arch cpu] [--repeat 2]
+                                [--threads T] [--keep-awake K]
 
 Each size: the bench workload (random sequential addition start, phi 0.30), ``warmup``
 steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``.
+
+``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
+(``tools/keep_awake.py``), which keep idle vCPUs from halting.
 """
 
 import argparse
@@ -13,6 +17,8 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from keep_awake import keep_awake  # noqa: E402
 
 from taichi_shock.bench import bench_workload, run_bench  # noqa: E402
 
@@ -25,7 +31,18 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--threads", type=int, default=None, help="CPU threads (all cores)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--keep-awake", type=int, default=0, metavar="K",
+                    help="K idle-priority spinners keep idle vCPUs awake (diagnostic)")
     args = ap.parse_args(argv)
+    spinners = keep_awake(args.keep_awake)
+    try:
+        return _measure(args)
+    finally:
+        for p in spinners:
+            p.terminate()
+
+
+def _measure(args) -> int:
     rows = []
     for n in args.sizes:
         w = bench_workload(n)
