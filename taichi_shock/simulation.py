@@ -127,6 +127,7 @@ class Simulation:
         self._initialised = False
         self._t_created = time.perf_counter()
         self._wall_before = 0.0  # wall seconds of earlier legs of a resumed run
+        self._builds_before = 0  # neighbour list builds of earlier legs
 
     # ---------------------------------------------------------------- set-up
     def expected_capacity(self) -> int:
@@ -262,6 +263,13 @@ class Simulation:
         t["voronoi_refresh"] = st["policy"]
         t["voronoi_built_fraction"] = st["built_fraction"]
         t["voronoi_s_per_call"] = self.voronoi.seconds / max(1, self.voronoi.calls)
+        t["voronoi_full_refreshes"] = st["full_refreshes"]
+        # inside the phases: the inflow's Monte Carlo batches (the initial fill's, then those
+        # of boundaries_s), the neighbour list builds (dem_s)
+        t["inflow_s"] = self.inflow.seconds
+        t["inflow_batches"] = self.inflow.batches
+        t["inflow_mc_backend"] = self.inflow.mc_backend
+        t["list_builds"] = self._builds_before + self.dem.rebuilds
         return t
 
     # ---------------------------------------------------------------- checkpoints
@@ -281,6 +289,7 @@ class Simulation:
             "timings": self.timer.seconds,
             "wall_s": self._wall_before + time.perf_counter() - self._t_created,
             "particle_steps": self.particle_steps,
+            "list_builds": self._builds_before + self.dem.rebuilds,
         }
         # Rebuild neighbour lists here as a resumed run will, so both continue identically.
         self.dem.invalidate()
@@ -297,6 +306,7 @@ class Simulation:
         self.inflow.load_state_dict(meta["inflow"])
         self.timer.seconds.update(meta.get("timings", {}))
         self._wall_before = float(meta.get("wall_s", 0.0))
+        self._builds_before = int(meta.get("list_builds", 0)) - self.dem.rebuilds
         self.particle_steps = int(meta.get("particle_steps", 0))
         self.dem.invalidate()
         self._initialised = True

@@ -418,9 +418,14 @@ class VoronoiVolumeFraction:
         got = float((PARTICLE_VOLUME / phi_inside).sum())
         return abs(got - total) <= (3.0 * self.tolerance + 1e-9) * total
 
+    COUNTERS = ("calls", "seconds", "cells_built", "cells_seen", "full_refreshes",
+                "guard_refreshes")
+    """Run totals carried through checkpoints (a resumed run reports every leg)."""
+
     def state_dict(self) -> dict:
         acc = [None if not np.isfinite(a) else float(a) for a in self.accumulated]
-        return {"accumulated": acc, "since_full": self._since_full}
+        return {"accumulated": acc, "since_full": self._since_full,
+                "counters": {k: getattr(self, k) for k in self.COUNTERS}}
 
     def load_state_dict(self, d: dict | None) -> None:
         if not d:
@@ -429,6 +434,9 @@ class VoronoiVolumeFraction:
         acc = np.array([np.inf if a is None else a for a in d["accumulated"]], dtype=float)
         self.accumulated = acc if len(acc) == self.nslab else np.full(self.nslab, np.inf)
         self._since_full = int(d.get("since_full", 0))
+        for k, v in d.get("counters", {}).items():
+            if k in self.COUNTERS:
+                setattr(self, k, type(getattr(self, k))(v))
 
     def stats(self) -> dict:
         return {"policy": self.policy, "calls": self.calls, "cells_built": self.cells_built,

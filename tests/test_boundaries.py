@@ -416,12 +416,15 @@ def test_force_free_simulation_keeps_ledger_and_phi0():
     assert abs(np.mean(counts) / n0 - 1) < 4 * sigma, (np.mean(counts), n0, sigma)
 
 
-def test_f32_state_streams_without_overlaps():
-    """Single precision: seam layers read from an f32 state; pairs stay >= d - 1e-5 d."""
+@pytest.mark.parametrize("backend", MC_BACKENDS)
+def test_f32_state_streams_without_overlaps(backend):
+    """Single precision: seam layers read from an f32 state; pairs stay >= d - 1e-5 d (the
+    Taichi Monte Carlo kernel computes in f64 whatever the runtime's default float)."""
     import taichi as ti
 
     init_taichi("cpu", "f32")
-    ins = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=5.0, mc_sweeps=10, rng=1)
+    ins = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=5.0, mc_sweeps=10, rng=1,
+                         mc_backend=backend)
     fs = ForceFreeStream(ParticleState(3000, dtype=ti.f32), ins, OutflowRemover(X_OUT))
     fs.fill()
     dist = []

@@ -2,6 +2,7 @@
 resumed with ``--resume`` ends in the same particle state as an uninterrupted run (bitwise,
 CPU, f64, same thread count), and its run file has no duplicated and no missing records."""
 
+import json
 import os
 import signal
 import subprocess
@@ -125,3 +126,7 @@ def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
         assert getattr(cut.samples, k).tobytes() == getattr(ref.samples, k).tobytes(), k
     for k in ("step", "inserted", "deleted", "active"):
         np.testing.assert_array_equal(cut.ledger[k], ref.ledger[k])
+    # the summary's run totals count every leg
+    ts = [json.loads((d / "summary.json").read_text())["timings"] for d in (ref_dir, cut_dir)]
+    for k in ("voronoi_calls", "voronoi_full_refreshes", "inflow_batches", "list_builds"):
+        assert ts[0][k] == ts[1][k] > 0, (k, ts[0][k], ts[1][k])

@@ -61,6 +61,11 @@ def test_summary_and_json_line(tiny_run):
     # nested phases (a sample's full Voronoi refresh inside "observers") are not counted twice
     phases = sum(t[f"{p}_s"] for p in ("dem", "gas", "boundaries", "voronoi", "observers"))
     assert phases <= t["wall_s"] and t["other_s"] >= 0.0
+    # inside the phases: the inflow's Monte Carlo (the initial fill, then part of
+    # boundaries), the list builds
+    assert t["inflow_s"] > 0.0 and t["inflow_batches"] >= 1
+    assert t["inflow_mc_backend"] == "taichi" and t["list_builds"] >= 1
+    assert t["voronoi_full_refreshes"] >= 1
     with h5py.File(out / "run.h5", "r") as f:
         assert list(f["samples/step"][: f["samples"].attrs["count"]]) == [40, 80, 120]
         led = f["ledger"]
