@@ -225,6 +225,19 @@ def _cells(length: float) -> tuple[int, float]:
     return n, length / n
 
 
+def _mc_grid(slab: _Slab) -> tuple[int, float, int, float]:
+    """The Monte Carlo cell grid of a slab: (nx, sx, ny, sy), counts and widths along x and
+    along y = z. Periodic in x: cells across the slab; else cells of width _CELL_MIN over the
+    slab and 1 d plus a cell beyond each face (the fixed layers), room for the random shift."""
+    ny, sy = _cells(slab.width)
+    if slab.x_periodic:
+        nx, sx = _cells(slab.length)
+    else:
+        sx = _CELL_MIN
+        nx = int(math.ceil((slab.length + 2.0 + 2.0 * sx) / sx)) + 1
+    return nx, sx, ny, sy
+
+
 def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
               rng: np.random.Generator, step: float = 0.3,
               adapt: bool = True, target: float = 0.4,
@@ -243,7 +256,7 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
 
     ``backend``: ``"numpy"`` (this function, any arch) or ``"taichi"``: the same chain with a
     random sequential visiting order instead of the checkerboard, as one serial Taichi kernel
-    on an initialised CPU runtime (:mod:`taichi_shock.insertion_kernel`, ~30x faster at the
+    on an initialised CPU runtime (:mod:`taichi_shock.insertion_kernel`, ~16x faster at the
     inflow's sizes). Both draw every random number from ``rng``.
     """
     if backend not in MC_BACKENDS:
@@ -261,16 +274,11 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
     if backend == "taichi":
         from .insertion_kernel import mc_sweeps_taichi
 
-        q, step, acc = mc_sweeps_taichi(q, n_free, slab, int(sweeps), rng, step, adapt,
-                                        target, jumps, MIN_DISTANCE, _CELL_MIN)
+        q, step, acc = mc_sweeps_taichi(q, n_free, slab, _mc_grid(slab), int(sweeps), rng,
+                                        step, adapt, target, jumps, MIN_DISTANCE)
         return _from_internal(q[:n_free], slab), step, acc
     w = slab.width
-    ny, sy = _cells(w)
-    if slab.x_periodic:
-        nx, sx = _cells(slab.length)
-    else:
-        sx = _CELL_MIN
-        nx = int(math.ceil((slab.length + 2.0 + 2.0 * sx) / sx)) + 1
+    nx, sx, ny, sy = _mc_grid(slab)
     ncell = nx * ny * ny
     cid = np.arange(ncell)
     colour_of = ((cid // (ny * ny)) % 2) * 4 + (((cid // ny) % ny) % 2) * 2 + (cid % ny) % 2

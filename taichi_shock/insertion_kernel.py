@@ -1,10 +1,10 @@
-"""The inflow's hard-sphere Monte Carlo as one Taichi kernel (CPU): same chain, ~30x faster.
+"""The inflow's hard-sphere Monte Carlo as one Taichi kernel (CPU): same chain, ~16x faster.
 
 :func:`taichi_shock.insertion.mc_sweeps` runs the Metropolis sweeps of a batch in NumPy, one
 checkerboard colour at a time. On the CPU backend this module runs the same sweeps as one
 serial Taichi kernel, which at the inflow's sizes (a few hundred to a few thousand particles,
-tens of sweeps) is dominated by NumPy's per-call cost no longer: the inflow of a full-size
-case 1 run cost ~1.2 ms per step in NumPy (docs/performance.md).
+tens of sweeps) is 16x faster than NumPy: the inflow of a full-size case 1 run cost ~1.2 ms
+per step in NumPy, 0.08 ms with the kernel (docs/performance.md).
 
 The chain is the NumPy one with a sequential update order in place of the checkerboard:
 every sweep shifts the cell grid at random, lays every particle (free and fixed) into a
@@ -19,26 +19,14 @@ plain sweeps as in NumPy.
 Every random number is drawn on the host from the caller's ``numpy.random.Generator`` (the
 visiting orders, the proposals, the grid shifts), so the result depends only on that
 generator's state: a checkpointed run resumes bit for bit. Serial code on a GPU would be
-slow; :func:`available` is True on the CPU backend only, and callers use NumPy elsewhere.
+slow, so :class:`~taichi_shock.simulation.Simulation` uses this kernel on the CPU only and
+NumPy elsewhere.
 """
-
-
-import math
 
 import numpy as np
 import taichi as ti
 
-__all__ = ["available", "mc_sweeps_taichi"]
-
-
-def available() -> bool:
-    """True when a Taichi runtime is initialised on the CPU (the kernel is serial)."""
-    try:
-        cfg = ti.lang.impl.current_cfg()
-        return ti.lang.impl.get_runtime().prog is not None and cfg.arch in (ti.x64, ti.arm64)
-    except Exception:  # pragma: no cover - no runtime
-        return False
-
+__all__ = ["mc_sweeps_taichi"]
 
 F64 = ti.f64
 
@@ -169,22 +157,15 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
         out[1] = acc
 
 
-def mc_sweeps_taichi(q: np.ndarray, n_free: int, slab, sweeps: int, rng: np.random.Generator,
-                     step: float, adapt: bool, target: float, jumps: bool, min_distance: float,
-                     cell_min: float) -> tuple[np.ndarray, float, float]:
+def mc_sweeps_taichi(q: np.ndarray, n_free: int, slab, grid: tuple, sweeps: int,
+                     rng: np.random.Generator, step: float, adapt: bool, target: float,
+                     jumps: bool, min_distance: float) -> tuple[np.ndarray, float, float]:
     """The sweeps of :func:`taichi_shock.insertion.mc_sweeps` on ``q`` (internal coordinates,
-    free particles first); returns (q, step, acceptance of the last plain sweep)."""
-    from .insertion import _cells
-
+    free particles first) over its cell ``grid`` (nx, sx, ny, sy); returns (q, step,
+    acceptance of the last plain sweep)."""
+    nx, sx, ny, sy = grid
     w = slab.width
-    ny, sy = _cells(w)
-    if slab.x_periodic:
-        nx, sx = _cells(slab.length)
-        x0 = 0.0
-    else:
-        sx = cell_min
-        nx = int(math.ceil((slab.length + 2.0 + 2.0 * sx) / sx)) + 1
-        x0 = slab.x_lo - 1.0 - sx
+    x0 = 0.0 if slab.x_periodic else slab.x_lo - 1.0 - sx
     n_all = len(q)
     order = np.argsort(rng.random((sweeps, n_free)), axis=1).astype(np.int32)
     u = rng.random((sweeps, n_free, 3))

@@ -15,12 +15,12 @@ import numpy as np
 import taichi as ti
 
 FORCE_COMPONENTS = ("qs", "pg", "iu", "contact")
+"""Names of the optional per-particle force-component fields (diagnostics)."""
 
 VCHECK_UNSET = -1.0e30
 """``x_vcheck`` of a particle not yet seen by a Voronoi refresh: far outside every domain, so
 it never counts as having been inside (a finite sentinel: kernels compile with fast math,
 where NaN tests are not reliable)."""
-"""Names of the optional per-particle force-component fields (diagnostics)."""
 
 
 _NP_DTYPES = {ti.f64: np.float64, ti.f32: np.float32, ti.i64: np.int64, ti.i32: np.int32}

@@ -11,7 +11,6 @@ checked against it. :class:`VoronoiVolumeFraction` is the observer that refreshe
 ``ParticleState.phi_v`` every N steps and keeps its own timing.
 """
 
-
 import math
 import time
 from typing import Protocol
@@ -42,7 +41,7 @@ def wrap_into(positions: np.ndarray, bounds: Bounds,
     Returns f64 positions: ``positions`` itself when it is f64 and already wrapped (the
     usual case: the engine wraps at every drift), else a new array. Do not write to it."""
     p = np.asarray(positions, dtype=np.float64)
-    copied = p is not positions and not np.shares_memory(p, positions)
+    copied = p is not positions and not np.may_share_memory(p, positions)
     for a in range(3):
         if periodic[a]:
             lo, hi = bounds[a]
@@ -274,8 +273,8 @@ class VoronoiVolumeFraction:
       volume) * that, or 3 * tolerance_d relative for a cell of one diameter. Behind the shock
       the sum passes the tolerance within a refresh or two; upstream (rigid) and far downstream
       (cold) it takes many. Every ``full_every``-th refresh since the last full one (asked
-      for or periodic) rebuilds all cells, and one whose
-      volumes do not sum to the domain volume within 3 * tolerance_d is redone in full.
+      for or periodic) rebuilds all cells, and one whose volumes do not sum to the domain
+      volume within 3 * tolerance_d is redone in full.
       Samples and snapshots ask for ``full=True``: statistics of phi_v use exact volumes.
     """
 
