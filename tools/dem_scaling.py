@@ -33,7 +33,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep-awake", type=int, default=0, metavar="K",
                     help="K idle-priority spinners keep idle vCPUs awake (diagnostic)")
+    ap.add_argument("--kernels", action="store_true",
+                    help="Taichi's kernel profiler: per-task min / mean / max after each size")
     args = ap.parse_args(argv)
+    if args.kernels:  # run_bench initialises Taichi; ask it for the kernel profiler
+        import taichi as ti
+
+        init = ti.init
+        ti.init = lambda **kw: init(**kw, kernel_profiler=True)
     spinners = keep_awake(args.keep_awake)
     try:
         return _measure(args)
@@ -54,6 +61,10 @@ def _measure(args) -> int:
             if best is None or r["wall_s"] < best["wall_s"]:
                 best = r
         rows.append(best)
+        if args.kernels:
+            import taichi as ti
+
+            ti.profiler.print_kernel_profiler_info("count")
         if not args.json:
             print(f"N {len(w.positions_d):>8}  steps {steps:>5}  ns/particle-step "
                   f"{best['ns_per_particle_step']:7.2f} "
