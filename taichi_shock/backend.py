@@ -91,5 +91,11 @@ def current() -> dict[str, object]:
     return dict(_current)
 
 
+def runtime_on_cpu() -> bool:
+    """True when the live Taichi runtime runs on the CPU (serial kernels are cheap there;
+    on a GPU the callers take a parallel or host path instead)."""
+    return ti.lang.impl.current_cfg().arch == ti.cpu
+
+
 def dtype_of(precision: str):
     return ti.f64 if precision == "f64" else ti.f32

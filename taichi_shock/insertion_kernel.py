@@ -32,9 +32,11 @@ F64 = ti.f64
 
 
 @ti.func
-def _grid_coords(q: ti.template(), i, x0, ox, oy, oz, length, w, xper):
-    """Coordinates of particle i in this sweep's shifted grid (y, z wrapped into [0, W);
-    x into [0, L) when periodic, else from the grid's origin x0)."""
+def _grid_cell(q: ti.template(), i, x0, ox, oy, oz, length, w, xper, sx, sy, nx, ny,
+               clamp_x):
+    """Particle i in this sweep's shifted grid: its coordinates (y, z wrapped into [0, W);
+    x into [0, L) when periodic, else from the grid's origin x0) and cell (y, z clamped
+    against rounding; x clamped with ``clamp_x``, else -1 or nx when outside)."""
     ux = q[i, 0] - x0 - ox
     if xper == 1:
         ux = q[i, 0] - ox
@@ -43,7 +45,12 @@ def _grid_coords(q: ti.template(), i, x0, ox, oy, oz, length, w, xper):
     uy -= w * ti.floor(uy / w)
     uz = q[i, 2] - oz
     uz -= w * ti.floor(uz / w)
-    return ux, uy, uz
+    ix = ti.cast(ti.floor(ux / sx), ti.i32)
+    if clamp_x:
+        ix = ti.min(ti.max(ix, 0), nx - 1)
+    iy = ti.min(ti.max(ti.cast(ti.floor(uy / sy), ti.i32), 0), ny - 1)
+    iz = ti.min(ti.max(ti.cast(ti.floor(uz / sy), ti.i32), 0), ny - 1)
+    return ux, uy, uz, ix, iy, iz
 
 
 @ti.kernel
@@ -73,12 +80,9 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
             for c in range(ncell):
                 head[c] = -1
             for i in range(n_all):  # every particle into its cell (fixed ones may be outside)
-                ux, uy, uz = _grid_coords(q, i, x0, ox, oy, oz, length, w, xper)
-                ix = ti.cast(ti.floor(ux / sx), ti.i32)
-                iy = ti.min(ti.max(ti.cast(ti.floor(uy / sy), ti.i32), 0), ny - 1)
-                iz = ti.min(ti.max(ti.cast(ti.floor(uz / sy), ti.i32), 0), ny - 1)
-                if i < n_free:
-                    ix = ti.min(ti.max(ix, 0), nx - 1)
+                cell = _grid_cell(q, i, x0, ox, oy, oz, length, w, xper, sx, sy, nx, ny,
+                                  i < n_free)
+                ix, iy, iz = cell[3], cell[4], cell[5]
                 if ix >= 0 and ix < nx:
                     c = (ix * ny + iy) * ny + iz
                     nxt[i] = head[c]
@@ -87,11 +91,9 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
             accepted = 0
             for k in range(n_free):
                 i = order[s, k]
-                # position inside its cell (same floor as above)
-                ux, uy, uz = _grid_coords(q, i, x0, ox, oy, oz, length, w, xper)
-                ix = ti.min(ti.max(ti.cast(ti.floor(ux / sx), ti.i32), 0), nx - 1)
-                iy = ti.min(ti.max(ti.cast(ti.floor(uy / sy), ti.i32), 0), ny - 1)
-                iz = ti.min(ti.max(ti.cast(ti.floor(uz / sy), ti.i32), 0), ny - 1)
+                # its cell and position inside it (as binned above)
+                ux, uy, uz, ix, iy, iz = _grid_cell(q, i, x0, ox, oy, oz, length, w, xper,
+                                                    sx, sy, nx, ny, True)
                 lx, ly, lz = ux - ix * sx, uy - iy * sy, uz - iz * sy
                 dx, dy, dz = ti.cast(0.0, F64), ti.cast(0.0, F64), ti.cast(0.0, F64)
                 if jump:

@@ -18,6 +18,7 @@ from typing import Protocol
 import numpy as np
 import taichi as ti
 
+from .backend import runtime_on_cpu
 from .state import VCHECK_UNSET
 
 PARTICLE_VOLUME = math.pi / 6.0
@@ -392,7 +393,7 @@ class VoronoiVolumeFraction:
         (x_lo, x_hi) = self.bounds[0]
         _slab_moments(state.position, state.x_vcheck, state.active, state.n, x_lo, x_hi,
                       self.slab, self.width, mom, event,
-                      ti.lang.impl.current_cfg().arch == ti.cpu)
+                      runtime_on_cpu())
         cnt, mom1, mom2 = mom[:, 0], mom[:, 1:4], mom[:, 4]
         # window sums over slabs s - k .. s + k (prefix sums)
         c = _window_sum(cnt, k)

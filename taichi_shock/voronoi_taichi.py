@@ -39,6 +39,7 @@ import time
 import numpy as np
 import taichi as ti
 
+from .backend import runtime_on_cpu
 from .voronoi import Bounds, HostVoronoi, check_walls, wrap_into
 
 F64 = ti.f64
@@ -676,7 +677,7 @@ class TaichiVoronoi:
         h = lengths / g
         org = np.array([lo for lo, _ in bounds], dtype=np.float64)
         ncell = int(np.prod(g))
-        if ti.lang.impl.current_cfg().arch == ti.cpu:  # serial kernel: CPU only
+        if runtime_on_cpu():  # serial kernel: CPU only
             start = np.empty(ncell + 1, dtype=np.int32)
             order = np.empty(n, dtype=np.int32)
             pos = np.empty((n, 3), dtype=np.float64)
@@ -749,7 +750,7 @@ class TaichiVoronoi:
                   self.max_candidates, self.max_rings, vol, status, diag)
         self.last_diag = np.empty_like(diag)
         self.last_diag[order] = diag
-        if ti.lang.impl.current_cfg().arch != ti.cpu:
+        if not runtime_on_cpu():
             ti.sync()
         if sub_sorted is not None:
             return self._finish_subset(pos, bounds, periodic, start, fp, ip, sub_sorted,
