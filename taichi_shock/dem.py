@@ -47,6 +47,8 @@ class DEMEngine:
         self._valid = False
         self._n_built = -1
         self.substeps = ti.field(ti.i32, ())
+        # counters of the pooled multi-step kernel, one per 64-byte line (_PAD apart)
+        self._sync = ti.field(ti.i32, (2 * self.POOL_MAX_SUBSTEPS + 2) * self._PAD)
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
@@ -103,7 +105,9 @@ class DEMEngine:
         velocity buffer pair and writing the other (same arithmetic per particle as the
         separate passes). Up to SUBSTEPS such passes (each followed by the rebuild
         criterion) run in one kernel launch, which stops as soon as the criterion fires;
-        the host then rebuilds and goes on."""
+        the host then rebuilds and goes on. On a multi-threaded CPU the launch is
+        :meth:`_fused_steps_pool` (up to POOL_SUBSTEPS passes in a single parallel task),
+        elsewhere :meth:`_fused_steps`; both give the same result bit for bit."""
         if steps <= 0:
             return
         self.first_half()
@@ -113,8 +117,13 @@ class DEMEngine:
         while left > 0:
             if stale:
                 self._rebuild()
-            m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
-            code = self._fused_steps(m, self.dt, self.dt, nl.csr)
+            workers = self._pool_workers()
+            if workers:
+                m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
+                code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers)
+            else:
+                m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
+                code = self._fused_steps(m, self.dt, self.dt, nl.csr)
             done = code if code > 0 else -code
             if done % 2 == 1:  # the last pass wrote the second buffers
                 self.integrator.copy_back(nl.n_active, self._xb, self._vb)
@@ -150,6 +159,91 @@ class DEMEngine:
         code = self.substeps[None]
         if self.nlist.flag[None] != 0:
             code = -code
+        return code
+
+    POOL_BLOCK = 512
+    """Iterations per block of Taichi's CPU range-for (measured; ``loop_config(block_dim)``
+    is not honoured there): the pooled kernel gives every thread a block."""
+    POOL_SUBSTEPS = 32
+    POOL_MAX_SUBSTEPS = 64
+    POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
+    _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
+
+    def _pool_workers(self) -> int:
+        """Loop iterations of :meth:`_fused_steps_pool` on a multi-threaded CPU runtime, else
+        0 (one thread, or a GPU: the plain :meth:`_fused_steps`)."""
+        cfg = ti.lang.impl.current_cfg()
+        if cfg.arch not in (ti.x64, ti.arm64):
+            return 0
+        threads = int(cfg.cpu_max_num_threads)
+        return self.POOL_BLOCK * threads if threads >= 2 else 0
+
+    @ti.kernel
+    def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
+                          csr: ti.template(), workers: ti.i32) -> ti.i32:
+        """:meth:`_fused_steps` as ONE parallel task on the CPU: the m passes and their rebuild
+        checks run inside a single range-for, so the thread pool is woken once per launch
+        instead of once per pass (that wake-up is most of a step's cost at 1e4 particles).
+
+        The first iteration of each thread's block becomes a worker: it claims runs of
+        chunks of the open pass with an atomic counter, and the worker that finishes the
+        pass's last chunk runs the rebuild check (:meth:`VerletList.check_body`) and opens
+        the next pass (or none, when the criterion fired). A worker with nothing left to
+        claim waits for that. It waits only on chunks already claimed, i.e. on threads
+        that are running, so the kernel cannot deadlock whatever the number of threads or
+        the block layout (one thread simply does every pass itself). Each particle's
+        arithmetic is that of :meth:`_fused_steps`; the check merges per-chunk bounds with
+        min / max, so the result is the same bit for bit."""
+        nl = self.nlist
+        st = self.state
+        pad = ti.static(self._PAD)
+        # counters (each on its own line): [p] chunks of pass p claimed, [m + p] finished,
+        # [2m] the pass now open (m: none), [2m + 1] passes done when the criterion fired
+        ti.loop_config(serialize=True)
+        for k0 in range(1):
+            for k in range(2 * m + 2):
+                self._sync[k * pad] = 0
+            nl.flag[None] = 0
+            if nl.nchunks[None] == 0:
+                self._sync[2 * m * pad] = m
+        for w in range(workers):
+            p = ti.atomic_add(self._sync[2 * m * pad], 0)
+            while p < m:
+                nch = nl.nchunks[None]
+                run = ti.max(1, nch // 64)  # chunks per claim: ~64 claims per pass
+                c0 = ti.atomic_add(self._sync[p * pad], run)
+                while c0 < nch:
+                    c1 = ti.min(c0 + run, nch)
+                    for c in range(c0, c1):
+                        if p & 1 == 0:
+                            self.integrator.force_kick_drift_chunk(
+                                nl, self.forces, csr, h, dt, c, st.position, st.velocity,
+                                self._xb, self._vb)
+                        else:
+                            self.integrator.force_kick_drift_chunk(
+                                nl, self.forces, csr, h, dt, c, self._xb, self._vb,
+                                st.position, st.velocity)
+                    if ti.atomic_add(self._sync[(m + p) * pad], c1 - c0) + c1 - c0 == nch:
+                        nl.check_body()  # the pass is complete: this thread is its last
+                        nxt = p + 1
+                        if nl.flag[None] != 0:
+                            self._sync[(2 * m + 1) * pad] = p + 1
+                            nxt = m
+                        ti.atomic_add(self._sync[2 * m * pad], nxt - p)
+                    c0 = ti.atomic_add(self._sync[p * pad], run)
+                q = ti.atomic_add(self._sync[2 * m * pad], 0)
+                while q == p:
+                    if ti.static(self.POOL_BACKOFF > 0):
+                        acc = ti.cast(q, ti.f64)
+                        for k in range(self.POOL_BACKOFF):
+                            acc = acc * 0.5 + 1.0
+                        if acc < -1.0:  # never: keeps the delay loop alive
+                            q = -1
+                    q = ti.atomic_add(self._sync[2 * m * pad], 0)
+                p = q
+        code = m
+        if self._sync[(2 * m + 1) * pad] != 0:
+            code = -self._sync[(2 * m + 1) * pad]
         return code
 
     # ------------------------------------------------------------------ internals

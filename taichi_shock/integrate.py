@@ -93,7 +93,7 @@ class VelocityVerlet:
                               h: ti.template(), dt: ti.template(), x_in: ti.template(),
                               v_in: ti.template(), x_out: ti.template(), v_out: ti.template()):
         """One fused pass over the sorted active slots (chunks of ``nl``), unless ``nl.flag``
-        is set: f = contact force from (x_in, v_in); v_out = v_in + h f;
+        is set: f = contact force from (x_in, v_in) (not stored); v_out = v_in + h f;
         x_out = wrap(x_in + dt v_out); the displacement bounds as in the tracked drift.
 
         Reading one buffer pair and writing the other keeps every particle's force computed
@@ -102,19 +102,30 @@ class VelocityVerlet:
         Slots in chunks are active (the sort puts holes after them)."""
         for c in range(nl.nchunks[None]):
             if nl.flag[None] == 0:
-                lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
-                hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
-                m2 = ti.cast(0.0, self.state.dtype)
-                for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                    xi = x_in[i]
-                    f = forces.row_force(i, xi, x_in, v_in, csr)
-                    forces.store(i, f)
-                    v = v_in[i] + h * f
-                    v_out[i] = v
-                    x = self.wrap(xi + dt * v)
-                    x_out[i] = x
-                    lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
-                nl.track_chunk(c, lo, hi, m2)
+                self.force_kick_drift_chunk(nl, forces, csr, h, dt, c, x_in, v_in, x_out, v_out)
+
+    @ti.func
+    def force_kick_drift_chunk(self, nl: ti.template(), forces: ti.template(),
+                               csr: ti.template(), h: ti.template(), dt: ti.template(), c,
+                               x_in: ti.template(), v_in: ti.template(), x_out: ti.template(),
+                               v_out: ti.template()):
+        """:meth:`force_kick_drift_func` for chunk ``c`` alone (one thread).
+
+        The force itself is not stored: only the kick uses it, and whoever ends a run of
+        fused passes computes the forces of the final positions anyway (``DEMEngine.run``);
+        not writing 24 bytes per particle per pass was 3-4 % at 1e6 particles."""
+        lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
+        hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
+        m2 = ti.cast(0.0, self.state.dtype)
+        for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+            xi = x_in[i]
+            f = forces.row_force(i, xi, x_in, v_in, csr)
+            v = v_in[i] + h * f
+            v_out[i] = v
+            x = self.wrap(xi + dt * v)
+            x_out[i] = x
+            lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
+        nl.track_chunk(c, lo, hi, m2)
 
     @ti.kernel
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):

@@ -575,44 +575,50 @@ class VerletList:
         """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds.
 
         Callers reset ``flag[None] = 0`` first; a set flag is left alone (multi-step
-        kernels skip everything after it fired)."""
+        kernels skip everything after it fired). A serial task of its own."""
         ti.loop_config(serialize=True)
         for _ in range(1):
-            if self.flag[None] == 0:  # once fired, it stays fired until reset
-                for c in range(self.nchunks[None]):  # chunks of one slab are consecutive
-                    s = self.chunk_slab[c]
-                    self.disp_lo[s] = ti.min(self.disp_lo[s], self.chunk_lo[c])
-                    self.disp_hi[s] = ti.max(self.disp_hi[s], self.chunk_hi[c])
-                    self.disp_max2[s] = ti.max(self.disp_max2[s], self.chunk_max2[c])
-                flag = 0
-                local = 0.0
-                glo = ti.Vector([1e30, 1e30, 1e30])
-                ghi = ti.Vector([-1e30, -1e30, -1e30])
-                gm2 = 0.0
-                for s in range(self.nslab):
-                    local = ti.max(local, self._pair_bound(s, s))
-                    if s + 1 < self.nslab:
-                        local = ti.max(local, self._pair_bound(s, s + 1))
-                    glo = ti.min(glo, self.disp_lo[s])
-                    ghi = ti.max(ghi, self.disp_hi[s])
-                    gm2 = ti.max(gm2, self.disp_max2[s])
-                if ti.static(self.periodic[0] and self.nslab >= 2):
-                    local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
-                glob = 0.0
-                if glo[0] <= ghi[0]:
-                    glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
-                margin = ti.static(self.slab_width - self.cutoff)
-                self.last_bound[0] = local / self.skin
-                self.last_bound[1] = glob / margin
-                if local >= self.skin:
-                    flag = 1
-                if ti.static(self.nslab >= 3) and glob >= margin:
-                    flag = 1
-                for s in range(self.nslab):
-                    self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-                    self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-                    self.disp_max2[s] = 0.0
-                self.flag[None] = flag
+            self.check_body()
+
+    @ti.func
+    def check_body(self):
+        """:meth:`check_func`'s work, for a caller already inside a loop body (one thread:
+        the last finisher of a pass in the pooled multi-step kernel)."""
+        if self.flag[None] == 0:  # once fired, it stays fired until reset
+            for c in range(self.nchunks[None]):  # chunks of one slab are consecutive
+                s = self.chunk_slab[c]
+                self.disp_lo[s] = ti.min(self.disp_lo[s], self.chunk_lo[c])
+                self.disp_hi[s] = ti.max(self.disp_hi[s], self.chunk_hi[c])
+                self.disp_max2[s] = ti.max(self.disp_max2[s], self.chunk_max2[c])
+            flag = 0
+            local = 0.0
+            glo = ti.Vector([1e30, 1e30, 1e30])
+            ghi = ti.Vector([-1e30, -1e30, -1e30])
+            gm2 = 0.0
+            for s in range(self.nslab):
+                local = ti.max(local, self._pair_bound(s, s))
+                if s + 1 < self.nslab:
+                    local = ti.max(local, self._pair_bound(s, s + 1))
+                glo = ti.min(glo, self.disp_lo[s])
+                ghi = ti.max(ghi, self.disp_hi[s])
+                gm2 = ti.max(gm2, self.disp_max2[s])
+            if ti.static(self.periodic[0] and self.nslab >= 2):
+                local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
+            glob = 0.0
+            if glo[0] <= ghi[0]:
+                glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
+            margin = ti.static(self.slab_width - self.cutoff)
+            self.last_bound[0] = local / self.skin
+            self.last_bound[1] = glob / margin
+            if local >= self.skin:
+                flag = 1
+            if ti.static(self.nslab >= 3) and glob >= margin:
+                flag = 1
+            for s in range(self.nslab):
+                self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+                self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+                self.disp_max2[s] = 0.0
+            self.flag[None] = flag
 
     @ti.kernel
     def _check(self) -> ti.i32:
