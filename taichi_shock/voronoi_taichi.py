@@ -16,7 +16,11 @@ Each particle's cell is built on its own, the way "meshless" GPU Voronoi codes d
 The cell is stored in the dual form: a list of planes and a list of triangles of plane
 indices, one per cell vertex (three planes meet there), with the vertex position cached.
 Clipping by a plane removes the triangles whose vertex lies beyond it, and fans the boundary
-of the removed patch (one closed cycle of directed edges) to the new plane. All storage per
+of the removed patch (one closed cycle of directed edges) to the new plane. A table from each
+directed edge (plane a -> plane b) to its triangle gives the kept triangle across each boundary
+edge, and the new vertex on that edge is interpolated between the removed and the kept vertex
+from their signed distances to the plane, as Voro++ does (cheaper than intersecting three
+planes, and never ill-conditioned). All storage per
 cell is of fixed size (``max_planes``, ``max_triangles``, ``max_candidates``); a cell that
 would overflow, whose neighbour search ends before the security radius, whose removed patch
 is not one disc (numerical trouble), or whose volume is not positive gets a non-zero status.
@@ -52,7 +56,7 @@ TRIANGLE_OVERFLOW = 2
 CANDIDATE_OVERFLOW = 3  # reserved: a full first-block buffer clips at once instead
 NOT_CONVERGED = 4
 TOPOLOGY = 5
-DEGENERATE = 6
+DEGENERATE = 6  # reserved: new vertices are interpolated along edges, never from 3 planes
 NONPOSITIVE = 7
 STATUS_NAMES = {OK: "ok", PLANE_OVERFLOW: "plane overflow", TRIANGLE_OVERFLOW: "triangle overflow",
                 CANDIDATE_OVERFLOW: "candidate overflow", NOT_CONVERGED: "search not converged",
@@ -115,8 +119,14 @@ def _foot_of(planes: ti.template(), b, k):
 @ti.func
 def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
           tris: ti.template(), verts: ti.template(), edges: ti.template(),
-          nxt: ti.template(), rml: ti.template(), emark: ti.template()):
+          nxt: ti.template(), rml: ti.template(), etri: ti.template(), nv: ti.template()):
     """Clip cell slot b by the half-space nrm.x <= dd.
+
+    A vertex is removed when it lies more than ``tolp`` beyond the plane. Each new vertex
+    lies on a cell edge that crosses the plane, between the edge's removed end and its
+    kept end (the triangles on either side of a boundary edge of the removed patch, found
+    through the directed-edge table ``etri``); it is interpolated from the two ends' signed
+    distances, as Voro++ does, rather than intersected from three planes.
 
     Returns (n_tris, n_planes, status, r2max, clipped) as an f64 5-vector.
     """
@@ -128,8 +138,9 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
     n_rm = 0
     kept_r2 = ti.cast(0.0, F64)  # farthest kept vertex (the new farthest is this or a new one)
     for t in range(n_tris):
-        if nrm[0] * verts[b, t, 0] + nrm[1] * verts[b, t, 1] + nrm[2] * verts[b, t, 2] \
-                - dd > tolp:
+        s = nrm[0] * verts[b, t, 0] + nrm[1] * verts[b, t, 1] + nrm[2] * verts[b, t, 2] - dd
+        verts[b, t, 4] = s
+        if s > tolp:
             rml[b, n_rm] = t
             n_rm += 1
         else:
@@ -139,27 +150,31 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
         if n_planes >= max_p:
             st = PLANE_OVERFLOW
         else:
-            # boundary of the removed patch: edges whose twin is not in the patch (the
-            # directed edges of the patch are marked in a planes x planes table)
-            for u in range(n_rm):
-                tu = rml[b, u]
-                for e in ti.static(range(3)):
-                    emark[b, tris[b, tu, e] * max_p + tris[b, tu, (e + 1) % 3]] = ti.i8(1)
+            # boundary of the removed patch: the edges of its triangles whose twin triangle
+            # is kept, and the new vertex on each
             n_e = 0
             for u in range(n_rm):
                 tu = rml[b, u]
                 for e in ti.static(range(3)):
                     ea = tris[b, tu, e]
                     eb = tris[b, tu, (e + 1) % 3]
-                    if emark[b, eb * max_p + ea] == 0:
+                    tk = ti.cast(etri[b, eb * max_p + ea], I32)
+                    dk = verts[b, tk, 4]
+                    if dk <= tolp:
                         if n_e < max_e:
                             edges[b, n_e, 0] = ea
                             edges[b, n_e, 1] = eb
+                            # dr > tolp >= dk; a kept end that lies beyond the plane (within
+                            # the tolerance) is taken itself
+                            dr = verts[b, tu, 4]
+                            w = ti.min(ti.max(dk / (dk - dr), 0.0), 1.0)
+                            r2 = ti.cast(0.0, F64)
+                            for q in ti.static(range(3)):
+                                c = verts[b, tk, q] + w * (verts[b, tu, q] - verts[b, tk, q])
+                                nv[b, n_e, q] = c
+                                r2 += c * c
+                            nv[b, n_e, 3] = r2
                         n_e += 1
-            for u in range(n_rm):
-                tu = rml[b, u]
-                for e in ti.static(range(3)):
-                    emark[b, tris[b, tu, e] * max_p + tris[b, tu, (e + 1) % 3]] = ti.i8(0)
             if n_e > max_e or n_tris - n_rm + n_e > max_t:
                 st = TRIANGLE_OVERFLOW
             elif n_e < 3:
@@ -201,24 +216,12 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                     tris[b, j, 0] = ea
                     tris[b, j, 1] = eb
                     tris[b, j, 2] = newp
-                    e1 = _plane(planes, b, ea)
-                    e2 = _plane(planes, b, eb)
-                    n1 = e1.xyz
-                    n2 = e2.xyz
-                    c23 = _cross(n2, nrm)
-                    c31 = _cross(nrm, n1)
-                    c12 = _cross(n1, n2)
-                    det = n1.dot(c23)
-                    scale2 = n1.dot(n1) * n2.dot(n2) * nrm.dot(nrm)
-                    if det * det <= 1.0e-26 * scale2:
-                        st = DEGENERATE
-                        det = 1.0
-                    v = (c23 * e1[3] + c31 * e2[3] + c12 * dd) / det
-                    verts[b, j, 0] = v[0]
-                    verts[b, j, 1] = v[1]
-                    verts[b, j, 2] = v[2]
-                    verts[b, j, 3] = v.dot(v)
-                    kept_r2 = ti.max(kept_r2, v.dot(v))
+                    etri[b, ea * max_p + eb] = ti.cast(j, ti.i16)
+                    etri[b, eb * max_p + newp] = ti.cast(j, ti.i16)
+                    etri[b, newp * max_p + ea] = ti.cast(j, ti.i16)
+                    for q in ti.static(range(4)):
+                        verts[b, j, q] = nv[b, e, q]
+                    kept_r2 = ti.max(kept_r2, nv[b, e, 3])
                 # fewer new than removed: move triangles from the top into the holes below m
                 if n_e < n_rm:
                     for u in range(n_e, n_rm):
@@ -233,6 +236,9 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                                 tris[b, hs, q] = tris[b, top, q]
                             for q in ti.static(range(4)):
                                 verts[b, hs, q] = verts[b, top, q]
+                            for q in ti.static(range(3)):
+                                etri[b, tris[b, hs, q] * max_p + tris[b, hs, (q + 1) % 3]] = \
+                                    ti.cast(hs, ti.i16)
                             tris[b, top, 0] = -1
                             top -= 1
                 n_tris = m
@@ -244,7 +250,7 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
 def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template(),
           ip: ti.template(), planes: ti.template(), tris: ti.template(),
           verts: ti.template(), cand: ti.template(), edges: ti.template(),
-          nxt: ti.template(), rml: ti.template(), emark: ti.template()):
+          nxt: ti.template(), rml: ti.template(), etri: ti.template(), nv: ti.template()):
     """Voronoi cell of particle i in scratch slot b.
 
     Returns (volume, status, buffered, tested, clipped, rings) as an f64 6-vector.
@@ -313,6 +319,9 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         verts[b, c, 3] = v.dot(v)
         r2max = ti.max(r2max, v.dot(v))
     n_tris = 8
+    for t in range(8):
+        for q in ti.static(range(3)):
+            etri[b, tris[b, t, q] * max_p + tris[b, t, (q + 1) % 3]] = ti.cast(t, ti.i16)
 
     # ---- home grid cell ------------------------------------------------------------------
     home = ti.Vector([0, 0, 0])
@@ -386,7 +395,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                             res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
                                                         n_tris, n_planes, r2max, planes,
                                                         tris, verts, edges, nxt, rml,
-                                                        emark)
+                                                        etri, nv)
                                             n_tris = int(res[0])
                                             n_planes = int(res[1])
                                             st = int(res[2])
@@ -414,7 +423,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     r = ti.Vector([cand[b, best, 0], cand[b, best, 1], cand[b, best, 2]],
                                   dt=F64)
                     res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2), n_tris, n_planes, r2max,
-                                planes, tris, verts, edges, nxt, rml, emark)
+                                planes, tris, verts, edges, nxt, rml, etri, nv)
                     n_tris = int(res[0])
                     n_planes = int(res[1])
                     st = int(res[2])
@@ -503,7 +512,7 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                   ip: ti.types.ndarray(dtype=I32, ndim=1),
                   planes: ti.template(), tris: ti.template(), verts: ti.template(),
                   cand: ti.template(), edges: ti.template(), nxt: ti.template(),
-                  rml: ti.template(), emark: ti.template(),
+                  rml: ti.template(), etri: ti.template(), nv: ti.template(),
                   vol: ti.types.ndarray(dtype=F64, ndim=1),
                   status: ti.types.ndarray(dtype=I32, ndim=1),
                   diag: ti.types.ndarray(dtype=I32, ndim=2)):
@@ -516,7 +525,7 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                 if ip[7] != 0:
                     i = subset[it]
                 res = _cell(i, b, pos, cell_start, fp, ip, planes, tris, verts, cand, edges,
-                            nxt, rml, emark)
+                            nxt, rml, etri, nv)
                 vol[i] = res[0]
                 status[i] = int(res[1])
                 for q in ti.static(range(4)):
@@ -582,15 +591,17 @@ class _Scratch:
         self.edges = ti.field(I32)
         self.nxt = ti.field(I32)
         self.rml = ti.field(I32)
-        self.emark = ti.field(ti.i8)  # zero-initialised; each clip leaves it zero again
+        self.etri = ti.field(ti.i16)  # triangle of each directed edge (plane a -> b)
+        self.nv = ti.field(F64)
         fb.dense(ti.ijk, (batch, max_planes, 8)).place(self.planes)
         fb.dense(ti.ijk, (batch, max_triangles, 3)).place(self.tris)
-        fb.dense(ti.ijk, (batch, max_triangles, 4)).place(self.verts)
+        fb.dense(ti.ijk, (batch, max_triangles, 5)).place(self.verts)
         fb.dense(ti.ijk, (batch, max_candidates, 4)).place(self.cand)
         fb.dense(ti.ijk, (batch, max_triangles, 2)).place(self.edges)
         fb.dense(ti.ij, (batch, max_planes)).place(self.nxt)
         fb.dense(ti.ij, (batch, max_triangles)).place(self.rml)
-        fb.dense(ti.ij, (batch, max_planes * max_planes)).place(self.emark)
+        fb.dense(ti.ij, (batch, max_planes * max_planes)).place(self.etri)
+        fb.dense(ti.ijk, (batch, max_triangles, 4)).place(self.nv)
         self._tree = fb.finalize()
 
     def destroy(self) -> None:
@@ -714,12 +725,12 @@ class TaichiVoronoi:
         nw = self._workers()
         if p > self.max_planes:  # the retry pass
             nw = min(nw, self.RETRY_WORKERS)
-        slot_bytes = p * (64 + 4 + p) + t * (12 + 32 + 8 + 4) + k * 32
+        slot_bytes = p * (64 + 4 + 2 * p) + t * (12 + 40 + 32 + 8 + 4) + k * 32
         nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
         chunk = -(-n_items // nw)
         s = _scratch(nw, p, t, k)
         _cells_kernel(pos, start, sub, n_items, nw, chunk, fp, ip, s.planes, s.tris, s.verts,
-                      s.cand, s.edges, s.nxt, s.rml, s.emark, vol, status, diag)
+                      s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, vol, status, diag)
 
     # -- interface ----------------------------------------------------------------------------
     def volumes(self, positions: np.ndarray, bounds: Bounds,
