@@ -5,13 +5,15 @@ Each particle's cell is built on its own, the way "meshless" GPU Voronoi codes d
 1. Start from a box: the walls on a non-periodic axis, and on a periodic axis the two planes
    at +-L/2 around the particle (the bisectors with its own periodic images, so those images
    need not be visited).
-2. Take neighbours nearest first from a uniform cell grid built over the given positions
-   (periodic images across y and z come from the grid's wrap), ring of grid cells by ring of
-   grid cells, and clip the cell with each bisector plane.
+2. Take neighbours nearest first from a uniform cell grid built over the given positions,
+   about 3 points per grid cell (periodic images across y and z come from the grid's wrap):
+   first those of the 3x3x3 block around the particle that lie within ``first_radius`` mean
+   spacings, then the rest of the block if the cell is still large, then ring of grid cells
+   by ring of grid cells, and clip the cell with each bisector plane.
 3. Stop once the next neighbour lies beyond twice the cell's farthest vertex (the security
    radius): its bisector, and every later one, cannot touch the cell any more.
-4. Take the volume from the planes and vertices (a sum of signed orthoschemes, see
-   :func:`_cell_volume` below), in f64.
+4. Take the volume from the planes and vertices (face fans from each face's foot, summed
+   edge by edge, see the end of :func:`_cell`), in f64.
 
 The cell is stored in the dual form: a list of planes and a list of triangles of plane
 indices, one per cell vertex (three planes meet there), with the vertex position cached.
@@ -20,13 +22,17 @@ of the removed patch (one closed cycle of directed edges) to the new plane. A ta
 directed edge (plane a -> plane b) to its triangle gives the kept triangle across each boundary
 edge, and the new vertex on that edge is interpolated between the removed and the kept vertex
 from their signed distances to the plane, as Voro++ does (cheaper than intersecting three
-planes, and never ill-conditioned). All storage per
-cell is of fixed size (``max_planes``, ``max_triangles``, ``max_candidates``); a cell that
+planes, and never ill-conditioned). All storage per cell is of fixed size (``max_planes``, ``max_triangles``, ``max_candidates``); a cell that
 would overflow, whose neighbour search ends before the security radius, whose removed patch
 is not one disc (numerical trouble), or whose volume is not positive gets a non-zero status.
 Those particles are recomputed with four times larger storage and a wider search, and any
 still failing are taken from the host backend (Voro++): a particle never gets a wrong volume
 silently. The sum of all volumes is checked against the domain volume as a final guard.
+
+Threads (CPU): a loop iteration builds a run of consecutive cells in one of a few scratch
+slots, taken with an atomic test-and-set; the runs are visited in a scattered order, because
+the CPU backend gives each thread a contiguous range of iterations and the costly cells (a
+dilute region) are contiguous in the grid order. On CUDA every iteration has its own slot.
 
 Degeneracy (exact lattices, co-spherical neighbours, four or more planes through a vertex):
 a vertex counts as beyond a plane only when it lies more than ``tol`` (relative to the grid
@@ -38,6 +44,7 @@ Precision: positions are converted to f64 on the host and every kernel quantity 
 whatever the scene precision (``default_fp``) Taichi was initialised with.
 """
 
+import math
 import time
 
 import numpy as np
@@ -67,7 +74,7 @@ _CPU_BLOCK = 512  # measured: 512 workers ran on one thread, 1024 on two
 
 # layout of the float (fp) and int (ip) parameter arrays passed to the kernel
 _FP = dict(x0=0, y0=1, z0=2, hx=3, hy=4, hz=5, lx=6, ly=7, lz=8,
-           bx0=9, bx1=10, by0=11, by1=12, bz0=13, bz1=14, tol=15, box=16)
+           bx0=9, bx1=10, by0=11, by1=12, bz0=13, bz1=14, tol=15, box=16, r1sq=17)
 # corners of the starting box: (x side, y side, z side, orientation sign)
 _CORNERS = [(c & 1, (c >> 1) & 1, (c >> 2) & 1,
              (2 * (c & 1) - 1) * (2 * ((c >> 1) & 1) - 1) * (2 * ((c >> 2) & 1) - 1))
@@ -82,11 +89,6 @@ def _cross(a, b):
 
 
 @ti.func
-def _det3(a, b, c):
-    return a.dot(_cross(b, c))
-
-
-@ti.func
 def _plane(planes: ti.template(), b, k):
     """Plane k of slot b as (nx, ny, nz, d): the half-space n.x <= d."""
     return ti.Vector([planes[b, k, 0], planes[b, k, 1], planes[b, k, 2], planes[b, k, 3]],
@@ -97,23 +99,6 @@ def _plane(planes: ti.template(), b, k):
 def _gap(lo, h):
     """Distance along one axis from 0 to the interval [lo, lo + h]."""
     return ti.max(ti.max(lo, -(lo + h)), 0.0)
-
-
-@ti.func
-def _edge_foot(n1, d1, a11, n2, d2, a22):
-    """Point of the line (n1.x = d1) & (n2.x = d2) nearest the origin (a11 = |n1|^2...)."""
-    a12 = n1.dot(n2)
-    inv = 1.0 / (a11 * a22 - a12 * a12)
-    al = (d1 * a22 - d2 * a12) * inv
-    be = (d2 * a11 - d1 * a12) * inv
-    return n1 * al + n2 * be
-
-
-@ti.func
-def _foot_of(planes: ti.template(), b, k):
-    """(foot of the site on plane k, |n_k|^2), stored before the volume is taken."""
-    return ti.Vector([planes[b, k, 4], planes[b, k, 5], planes[b, k, 6], planes[b, k, 7]],
-                     dt=F64)
 
 
 @ti.func
@@ -295,8 +280,6 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         planes[b, 2 * a, 3] = -lo[a]
         planes[b, 2 * a + 1, a] = 1.0
         planes[b, 2 * a + 1, 3] = hi[a]
-    for kk in range(max_p):
-        nxt[b, kk] = -1
     n_planes = 6
     r2max = ti.cast(0.0, F64)  # explicit f64: default_fp may be f32
     for c in ti.static(range(8)):
@@ -335,6 +318,14 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
     done = 0
     ring = 1
     rad = ip[8]  # radius (in grid cells) of the block visited so far
+    # Block 1 is first scanned for the points within r1 of the site only (about the final
+    # security radius of a cell of average size): fewer points to buffer and select from.
+    # If the security sphere is still larger than r1 afterwards and block 1 had points
+    # beyond r1, block 1 is scanned again for those (mode 1, buffered and selected as well)
+    # before the rings grow; mode 2: later rings (streamed).
+    r1sq = fp[17]
+    mode = 0
+    n_far = 0
     while ring <= kmax and done == 0 and st == 0:
         # ---- ring `ring` of grid cells (ring 1: the whole 3x3x3 block) ------------------
         # Block 1's points within the security sphere are buffered, then clipped nearest
@@ -382,8 +373,11 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                                     r = ti.Vector([pos[s, 0], pos[s, 1], pos[s, 2]],
                                                   dt=F64) + shift - p
                                     r2 = r.dot(r)
-                                    if r2 <= 4.0 * r2max:
-                                        if ring == 1 and n_cand < max_k:
+                                    near = r2 <= r1sq
+                                    if mode == 0 and not near:
+                                        n_far += 1
+                                    elif r2 <= 4.0 * r2max and (mode != 1 or not near):
+                                        if mode <= 1 and n_cand < max_k:
                                             cand[b, n_cand, 0] = r[0]
                                             cand[b, n_cand, 1] = r[1]
                                             cand[b, n_cand, 2] = r[2]
@@ -405,7 +399,7 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
         # nearest first by repeated selection of the minimum (cheaper than sorting: only the
         # ~15-20 that pass the security test are picked)
         n_buf += n_cand
-        if st == 0 and ring == 1:
+        if st == 0 and mode <= 1:
             picking = 1
             while picking == 1 and st == 0:
                 best = -1
@@ -430,6 +424,10 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
                     r2max = res[3]
                     n_clip += int(res[4])
 
+        if mode == 0 and n_far > 0 and 4.0 * r2max > r1sq:
+            mode = 1  # block 1 again, for its points beyond r1
+            continue
+        mode = 2
         # ---- every point inside the visited block of grid cells has been considered -------
         # Done when the security sphere (radius twice the farthest vertex) is inside the
         # block, or, finer, when every vertex's ball B(v, |v|) is (a point can cut the cell
@@ -462,43 +460,36 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
     if done == 0 and st == 0:
         st = NOT_CONVERGED
 
-    # ---- volume: signed orthoschemes (site, face foot, edge foot, vertex) -----------------
+    # ---- volume: face fans from each face's foot -------------------------------------------
+    # V = 1/6 sum over faces f, over the edges (u, w) of f in order, of p_f . (u x w), with
+    # p_f the foot of the site on f (any point of f would do; the site is the origin). An
+    # edge is shared by two faces a and b, which run along it in opposite directions, so it
+    # gives (p_a - p_b) . (u x w) once (up to the overall sign). In the dual form the edge is the pair of triangles
+    # with the directed edges a -> b and b -> a (``etri``); it is counted from the one with
+    # a < b. A cell still touching an artificial plane of the starting box is not converged.
     acc = ti.cast(0.0, F64)
-    if st == 0 and art != 0:
-        for t in range(n_tris):
-            for q in ti.static(range(3)):
-                k3 = tris[b, t, q]
-                if k3 < 6:
-                    if (art >> k3) & 1:
-                        st = NOT_CONVERGED
     if st == 0:
-        # each plane's foot (point nearest the site) and |n|^2, once per plane
         for k in range(n_planes):
             e4 = _plane(planes, b, k)
-            nn = e4.xyz.dot(e4.xyz)
+            sc = e4[3] / e4.xyz.dot(e4.xyz)
             for q in ti.static(range(3)):
-                planes[b, k, 4 + q] = e4[q] * (e4[3] / nn)
-            planes[b, k, 7] = nn
+                planes[b, k, 4 + q] = e4[q] * sc
         for t in range(n_tris):
-            v = ti.Vector([verts[b, t, 0], verts[b, t, 1], verts[b, t, 2]], dt=F64)
-            ka = tris[b, t, 0]
-            kb = tris[b, t, 1]
-            kc = tris[b, t, 2]
-            ea4 = _plane(planes, b, ka)
-            eb4 = _plane(planes, b, kb)
-            ec4 = _plane(planes, b, kc)
-            fa = _foot_of(planes, b, ka)
-            fb = _foot_of(planes, b, kb)
-            fc = _foot_of(planes, b, kc)
-            pa = fa.xyz
-            pb = fb.xyz
-            pc = fc.xyz
-            qab = _edge_foot(ea4.xyz, ea4[3], fa[3], eb4.xyz, eb4[3], fb[3])
-            qbc = _edge_foot(eb4.xyz, eb4[3], fb[3], ec4.xyz, ec4[3], fc[3])
-            qca = _edge_foot(ec4.xyz, ec4[3], fc[3], ea4.xyz, ea4[3], fa[3])
-            acc += _det3(pa - pc, qca, v) + _det3(pb - pa, qab, v) + _det3(pc - pb, qbc, v)
+            u = ti.Vector([verts[b, t, 0], verts[b, t, 1], verts[b, t, 2]], dt=F64)
+            for q in ti.static(range(3)):
+                ka = tris[b, t, q]
+                kb = tris[b, t, (q + 1) % 3]
+                if ka < 6 and (art >> ka) & 1:
+                    st = NOT_CONVERGED
+                if ka < kb:
+                    t2 = ti.cast(etri[b, kb * max_p + ka], I32)
+                    w = ti.Vector([verts[b, t2, 0], verts[b, t2, 1], verts[b, t2, 2]], dt=F64)
+                    dp = ti.Vector([planes[b, ka, 4] - planes[b, kb, 4],
+                                    planes[b, ka, 5] - planes[b, kb, 5],
+                                    planes[b, ka, 6] - planes[b, kb, 6]], dt=F64)
+                    acc += dp.dot(_cross(u, w))
         acc = -acc / 6.0  # the orientation of the starting triangles makes the sum negative
-        if not acc > 0.0:
+        if st == 0 and not acc > 0.0:
             st = NONPOSITIVE
     return ti.Vector([acc, st, n_buf, n_test, n_clip, ring], dt=F64)
 
@@ -507,29 +498,49 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
 def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
                   cell_start: ti.types.ndarray(dtype=I32, ndim=1),
                   subset: ti.types.ndarray(dtype=I32, ndim=1),
-                  count: I32, nw: I32, chunk: I32,
+                  count: I32, nw: I32, chunk: I32, stride: ti.i64,
                   fp: ti.types.ndarray(dtype=F64, ndim=1),
                   ip: ti.types.ndarray(dtype=I32, ndim=1),
                   planes: ti.template(), tris: ti.template(), verts: ti.template(),
                   cand: ti.template(), edges: ti.template(), nxt: ti.template(),
                   rml: ti.template(), etri: ti.template(), nv: ti.template(),
+                  busy: ti.template(), pooled: ti.template(),
                   vol: ti.types.ndarray(dtype=F64, ndim=1),
                   status: ti.types.ndarray(dtype=I32, ndim=1),
                   diag: ti.types.ndarray(dtype=I32, ndim=2)):
     for b in range(nw):
-        # worker b owns scratch slot b and a contiguous run of items (cache friendly)
+        # iteration b builds a contiguous run of cells (cache friendly) in one scratch slot:
+        # slot b, or (pooled, on the CPU) any free slot of a few, taken with an atomic
+        # test-and-set and given back at the end, so that many short iterations balance
+        # the threads' load without one slot per iteration
+        # runs in a scattered order (``stride`` coprime to nw): the CPU backend hands each
+        # thread a contiguous range of iterations, and the costly cells (the dilute region,
+        # large cells with many neighbours) are contiguous too
+        run = ti.cast((ti.cast(b, ti.i64) * stride) % nw, I32)
+        slot = b
+        if ti.static(pooled):
+            ns = busy.shape[0]
+            k = (b // _CPU_BLOCK) % ns  # the block's previous slot: free, and warm
+            slot = -1
+            while slot < 0:
+                if ti.atomic_or(busy[k], 1) == 0:
+                    slot = k
+                else:
+                    k = (k + 1) % ns
         for kc0 in range(chunk):
-            it = b * chunk + kc0
+            it = run * chunk + kc0
             if it < count:
                 i = it
                 if ip[7] != 0:
                     i = subset[it]
-                res = _cell(i, b, pos, cell_start, fp, ip, planes, tris, verts, cand, edges,
-                            nxt, rml, etri, nv)
+                res = _cell(i, slot, pos, cell_start, fp, ip, planes, tris, verts, cand,
+                            edges, nxt, rml, etri, nv)
                 vol[i] = res[0]
                 status[i] = int(res[1])
                 for q in ti.static(range(4)):
                     diag[i, q] = int(res[2 + q])
+        if ti.static(pooled):
+            ti.atomic_and(busy[slot], 0)
 
 
 @ti.kernel
@@ -571,6 +582,15 @@ def _grid_kernel(p: ti.types.ndarray(dtype=F64, ndim=2), org: ti.types.vector(3,
                 out[k, a] = p[i, a]
 
 
+def _scatter_stride(n: int) -> int:
+    """A stride coprime to n near n / golden ratio: b -> b * stride mod n visits 0..n-1 in a
+    well-spread order."""
+    s = max(1, int(round(n * 0.6180339887)))
+    while math.gcd(s, n) != 1:
+        s += 1
+    return s
+
+
 class _Scratch:
     """Per-worker storage for one batch of cells (device resident).
 
@@ -589,7 +609,8 @@ class _Scratch:
         self.verts = ti.field(F64)
         self.cand = ti.field(F64)
         self.edges = ti.field(I32)
-        self.nxt = ti.field(I32)
+        self.nxt = ti.field(I32)  # -1 everywhere; each clip leaves it so
+        self.busy = ti.field(I32)  # slot taken (pooled slots)
         self.rml = ti.field(I32)
         self.etri = ti.field(ti.i16)  # triangle of each directed edge (plane a -> b)
         self.nv = ti.field(F64)
@@ -599,10 +620,12 @@ class _Scratch:
         fb.dense(ti.ijk, (batch, max_candidates, 4)).place(self.cand)
         fb.dense(ti.ijk, (batch, max_triangles, 2)).place(self.edges)
         fb.dense(ti.ij, (batch, max_planes)).place(self.nxt)
+        fb.dense(ti.i, batch).place(self.busy)
         fb.dense(ti.ij, (batch, max_triangles)).place(self.rml)
         fb.dense(ti.ij, (batch, max_planes * max_planes)).place(self.etri)
         fb.dense(ti.ijk, (batch, max_triangles, 4)).place(self.nv)
         self._tree = fb.finalize()
+        self.nxt.fill(-1)
 
     def destroy(self) -> None:
         self._tree.destroy()
@@ -640,8 +663,9 @@ class TaichiVoronoi:
 
     def __init__(self, max_planes: int = 64, max_triangles: int = 128,
                  max_candidates: int = 128, max_rings: int = 8,
-                 points_per_cell: float = 1.0, tol: float = 1e-11,
+                 points_per_cell: float = 3.0, tol: float = 1e-11,
                  start_box: float | None = 3.0, first_block: int = 1,
+                 first_radius: float | None = 1.6,
                  workers: int | None = None, retry_factor: int = 4,
                  host_fallback: bool = True, check_sum: bool = True):
         self.max_planes = int(max_planes)
@@ -652,6 +676,7 @@ class TaichiVoronoi:
         self.tol = float(tol)
         self.start_box = start_box
         self.first_block = int(first_block)
+        self.first_radius = first_radius
         self.workers = workers
         self.retry_factor = int(retry_factor)
         self.host_fallback = host_fallback
@@ -663,6 +688,7 @@ class TaichiVoronoi:
 
     # -- helpers ------------------------------------------------------------------------------
     RETRY_WORKERS = 64  # the retry pass sees a handful of cells; its storage is 4x larger
+    CPU_RUN = 128  # most cells per loop iteration on the CPU (pooled slots)
 
     def _workers(self) -> int:
         """Number of scratch slots (workers); each takes a contiguous run of cells. Fixed
@@ -703,7 +729,7 @@ class TaichiVoronoi:
             start = np.zeros(ncell + 1, dtype=np.int32)
             np.cumsum(np.bincount(cid, minlength=ncell), out=start[1:])
             pos = np.ascontiguousarray(p[order], dtype=np.float64)
-        fp = np.zeros(17, dtype=np.float64)
+        fp = np.zeros(18, dtype=np.float64)
         fp[0:3] = org
         fp[3:6] = h
         fp[6:9] = lengths
@@ -711,6 +737,7 @@ class TaichiVoronoi:
         fp[15] = self.tol * float(h.min())
         spacing = (float(np.prod(lengths)) / max(n, 1)) ** (1.0 / 3.0)
         fp[16] = self.start_box * spacing if self.start_box else _INF
+        fp[17] = (self.first_radius * spacing) ** 2 if self.first_radius else _INF
         ip = np.zeros(9, dtype=np.int32)
         ip[8] = self.first_block
         ip[0:3] = g
@@ -722,15 +749,26 @@ class TaichiVoronoi:
         ip[6] = rings
         ip[7] = 1 if subset is not None else 0
         sub = subset if subset is not None else np.zeros(1, dtype=np.int32)
-        nw = self._workers()
-        if p > self.max_planes:  # the retry pass
-            nw = min(nw, self.RETRY_WORKERS)
-        slot_bytes = p * (64 + 4 + 2 * p) + t * (12 + 40 + 32 + 8 + 4) + k * 32
-        nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
-        chunk = -(-n_items // nw)
-        s = _scratch(nw, p, t, k)
-        _cells_kernel(pos, start, sub, n_items, nw, chunk, fp, ip, s.planes, s.tris, s.verts,
-                      s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, vol, status, diag)
+        slot_bytes = p * (64 + 4 + 2 * p) + t * (12 + 40 + 32 + 8 + 4) + k * 32 + 4
+        pooled = self.workers is None and runtime_on_cpu()
+        if pooled:  # runs of up to CPU_RUN cells, a few slots shared by all of them
+            threads = max(1, int(ti.lang.impl.current_cfg().cpu_max_num_threads))
+            ns = 4 * threads
+            # at least two of the backend's 512-iteration blocks per thread
+            chunk = max(1, min(self.CPU_RUN, n_items // (_CPU_BLOCK * 2 * threads)))
+            nw = max(1, -(-n_items // chunk))
+        else:  # one slot per iteration
+            nw = self._workers()
+            if p > self.max_planes:  # the retry pass
+                nw = min(nw, self.RETRY_WORKERS)
+            nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
+            ns = nw
+            chunk = -(-n_items // nw)
+        s = _scratch(ns, p, t, k)
+        stride = _scatter_stride(nw) if pooled else 1
+        _cells_kernel(pos, start, sub, n_items, nw, chunk, stride, fp, ip, s.planes, s.tris, s.verts,
+                      s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, s.busy, pooled, vol,
+                      status, diag)
 
     # -- interface ----------------------------------------------------------------------------
     def volumes(self, positions: np.ndarray, bounds: Bounds,

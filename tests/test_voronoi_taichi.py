@@ -155,7 +155,7 @@ def test_small_periodic_box_sees_images_several_times(arch):
 def test_overflow_is_retried_with_larger_storage(arch):
     """Tiny per-cell storage: the first pass overflows, the retry gets it right."""
     p = uniform(1500, BOUNDS, 7)
-    small = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=8)
+    small = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=32)
     tv, _ = assert_matches_host(p, BOUNDS, backend=small)
     first = tv.stats["first_pass_status"]
     assert first.get("plane overflow", 0) + first.get("triangle overflow", 0) > 0
