@@ -162,8 +162,9 @@ class DEMEngine:
         return code
 
     POOL_BLOCK = 512
-    """Iterations per block of Taichi's CPU range-for (measured; ``loop_config(block_dim)``
-    is not honoured there): the pooled kernel gives every thread a block."""
+    """Taichi's CPU range-for gives each thread a contiguous range of at least this many
+    iterations (measured; ``loop_config(block_dim)`` is not honoured there): the pooled
+    kernel asks for one such range per thread."""
     POOL_SUBSTEPS = 32
     POOL_MAX_SUBSTEPS = 64
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
@@ -185,7 +186,7 @@ class DEMEngine:
         checks run inside a single range-for, so the thread pool is woken once per launch
         instead of once per pass (that wake-up is most of a step's cost at 1e4 particles).
 
-        The first iteration of each thread's block becomes a worker: it claims runs of
+        The first iteration of each thread's range becomes a worker: it claims runs of
         chunks of the open pass with an atomic counter, and the worker that finishes the
         pass's last chunk runs the rebuild check (:meth:`VerletList.check_body`) and opens
         the next pass (or none, when the criterion fired). A worker with nothing left to
