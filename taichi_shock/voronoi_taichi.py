@@ -614,6 +614,8 @@ class _Scratch:
         self.rml = ti.field(I32)
         self.etri = ti.field(ti.i16)  # triangle of each directed edge (plane a -> b)
         self.nv = ti.field(F64)
+        # per plane: n (3), d, foot of the site (3), and one unused slot that keeps each
+        # plane on one 64-byte line
         fb.dense(ti.ijk, (batch, max_planes, 8)).place(self.planes)
         fb.dense(ti.ijk, (batch, max_triangles, 3)).place(self.tris)
         fb.dense(ti.ijk, (batch, max_triangles, 5)).place(self.verts)
