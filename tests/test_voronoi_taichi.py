@@ -165,10 +165,10 @@ def test_overflow_is_retried_with_larger_storage(arch):
 
 def test_still_failing_cells_come_from_the_host(arch):
     p = uniform(1500, BOUNDS, 8)
-    tiny = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=8, retry_factor=1)
+    tiny = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=32, retry_factor=1)
     tv, _ = assert_matches_host(p, BOUNDS, backend=tiny)
     assert tv.stats["host"] > 0
-    strict = TaichiVoronoi(max_planes=12, max_triangles=16, retry_factor=1,
+    strict = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=32, retry_factor=1,
                            host_fallback=False)
     with pytest.raises(RuntimeError, match="failed"):
         strict.volumes(p, BOUNDS, PERIODIC)
