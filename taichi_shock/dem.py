@@ -48,7 +48,7 @@ class DEMEngine:
         self._n_built = -1
         self.substeps = ti.field(ti.i32, ())
         # counters of the pooled multi-step kernel, one per 64-byte line (_PAD apart)
-        self._sync = ti.field(ti.i32, (2 * self.POOL_MAX_SUBSTEPS + 2) * self._PAD)
+        self._sync = ti.field(ti.i32, (2 * self.POOL_SUBSTEPS + 2) * self._PAD)
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
@@ -165,8 +165,7 @@ class DEMEngine:
     """Taichi's CPU range-for gives each thread a contiguous range of at least this many
     iterations (measured; ``loop_config(block_dim)`` is not honoured there): the pooled
     kernel asks for one such range per thread."""
-    POOL_SUBSTEPS = 32
-    POOL_MAX_SUBSTEPS = 64
+    POOL_SUBSTEPS = 32  # most passes per pooled launch (sizes the counters)
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
@@ -201,13 +200,13 @@ class DEMEngine:
         # counters (each on its own line): [p] chunks of pass p claimed, [m + p] finished,
         # [2m] the pass now open (m: none), [2m + 1] passes done when the criterion fired
         ti.loop_config(serialize=True)
-        for k0 in range(1):
+        for _k0 in range(1):
             for k in range(2 * m + 2):
                 self._sync[k * pad] = 0
             nl.flag[None] = 0
             if nl.nchunks[None] == 0:
                 self._sync[2 * m * pad] = m
-        for w in range(workers):
+        for _w in range(workers):
             p = ti.atomic_add(self._sync[2 * m * pad], 0)
             while p < m:
                 nch = nl.nchunks[None]
@@ -236,7 +235,7 @@ class DEMEngine:
                 while q == p:
                     if ti.static(self.POOL_BACKOFF > 0):
                         acc = ti.cast(q, ti.f64)
-                        for k in range(self.POOL_BACKOFF):
+                        for _k in range(self.POOL_BACKOFF):
                             acc = acc * 0.5 + 1.0
                         if acc < -1.0:  # never: keeps the delay loop alive
                             q = -1

@@ -22,7 +22,8 @@ of the removed patch (one closed cycle of directed edges) to the new plane. A ta
 directed edge (plane a -> plane b) to its triangle gives the kept triangle across each boundary
 edge, and the new vertex on that edge is interpolated between the removed and the kept vertex
 from their signed distances to the plane, as Voro++ does (cheaper than intersecting three
-planes, and never ill-conditioned). All storage per cell is of fixed size (``max_planes``, ``max_triangles``, ``max_candidates``); a cell that
+planes, and never ill-conditioned). All storage per cell is of fixed size (``max_planes``,
+``max_triangles``, ``max_candidates``); a cell that
 would overflow, whose neighbour search ends before the security radius, whose removed patch
 is not one disc (numerical trouble), or whose volume is not positive gets a non-zero status.
 Those particles are recomputed with four times larger storage and a wider search, and any
@@ -464,9 +465,10 @@ def _cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.template()
     # V = 1/6 sum over faces f, over the edges (u, w) of f in order, of p_f . (u x w), with
     # p_f the foot of the site on f (any point of f would do; the site is the origin). An
     # edge is shared by two faces a and b, which run along it in opposite directions, so it
-    # gives (p_a - p_b) . (u x w) once (up to the overall sign). In the dual form the edge is the pair of triangles
-    # with the directed edges a -> b and b -> a (``etri``); it is counted from the one with
-    # a < b. A cell still touching an artificial plane of the starting box is not converged.
+    # gives (p_a - p_b) . (u x w) once (up to the overall sign). In the dual form the edge
+    # is the pair of triangles with the directed edges a -> b and b -> a (``etri``); it is
+    # counted from the one with a < b. A cell still touching an artificial plane of the
+    # starting box is not converged.
     acc = ti.cast(0.0, F64)
     if st == 0:
         for k in range(n_planes):
@@ -512,10 +514,10 @@ def _cells_kernel(pos: ti.types.ndarray(dtype=F64, ndim=2),
         # iteration b builds a contiguous run of cells (cache friendly) in one scratch slot:
         # slot b, or (pooled, on the CPU) any free slot of a few, taken with an atomic
         # test-and-set and given back at the end, so that many short iterations balance
-        # the threads' load without one slot per iteration
-        # runs in a scattered order (``stride`` coprime to nw): the CPU backend hands each
-        # thread a contiguous range of iterations, and the costly cells (the dilute region,
-        # large cells with many neighbours) are contiguous too
+        # the threads' load without one slot per iteration. The runs go in a scattered order
+        # (``stride`` coprime to nw): the CPU backend hands each thread a contiguous range
+        # of iterations, and the costly cells (the dilute region, large cells with many
+        # neighbours) are contiguous too.
         run = ti.cast((ti.cast(b, ti.i64) * stride) % nw, I32)
         slot = b
         if ti.static(pooled):
@@ -768,9 +770,9 @@ class TaichiVoronoi:
             chunk = -(-n_items // nw)
         s = _scratch(ns, p, t, k)
         stride = _scatter_stride(nw) if pooled else 1
-        _cells_kernel(pos, start, sub, n_items, nw, chunk, stride, fp, ip, s.planes, s.tris, s.verts,
-                      s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, s.busy, pooled, vol,
-                      status, diag)
+        _cells_kernel(pos, start, sub, n_items, nw, chunk, stride, fp, ip, s.planes, s.tris,
+                      s.verts, s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, s.busy, pooled,
+                      vol, status, diag)
 
     # -- interface ----------------------------------------------------------------------------
     def volumes(self, positions: np.ndarray, bounds: Bounds,

@@ -22,8 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import (TIME_UNIT_S, VELOCITY_UNIT, bench_workload,  # noqa: E402
-                                table1_contact)
+from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact  # noqa: E402
 
 
 def main(argv=None) -> int:
