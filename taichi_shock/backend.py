@@ -79,7 +79,9 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     if threads is not None and concrete == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     if concrete == "cuda":
-        kwargs["device_memory_fraction"] = 0.8
+        # a share of the card; parallel test workers (pytest-xdist) split it between them
+        workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1))
+        kwargs["device_memory_fraction"] = 0.8 / workers
     ti.init(**kwargs)
     _current.clear()
     _current.update(key)

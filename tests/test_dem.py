@@ -187,31 +187,29 @@ def test_single_precision_runs(arch, precision):
         init_taichi(arch, "f64")
 
 
-@pytest.mark.parametrize("workers", [None, 1, 3, 700])
-def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, workers):
+def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch):
     """The CPU's single-task multi-step kernel gives the plain kernel's result bit for bit,
     rebuilds included, whatever the number of loop iterations it is given (one: a single
     worker does every pass; 3 or 700: one block, extra iterations that find nothing to do;
-    None: one block per thread, the production setting)."""
+    the production setting: one block per thread). One engine for every setting: each
+    engine compiles its own kernels."""
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=11)
     state = ParticleState(len(x))
     eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
     pooled = eng._pool_workers
     out = {}
-    for mode in ("plain", "pooled"):
+    for mode in ("plain", pooled(), 1, 3, 700):
         state.load_numpy({"position": x, "velocity": v})
         eng.invalidate()
         eng.compute_forces()
         r0 = eng.rebuilds
-        if mode == "plain":
-            monkeypatch.setattr(eng, "_pool_workers", lambda: 0)
-        else:
-            n_it = pooled() if workers is None else workers
-            monkeypatch.setattr(eng, "_pool_workers", lambda n_it=n_it: n_it)
+        n_it = 0 if mode == "plain" else mode
+        monkeypatch.setattr(eng, "_pool_workers", lambda n_it=n_it: n_it)
         eng.run(1000)
         d = state.to_numpy()
         o = np.argsort(d["pid"])
         out[mode] = (d["position"][o], d["velocity"][o], d["force"][o], eng.rebuilds - r0)
     assert out["plain"][3] >= 3  # the criterion fired inside the multi-step launches
-    for a, b in zip(out["plain"], out["pooled"], strict=True):
-        np.testing.assert_array_equal(a, b)
+    for mode in out:
+        for a, b in zip(out["plain"], out[mode], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=f"pool iterations {mode}")

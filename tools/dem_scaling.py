@@ -5,7 +5,9 @@
                                 [--threads T] [--keep-awake K]
 
 Each size: the bench workload (random sequential addition start, phi 0.30), ``warmup``
-steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``.
+steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``
+rounds; each round runs every size once, in turn, so drifting machine load weighs on all
+sizes alike.
 
 ``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
 (``tools/keep_awake.py``), which keep idle vCPUs from halting.
@@ -50,25 +52,37 @@ def main(argv=None) -> int:
 
 
 def _measure(args) -> int:
-    rows = []
-    for n in args.sizes:
-        w = bench_workload(n)
-        steps = max(500, int(5e7 / n))
-        best = None
-        for _ in range(args.repeat):
-            r = run_bench(steps=steps, arch=args.arch, precision=args.precision, workload=w,
-                          threads=args.threads)
-            if best is None or r["wall_s"] < best["wall_s"]:
-                best = r
-        rows.append(best)
+    """Rounds of one run per size, sizes in turn (not all repeats of one size, then the
+    next): a machine that slows down or speeds up during the measurement then weighs on
+    every size alike. Best of the rounds per size; the median is printed beside it."""
+    sizes = list(args.sizes)
+    work = {n: bench_workload(n) for n in sizes}
+    steps = {n: max(500, int(5e7 / n)) for n in sizes}
+    runs = {n: [] for n in sizes}
+    for k in range(args.repeat):
+        for n in sizes:
+            r = run_bench(steps=steps[n], arch=args.arch, precision=args.precision,
+                          workload=work[n], threads=args.threads)
+            runs[n].append(r)
+            if not args.json:
+                print(f"  round {k + 1}: N {n:>8}  {r['ns_per_particle_step']:7.2f} ns",
+                      flush=True)
         if args.kernels:
             import taichi as ti
 
             ti.profiler.print_kernel_profiler_info("count")
+    rows = []
+    for n in sizes:
+        best = min(runs[n], key=lambda r: r["wall_s"])
+        ns = sorted(r["ns_per_particle_step"] for r in runs[n])
+        best = dict(best, median_ns_per_particle_step=ns[len(ns) // 2],
+                    all_ns_per_particle_step=[r["ns_per_particle_step"] for r in runs[n]])
+        rows.append(best)
         if not args.json:
-            print(f"N {len(w.positions_d):>8}  steps {steps:>5}  ns/particle-step "
+            print(f"N {len(work[n].positions_d):>8}  steps {steps[n]:>5}  ns/particle-step "
                   f"{best['ns_per_particle_step']:7.2f} "
-                  f"(CPU {best['cpu_ns_per_particle_step']:6.2f})"
+                  f"(median {best['median_ns_per_particle_step']:6.2f}, "
+                  f"CPU {best['cpu_ns_per_particle_step']:6.2f})"
                   f"  particle-steps/s {best['particle_steps_per_s']:.4g}  rebuilds "
                   f"{best['rebuilds']}  bytes/particle {best['bytes_per_particle']:.0f}",
                   flush=True)

@@ -21,7 +21,7 @@ python3 -c "from taichi_shock.backend import available_arches; print(available_a
     | tee -a "$OUT/gpu.txt"
 
 # 1. tests: the arch-parametrised ones on cuda (the CPU runs are CI's job)
-timeout 300 python3 -m pytest -q -p no:cacheprovider -k "cuda" --ignore=tests/test_sweep.py \
+timeout 300 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra -k "cuda" --ignore=tests/test_sweep.py \
     tests/ 2>&1 | tee "$OUT/tests.log" | tail -5
 
 # 2. DEM throughput on the bench workload (target: 1e9 particle-steps/s on one H100)
