@@ -1,0 +1,84 @@
+#!/usr/bin/env python3
+"""Which part of a DEM pass pays for size? The force pass against a streams-only kernel.
+
+    python tools/dem_pass_parts.py [--sizes 100000 1000000] [--threads 1] [--rounds 3]
+
+For each size (the bench workload, list built once), ns per particle of:
+
+- ``force``: ``ContactForces.compute`` (reads each particle's position and velocity, its
+  list row, its neighbours' positions, and their velocities on contact; writes the force);
+- ``stream``: the same per-particle streams (position, velocity, row offsets, row entries
+  read, force written) without any neighbour access.
+
+Rounds alternate the sizes; best and all rounds are printed. A benchmark, not a test.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from taichi_shock.backend import init_taichi  # noqa: E402
+from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[100_000, 1_000_000])
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rounds", type=int, default=3)
+    a = ap.parse_args(argv)
+    init_taichi("cpu", "f64", threads=a.threads)
+    import taichi as ti
+
+    from taichi_shock.dem import Box, DEMEngine
+    from taichi_shock.state import ParticleState
+
+    @ti.kernel
+    def streams(n: ti.i32, x: ti.template(), v: ti.template(), rs: ti.template(),
+                csr: ti.template(), f: ti.template()):
+        for i in range(n):
+            acc = x[i] + v[i]
+            for k in range(rs[i], rs[i + 1]):
+                acc[0] += ti.cast(csr[k], ti.f64) * 1e-30
+            f[i] = acc
+
+    work = {n: bench_workload(n) for n in a.sizes}
+    engines = {}
+    for n, w in work.items():
+        st = ParticleState(len(w.positions_d))
+        st.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
+        e = DEMEngine(st, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
+                      dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+        e.compute_forces()
+        engines[n] = e
+    ti.sync()
+    res = {}
+    for _ in range(a.rounds):
+        for n, e in engines.items():
+            st, nl = e.state, e.nlist
+            m = st.n
+            parts = {
+                "force": lambda e=e, nl=nl, m=m: e.forces.compute(m, nl.n_active, nl.csr),
+                "stream": lambda st=st, nl=nl, m=m: streams(m, st.position, st.velocity,
+                                                            nl.row_start, nl.csr, st.force),
+            }
+            reps = max(3, int(3e7 / m))
+            for name, fn in parts.items():
+                fn()
+                ti.sync()
+                t = time.perf_counter()
+                for _ in range(reps):
+                    fn()
+                ti.sync()
+                res.setdefault((name, n), []).append((time.perf_counter() - t) / (reps * m) * 1e9)
+    for (name, n), v in sorted(res.items()):
+        print(f"{name:6s} N {n:>8}  best {min(v):6.2f} ns/particle  rounds "
+              + " ".join(f"{x:.2f}" for x in v))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
