@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-awake", type=int, default=0, metavar="K",
                     help="K idle-priority spinners keep idle vCPUs awake (diagnostic)")
     ap.add_argument("--kernels", action="store_true",
-                    help="Taichi's kernel profiler: per-task min / mean / max after each size")
+                    help="Taichi's kernel profiler: per-task min / mean / max after each round")
     args = ap.parse_args(argv)
     if args.kernels:  # run_bench initialises Taichi; ask it for the kernel profiler
         import taichi as ti
