@@ -7,6 +7,8 @@ For each size (the bench workload, list built once), ns per particle of:
 
 - ``force``: ``ContactForces.compute`` (reads each particle's position and velocity, its
   list row, its neighbours' positions, and their velocities on contact; writes the force);
+- ``gather``: the same streams plus every neighbour's position, summed, with no contact
+  arithmetic;
 - ``stream``: the same per-particle streams (position, velocity, row offsets, row entries
   read, force written) without any neighbour access.
 
@@ -45,6 +47,15 @@ def main(argv=None) -> int:
                 acc[0] += ti.cast(csr[k], ti.f64) * 1e-30
             f[i] = acc
 
+    @ti.kernel
+    def gathers(n: ti.i32, x: ti.template(), v: ti.template(), rs: ti.template(),
+                csr: ti.template(), f: ti.template()):
+        for i in range(n):
+            acc = x[i] + v[i]
+            for k in range(rs[i], rs[i + 1]):
+                acc += x[csr[k]] * 1e-30
+            f[i] = acc
+
     work = {n: bench_workload(n) for n in a.sizes}
     engines = {}
     for n, w in work.items():
@@ -62,6 +73,8 @@ def main(argv=None) -> int:
             m = st.n
             parts = {
                 "force": lambda e=e, nl=nl, m=m: e.forces.compute(m, nl.n_active, nl.csr),
+                "gather": lambda st=st, nl=nl, m=m: gathers(m, st.position, st.velocity,
+                                                            nl.row_start, nl.csr, st.force),
                 "stream": lambda st=st, nl=nl, m=m: streams(m, st.position, st.velocity,
                                                             nl.row_start, nl.csr, st.force),
             }
