@@ -40,20 +40,15 @@ def main(argv=None) -> int:
 
     @ti.kernel
     def streams(n: ti.i32, x: ti.template(), v: ti.template(), rs: ti.template(),
-                csr: ti.template(), f: ti.template()):
+                csr: ti.template(), f: ti.template(), gather: ti.template()):
+        """The per-particle streams; with ``gather`` also every neighbour's position."""
         for i in range(n):
             acc = x[i] + v[i]
             for k in range(rs[i], rs[i + 1]):
-                acc[0] += ti.cast(csr[k], ti.f64) * 1e-30
-            f[i] = acc
-
-    @ti.kernel
-    def gathers(n: ti.i32, x: ti.template(), v: ti.template(), rs: ti.template(),
-                csr: ti.template(), f: ti.template()):
-        for i in range(n):
-            acc = x[i] + v[i]
-            for k in range(rs[i], rs[i + 1]):
-                acc += x[csr[k]] * 1e-30
+                if ti.static(gather):
+                    acc += x[csr[k]] * 1e-30
+                else:
+                    acc[0] += ti.cast(csr[k], ti.f64) * 1e-30
             f[i] = acc
 
     work = {n: bench_workload(n) for n in a.sizes}
@@ -73,10 +68,12 @@ def main(argv=None) -> int:
             m = st.n
             parts = {
                 "force": lambda e=e, nl=nl, m=m: e.forces.compute(m, nl.n_active, nl.csr),
-                "gather": lambda st=st, nl=nl, m=m: gathers(m, st.position, st.velocity,
-                                                            nl.row_start, nl.csr, st.force),
+                "gather": lambda st=st, nl=nl, m=m: streams(m, st.position, st.velocity,
+                                                            nl.row_start, nl.csr, st.force,
+                                                            True),
                 "stream": lambda st=st, nl=nl, m=m: streams(m, st.position, st.velocity,
-                                                            nl.row_start, nl.csr, st.force),
+                                                            nl.row_start, nl.csr, st.force,
+                                                            False),
             }
             reps = max(3, int(3e7 / m))
             for name, fn in parts.items():
