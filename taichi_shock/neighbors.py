@@ -11,7 +11,8 @@ holds slot numbers across a rebuild must therefore use ``state.pid`` instead.
 
 The Verlet list is a *full* list (each pair appears for both partners): each particle sums
 its own force, so the force kernel needs no atomics and no zeroing pass. Row ``i`` is
-``nbr[i * K : i * K + nbr_count[i]]``; ``K`` grows on the host when some row overflows
+``nbr[i * (K + 1) : i * (K + 1) + nbr_count[i]]`` (a spare slot per row takes the build's
+unconditional writes, see ``_scan_slots``); ``K`` grows on the host when some row overflows
 (the build is then redone), so no neighbour is ever dropped.
 
 Axes are periodic (minimum image; the box must hold >= 3 cells on such an axis) or open:
@@ -124,6 +125,10 @@ class VerletList:
     """
 
     SCAN_BLOCK = 256
+    IMAGE_SHIFT = True
+    """The build adds each wrapped cell's periodic image shift (axes of >= 5 cells) instead
+    of a per-candidate minimum image; the same rows. False only for the A/B of
+    ``tools/list_build_bench.py --ab`` (read when the build compiles)."""
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
@@ -225,14 +230,14 @@ class VerletList:
 
     # ------------------------------------------------------------------ memory
     def _allocate_rows(self, K: int) -> None:
-        if self.capacity * K >= 2**31:
+        if self.capacity * (K + 1) >= 2**31:
             raise NeighborOverflowError(
                 f"a neighbour table of {self.capacity} x {K} entries exceeds int32 indexing")
         if self._fb is not None:
             self._fb.destroy()
         fb = ti.FieldsBuilder()
         nbr = ti.field(ti.i32)
-        fb.dense(ti.i, self.capacity * K).place(nbr)
+        fb.dense(ti.i, self.capacity * (K + 1)).place(nbr)  # K + 1: the spare slot
         self._fb = fb.finalize()
         self.nbr = nbr
         self.K = K
@@ -253,7 +258,7 @@ class VerletList:
         """Device bytes of this structure per particle slot (cells amortised over capacity)."""
         # cell_of, order, nbr_count (+ slack) ints, the row, x_ref; scratch = permuted fields
         fb = 8 if self.state.dtype == ti.f64 else 4
-        per_slot = 5 * 4 + self.K * 4 + 3 * fb + 4 * self.csr_capacity / self.capacity
+        per_slot = 5 * 4 + (self.K + 1) * 4 + 3 * fb + 4 * self.csr_capacity / self.capacity
         for f, _ in self._pairs:
             n = f.n if isinstance(f, ti.MatrixField) else 1
             per_slot += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
@@ -434,16 +439,43 @@ class VerletList:
         return r
 
     @ti.func
-    def _scan_slots(self, i, xi, a, b, nbr: ti.template(), K, cnt):
-        """Append the slots j in [a, b) within the list cutoff of ``xi`` (j != i) to row i."""
+    def _scan_slots(self, i, xi, a, b, nbr: ti.template(), K, cnt, shift):
+        """Append the slots j in [a, b) within the list cutoff of ``xi`` (j != i) to row i.
+
+        ``shift`` is the periodic image of the range's cell (+-L on an axis where the
+        neighbour cell wrapped, else 0): on a periodic axis of at least 5 cells a candidate
+        needs the image correction exactly when its cell wrapped, so adding ``shift`` is the
+        minimum image, bit for bit, with no compare per candidate. Axes of 3 or 4 cells keep
+        the per-candidate :meth:`min_image`.
+
+        Branch-free: every candidate is written to the row's next free slot (or its spare
+        slot once K are taken), and the count advances only for a neighbour, so the next
+        candidate overwrites a non-neighbour. One candidate in five to eight is a neighbour
+        in a bed, too irregular for branch prediction (docs/performance.md, session 7)."""
         rl2 = ti.static(self.list_cutoff * self.list_cutoff)
+        row = i * (K + 1)
         for j in range(a, b):
-            d = self.min_image(xi - self.state.position[j])
-            if d.dot(d) < rl2 and j != i:
-                if cnt < K:
-                    nbr[i * K + cnt] = j
-                cnt += 1
+            d = xi - self.state.position[j]
+            for ax in ti.static(range(3)):
+                if ti.static(self.periodic[ax] and (self.nc[ax] < 5 or not self.IMAGE_SHIFT)):
+                    L = ti.static(self.length[ax])
+                    d[ax] += ti.select(d[ax] > ti.static(0.5 * L), -L, 0.0) \
+                        + ti.select(d[ax] < ti.static(-0.5 * L), L, 0.0)
+                elif ti.static(self.periodic[ax]):
+                    d[ax] += shift[ax]
+            nbr[row + ti.min(cnt, K)] = j
+            cnt += ti.select(d.dot(d) < rl2, 1, 0) * ti.select(j != i, 1, 0)
         return cnt
+
+    @ti.func
+    def _image(self, k, a: ti.template()):
+        """The periodic image shift of neighbour-cell coordinate k (before wrapping) on axis
+        a: +L below the first cell, -L past the last, else 0."""
+        sh = 0.0
+        if ti.static(self.periodic[a]):
+            L = ti.static(self.length[a])
+            sh = ti.select(k < 0, L, 0.0) + ti.select(k >= self.nc[a], -L, 0.0)
+        return sh
 
     @ti.kernel
     def _build(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
@@ -476,21 +508,26 @@ class VerletList:
                 for ox in range(-1, 2):
                     jx = self._wrap_cell(ci[0] + ox, 0)
                     if jx >= 0:
+                        sx = self._image(ci[0] + ox, 0)
                         for oy in range(-1, 2):
                             jy = self._wrap_cell(ci[1] + oy, 1)
                             if jy >= 0:
+                                sh = ti.Vector([sx, self._image(ci[1] + oy, 1), 0.0])
                                 row = (jx * ny + jy) * nz
                                 if pre >= 0:
+                                    sh[2] = self._image(-1, 2)
                                     cnt = self._scan_slots(i, xi, self.cell_start[row + pre],
                                                            self.cell_start[row + pre + 1],
-                                                           nbr, K, cnt)
+                                                           nbr, K, cnt, sh)
+                                sh[2] = 0.0
                                 cnt = self._scan_slots(i, xi, self.cell_start[row + z0],
                                                        self.cell_start[row + z1 + 1],
-                                                       nbr, K, cnt)
+                                                       nbr, K, cnt, sh)
                                 if post >= 0:
+                                    sh[2] = self._image(nz, 2)
                                     cnt = self._scan_slots(i, xi, self.cell_start[row + post],
                                                            self.cell_start[row + post + 1],
-                                                           nbr, K, cnt)
+                                                           nbr, K, cnt, sh)
                 if cnt > K:  # rare: only overflowing rows touch the shared counter
                     ti.atomic_max(self.max_count[None], cnt)
             self.nbr_count[i] = ti.min(cnt, K)
@@ -506,7 +543,7 @@ class VerletList:
             if self.row_start[n] <= cap:
                 s = self.row_start[i]
                 for k in range(self.nbr_count[i]):
-                    csr[s + k] = nbr[i * K + k]
+                    csr[s + k] = nbr[i * (K + 1) + k]
 
     @ti.kernel
     def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),

@@ -48,6 +48,21 @@ def test_cell_list_equals_brute_force_channel(arch):
     assert nl.grows >= 1  # 4 slots are too few at this density: the rows grew, none lost
 
 
+def test_cell_list_equals_brute_force_wide_and_narrow_periodic_axes(arch):
+    """A periodic axis of 9 cells (the build adds the wrapped cell's image shift, no
+    compare per candidate) beside one of 3 cells (per-candidate minimum image)."""
+    box = Box((-5.0, 0.0, 0.0), (7.3, 10.0, 3.4), (False, True, True))  # 11 x 9 x 3 cells
+    state = ParticleState(500)
+    nl = VerletList(state, box, cutoff=1.0, skin=0.1)
+    assert nl.nc == (11, 9, 3)
+    for seed in range(3):
+        rng = np.random.default_rng(20 + seed)
+        x = _config(rng, box, 480 - 20 * seed)
+        state.load_numpy({"position": x})
+        nl.rebuild()
+        assert _list_pairs_by_pid(nl, state) == brute_force_pairs(x, box, 1.1)
+
+
 def test_cell_list_periodic_cube_with_holes(arch):
     rng = np.random.default_rng(5)
     box = Box.periodic_cube(5.0)
