@@ -329,10 +329,15 @@ class VerletList:
         select, no rounding call."""
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                L = ti.static(self.length[a])
-                d[a] += ti.select(d[a] > ti.static(0.5 * L), -L, 0.0) \
-                    + ti.select(d[a] < ti.static(-0.5 * L), L, 0.0)
+                d[a] += self._image_of(d[a], a)
         return d
+
+    @ti.func
+    def _image_of(self, da, a: ti.template()):
+        """The minimum-image correction of separation component ``da`` on periodic axis a."""
+        L = ti.static(self.length[a])
+        return ti.select(da > ti.static(0.5 * L), -L, 0.0) \
+            + ti.select(da < ti.static(-0.5 * L), L, 0.0)
 
     # ------------------------------------------------------------------ kernels
     @ti.func
@@ -458,9 +463,7 @@ class VerletList:
             d = xi - self.state.position[j]
             for ax in ti.static(range(3)):
                 if ti.static(self.periodic[ax] and (self.nc[ax] < 5 or not self.IMAGE_SHIFT)):
-                    L = ti.static(self.length[ax])
-                    d[ax] += ti.select(d[ax] > ti.static(0.5 * L), -L, 0.0) \
-                        + ti.select(d[ax] < ti.static(-0.5 * L), L, 0.0)
+                    d[ax] += self._image_of(d[ax], ax)
                 elif ti.static(self.periodic[ax]):
                     d[ax] += shift[ax]
             nbr[row + ti.min(cnt, K)] = j
