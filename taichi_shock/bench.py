@@ -100,24 +100,36 @@ def state_bytes_per_slot(state) -> int:
     return per
 
 
+def bench_engine(workload: Workload, precision: str = "f64"):
+    """A DEMEngine over a fresh ParticleState holding ``workload`` (Taichi initialised):
+    the engine every benchmark of the bench workload times. The state is ``engine.state``;
+    the forces are not computed yet."""
+    import taichi as ti
+
+    from .dem import Box, DEMEngine
+    from .state import ParticleState
+
+    w = workload
+    state = ParticleState(len(w.positions_d), dtype=ti.f64 if precision == "f64" else ti.f32)
+    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
+    return DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
+                     dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+
+
 def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str = "auto",
               precision: str = "f64", warmup: int = 20, seed: int = 0,
               skin_d: float = 0.1, workload: Workload | None = None,
               threads: int | None = None) -> dict:
     """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict."""
     from .backend import init_taichi
-    from .dem import Box, DEMEngine
-    from .state import ParticleState
 
     concrete = init_taichi(arch, precision, threads=threads)
     import taichi as ti
 
     w = workload or bench_workload(n, phi, skin_d=skin_d, seed=seed)
     n = len(w.positions_d)
-    state = ParticleState(n, dtype=ti.f64 if precision == "f64" else ti.f32)
-    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
-    engine = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
-                       dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+    engine = bench_engine(w, precision)
+    state = engine.state
     engine.compute_forces()
     engine.run(warmup)
     ti.sync()

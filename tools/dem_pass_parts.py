@@ -23,7 +23,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact  # noqa: E402
+from taichi_shock.bench import bench_engine, bench_workload  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -35,8 +35,6 @@ def main(argv=None) -> int:
     init_taichi("cpu", "f64", threads=a.threads)
     import taichi as ti
 
-    from taichi_shock.dem import Box, DEMEngine
-    from taichi_shock.state import ParticleState
 
     @ti.kernel
     def streams(n: ti.i32, x: ti.template(), v: ti.template(), rs: ti.template(),
@@ -54,10 +52,7 @@ def main(argv=None) -> int:
     work = {n: bench_workload(n) for n in a.sizes}
     engines = {}
     for n, w in work.items():
-        st = ParticleState(len(w.positions_d))
-        st.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
-        e = DEMEngine(st, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
-                      dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+        e = bench_engine(w)
         e.compute_forces()
         engines[n] = e
     ti.sync()

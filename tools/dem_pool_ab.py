@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact  # noqa: E402
+from taichi_shock.bench import bench_engine, bench_workload  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -35,15 +35,10 @@ def main(argv=None) -> int:
     init_taichi("cpu", "f64", threads=a.threads)
     import taichi as ti
 
-    from taichi_shock.dem import Box, DEMEngine
-    from taichi_shock.state import ParticleState
-
     w = bench_workload(a.particles)
     n = len(w.positions_d)
-    state = ParticleState(n)
-    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
-    eng = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
-                    dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+    eng = bench_engine(w)
+    state = eng.state
     start = state.to_numpy()
     pooled = eng._pool_workers
     if pooled() == 0:

@@ -53,15 +53,8 @@ if {workload!r} == "voronoi":
     while time.time() < t_end:
         tv.volumes(pts, vb.BOUNDS, vb.PERIODIC)
 else:
-    import taichi as ti
-    from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact
-    from taichi_shock.dem import Box, DEMEngine
-    from taichi_shock.state import ParticleState
-    w = bench_workload({particles})
-    state = ParticleState(len(w.positions_d), dtype=ti.f64)
-    state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
-    engine = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
-                       dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+    from taichi_shock.bench import bench_engine, bench_workload
+    engine = bench_engine(bench_workload({particles}))
     engine.compute_forces()
     engine.run(50)
     open(ready, "w").write("1")

@@ -32,20 +32,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 def _engine(a):
     if a.bench:
         from taichi_shock.backend import init_taichi
-        from taichi_shock.bench import TIME_UNIT_S, VELOCITY_UNIT, bench_workload, table1_contact
+        from taichi_shock.bench import bench_engine, bench_workload
 
         init_taichi("cpu", "f64", threads=a.threads)
-        from taichi_shock.dem import Box, DEMEngine
-        from taichi_shock.state import ParticleState
-
-        w = bench_workload(a.bench)
-        state = ParticleState(len(w.positions_d))
-        state.add(w.positions_d, w.velocities_m_s / VELOCITY_UNIT)
-        eng = DEMEngine(state, table1_contact(w.restitution), Box.periodic_cube(w.box_d),
-                        dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
+        eng = bench_engine(bench_workload(a.bench))
         eng.compute_forces()
         eng.run(3)
-        return eng, state
+        return eng, eng.state
     from full_profile import simulation_at
 
     sim, _ = simulation_at(a.run_dir, a.checkpoint, arch="cpu", threads=a.threads)
