@@ -210,23 +210,39 @@ class ContactForces:
     def row_force(self, i, xi, pos: ti.template(), vel: ti.template(), csr: ti.template()):
         """Contact force on active slot ``i`` at ``xi`` from its list row, neighbours read
         from ``pos`` / ``vel`` (the state's fields or the engine's second buffers)."""
+        f = ti.Vector.zero(self.state.dtype, 3)
+        dmax = ti.cast(0.0, self.state.dtype)
+        if self.nl.image_free(xi):  # most rows: no minimum image per neighbour
+            f, dmax = self._row_sum(i, xi, pos, vel, csr, False)
+        else:
+            f, dmax = self._row_sum(i, xi, pos, vel, csr, True)
+        if ti.static(self.track_overlap):
+            if dmax > 0:
+                ti.atomic_max(self.max_overlap_seen[None], dmax)
+        return f
+
+    @ti.func
+    def _row_sum(self, i, xi, pos: ti.template(), vel: ti.template(), csr: ti.template(),
+                 image: ti.template()):
+        """Sum of row i's pair forces and its largest overlap (when tracked); ``image``:
+        the minimum image per neighbour (rows near a periodic face, see
+        :meth:`VerletList.image_free`)."""
         kn = self.coefficients[0]
         gn = self.coefficients[1]
         f = ti.Vector.zero(self.state.dtype, 3)
         dmax = ti.cast(0.0, self.state.dtype)
         for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
             j = csr[k]
-            rij = self.nl.min_image(xi - pos[j])
+            rij = xi - pos[j]
+            if ti.static(image):
+                rij = self.nl.min_image(rij)
             if rij.dot(rij) < ti.static(self.rc * self.rc):  # v only on contact
                 fij, delta = pair_contact_force(rij, vel[i] - vel[j], ti.static(self.rc),
                                                 kn, gn)
                 f += fij
                 if ti.static(self.track_overlap):
                     dmax = ti.max(dmax, delta)
-        if ti.static(self.track_overlap):
-            if dmax > 0:
-                ti.atomic_max(self.max_overlap_seen[None], dmax)
-        return f
+        return f, dmax
 
     @ti.func
     def store(self, i, f):

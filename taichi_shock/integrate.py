@@ -58,7 +58,7 @@ class VelocityVerlet:
     @ti.func
     def _widen(self, nl: ti.template(), i, x, lo, hi, m2):
         """A chunk's displacement bounds widened by slot i, now at x (against ``nl.x_ref``)."""
-        d = nl.min_image(x - nl.x_ref[i])
+        d = nl.displacement_image(x - nl.x_ref[i])
         return ti.min(lo, d), ti.max(hi, d), ti.max(m2, d.dot(d))
 
     @ti.func

@@ -17,7 +17,10 @@ unconditional writes, see ``_scan_slots``); ``K`` grows on the host when some ro
 
 Axes are periodic (minimum image; the box must hold >= 3 cells on such an axis) or open:
 positions outside ``[lower, upper]`` of an open axis are clamped into the edge cells (correct,
-only slower when many particles are out there).
+only slower when many particles are out there). On a periodic axis every rebuild wraps a
+position placed outside ``[lower, upper)`` back in (the drift keeps them there between
+rebuilds): the build's image shifts and the force rows' image-free test
+(:meth:`VerletList.image_free`) rely on wrapped positions.
 
 Rebuild criterion (rigorous)
 ----------------------------
@@ -129,6 +132,12 @@ class VerletList:
     """The build adds each wrapped cell's periodic image shift (axes of >= 5 cells) instead
     of a per-candidate minimum image; the same rows. False only for the A/B of
     ``tools/list_build_bench.py --ab`` (read when the build compiles)."""
+    IMAGE_FREE = True
+    """Force rows of slots at least r_c inside every periodic face skip the minimum image
+    (:meth:`image_free`), and the displacement since the build corrects its image by a
+    branch (:meth:`displacement_image`); the same values bit for bit. False only for the
+    A/B of ``tools/dem_pool_ab.py --modes image image-free`` (read when the passes
+    compile)."""
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
@@ -333,6 +342,44 @@ class VerletList:
         return d
 
     @ti.func
+    def displacement_image(self, d):
+        """:meth:`min_image` of a displacement since the build, the same value, with a
+        branch per periodic axis instead of the selects: a particle has wrapped since the
+        build (the only case with a correction) on a tiny fraction of the slots, so the
+        branch is predicted and costs less than two selects."""
+        if ti.static(not self.IMAGE_FREE):
+            d = self.min_image(d)
+        else:
+            for a in ti.static(range(3)):
+                if ti.static(self.periodic[a]):
+                    if ti.abs(d[a]) > ti.static(0.5 * self.length[a]):
+                        d[a] += self._image_of(d[a], a)
+        return d
+
+    @ti.func
+    def image_free(self, x):
+        """1 when the contact forces on a slot at ``x`` need no minimum image: on every
+        periodic axis x lies at least the contact distance r_c inside the box, else 0.
+
+        Why, with no assumption on the list: a neighbour j touches i only if their
+        minimum-image separation d has |d_a| < r_c on every axis. From an x that far
+        inside, x - d (j's true image) lies inside the box, so it is j's wrapped position
+        and x_i - x_j is d itself, bit for bit (the selects of :meth:`min_image` would add
+        0.0). For a pair that does not touch, x_i - x_j is either d, or d shifted by a box
+        length on some axis, whose component is then at least L / 2 >= 1.5 (r_c + skin) >
+        r_c: not a contact either. So every row force is the same, bit for bit."""
+        ok = 0
+        if ti.static(self.IMAGE_FREE):
+            ok = 1
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                m = ti.static(self.cutoff)
+                lo = ti.static(self.lo[a])
+                hi = ti.static(self.lo[a] + self.length[a])
+                ok &= ti.select((x[a] >= lo + m) & (x[a] <= hi - m), 1, 0)
+        return ok
+
+    @ti.func
     def _image_of(self, da, a: ti.template()):
         """The minimum-image correction of separation component ``da`` on periodic axis a."""
         L = ti.static(self.length[a])
@@ -347,9 +394,37 @@ class VerletList:
         for i in range(n):
             c = self.ncell
             if self.state.active[i] == 1:
-                c = self.cell_index(self.cell_coords(self.state.position[i]))
+                x = self.state.position[i]
+                if self._outside_periodic(x):  # rare: a position placed off the box
+                    x = self._wrap_any(x)
+                    self.state.position[i] = x
+                c = self.cell_index(self.cell_coords(x))
             self.cell_of[i] = c
             ti.atomic_add(self.cell_count[c], 1)
+
+    @ti.func
+    def _outside_periodic(self, x):
+        out = 0
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                lo = ti.static(self.lo[a])
+                out |= ti.select((x[a] < lo) | (x[a] >= ti.static(lo + self.length[a])), 1, 0)
+        return out
+
+    @ti.func
+    def _wrap_any(self, x):
+        """x wrapped into [lower, upper) on the periodic axes, from any distance."""
+        for a in ti.static(range(3)):
+            if ti.static(self.periodic[a]):
+                lo = ti.static(self.lo[a])
+                L = ti.static(self.length[a])
+                if x[a] < lo or x[a] >= lo + L:
+                    x[a] -= L * ti.floor((x[a] - lo) / L)
+                    if x[a] >= lo + L:  # rounding of a tiny negative offset
+                        x[a] -= L
+                    if x[a] < lo:
+                        x[a] = lo
+        return x
 
     @ti.func
     def _scan_func(self):

@@ -78,6 +78,19 @@ def _random_spheres(rng, n, lo, hi, box):
     return out
 
 
+SOFT = HertzContact.for_spheres(0.5, 1.0, 0.029, 0.35, 0.7)  # dt = 1: t_c ~ 30 steps
+
+
+def _soft_engine(x, v, box):
+    """(state, engine) of unit spheres at x, v with the soft contact, dt = 1, skin 0.1;
+    forces computed."""
+    state = ParticleState(len(x))
+    state.add(x, v)
+    eng = DEMEngine(state, SOFT, box, dt=1.0, skin=0.1)
+    eng.compute_forces()
+    return state, eng
+
+
 def test_rebuild_criterion_never_misses_a_contact_in_streaming_flow(arch):
     """Shock-frame-like flow: a rigid stream at u0 = 0.03 d/step runs into slow particles.
     Every step, every touching pair must be in the list."""
@@ -89,11 +102,7 @@ def test_rebuild_criterion_never_misses_a_contact_in_streaming_flow(arch):
     up = x[:, 0] < -4.0
     v[up, 0] = u0  # upstream: rigid free stream
     v[~up] = rng.normal(0, 0.003, ((~up).sum(), 3)) + [0.3 * u0, 0, 0]
-    contact = HertzContact.for_spheres(0.5, 1.0, 0.029, 0.35, 0.7)  # t_c ~ 30 steps
-    state = ParticleState(len(x))
-    state.add(x, v)
-    eng = DEMEngine(state, contact, box, dt=1.0, skin=0.1)
-    eng.compute_forces()
+    state, eng = _soft_engine(x, v, box)
     touched = 0
     for _ in range(300):
         eng.step()
@@ -115,6 +124,57 @@ def test_rebuild_criterion_never_misses_a_contact_in_streaming_flow(arch):
         assert brute_force_pairs(state.position.to_numpy()[: state.n], box, 1.0) \
             <= eng.nlist.pairs()
     assert eng.rebuilds - r0 < 300 / 10
+
+
+def _reference_forces(x, v, box, contact):
+    """Hertz contact forces (per unit mass) by brute force over minimum-image pairs."""
+    d = minimum_image(x[:, None, :] - x[None, :, :], box)
+    r = np.sqrt(np.einsum("ijk,ijk->ij", d, d))
+    np.fill_diagonal(r, np.inf)
+    delta = np.clip(1.0 - r, 0.0, None)
+    n = d / r[..., None]
+    vn = np.einsum("ijk,ijk->ij", v[:, None, :] - v[None, :, :], n)
+    f = contact.kn_coefficient * delta**1.5 - contact.gn_coefficient * delta**0.25 * vn
+    return np.einsum("ij,ijk->ik", np.where(delta > 0, f, 0.0), n)
+
+
+@pytest.mark.parametrize("box", [Box.periodic_cube(4.5), Box.periodic_cube(7.0),
+                                 Box.channel(-3.0, 3.0, 4.5)], ids=["cube3", "cube6", "channel"])
+def test_contact_forces_across_periodic_faces_equal_brute_force(arch, box):
+    """Rows near a periodic face take the minimum image, the others skip it
+    (VerletList.image_free): the forces equal a brute-force sum over minimum-image pairs,
+    at the build and after particles crossed faces with no rebuild in between; positions
+    placed outside the box on a periodic axis are wrapped at the build."""
+    rng = np.random.default_rng(5)
+    lo, hi = np.array(box.lower), np.array(box.upper)
+    periodic = [a for a in range(3) if box.periodic[a]]
+    n = int(0.35 * np.prod(hi - lo) / (np.pi / 6))
+    x = _random_spheres(rng, n, lo, hi, box)
+    x[:, periodic] += rng.uniform(0.0, 0.03, (n, len(periodic)))  # overlaps of a few % d
+    x[:, periodic] = np.mod(x[:, periodic] - lo[periodic], (hi - lo)[periodic]) + lo[periodic]
+    x[::7, periodic[0]] += (hi - lo)[periodic[0]]  # placed off the box: wrapped at the build
+    v = rng.normal(0.0, 0.01, x.shape)  # ~0.01 d per step: faces crossed between rebuilds
+    state, eng = _soft_engine(x, v, box)
+    crossed = 0
+    for k in range(30):
+        if k:
+            before, r0 = state.to_numpy(), eng.rebuilds
+            eng.first_half()
+            eng.compute_forces()
+            after = state.to_numpy()
+            if eng.rebuilds == r0:  # the list of `before` still serves `after`
+                step = after["position"][np.argsort(after["pid"])] \
+                    - before["position"][np.argsort(before["pid"])]
+                crossed += int((np.abs(step[:, periodic]) > 1.0).sum())
+        d = state.to_numpy()  # velocities: the half-step ones the forces saw
+        pos = d["position"][:, periodic]
+        assert ((pos >= lo[periodic]) & (pos < hi[periodic])).all()
+        ref = _reference_forces(d["position"], d["velocity"], box, SOFT)
+        scale = np.abs(ref).max()
+        assert scale > 0
+        np.testing.assert_allclose(d["force"], ref, rtol=0, atol=1e-11 * scale)
+        eng.second_half()
+    assert crossed > 0
 
 
 def test_step_parts_equal_step_and_run(arch):
