@@ -185,7 +185,8 @@ class ContactForces:
     Each particle sums the forces from its own row (no atomics) and *assigns* the sum to
     ``state.force`` (so the force is zeroed and the contact part added in one pass), and to
     ``state.f_contact`` when the state keeps force components. Masses are 1 (engine units),
-    so the force is the acceleration.
+    so the force is the acceleration. Rows of slots at least r_c inside every periodic face
+    skip the minimum image (:meth:`VerletList.image_free`, the same forces bit for bit).
     """
 
     def __init__(self, state, nlist, contact: HertzContact, contact_distance: float = 1.0,
@@ -212,7 +213,7 @@ class ContactForces:
         from ``pos`` / ``vel`` (the state's fields or the engine's second buffers)."""
         f = ti.Vector.zero(self.state.dtype, 3)
         dmax = ti.cast(0.0, self.state.dtype)
-        if self.nl.image_free(xi):  # most rows: no minimum image per neighbour
+        if self.nl.image_free(xi, ti.static(self.rc)):  # most rows: no image per neighbour
             f, dmax = self._row_sum(i, xi, pos, vel, csr, False)
         else:
             f, dmax = self._row_sum(i, xi, pos, vel, csr, True)

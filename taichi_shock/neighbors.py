@@ -357,9 +357,10 @@ class VerletList:
         return d
 
     @ti.func
-    def image_free(self, x):
+    def image_free(self, x, rc: ti.template()):
         """1 when the contact forces on a slot at ``x`` need no minimum image: on every
-        periodic axis x lies at least the contact distance r_c inside the box, else 0.
+        periodic axis x lies at least the contact distance ``rc`` (r_c) inside the box,
+        else 0.
 
         Why, with no assumption on the list: a neighbour j touches i only if their
         minimum-image separation d has |d_a| < r_c on every axis. From an x that far
@@ -373,7 +374,7 @@ class VerletList:
             ok = 1
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
-                m = ti.static(self.cutoff)
+                m = ti.static(rc)
                 lo = ti.static(self.lo[a])
                 hi = ti.static(self.lo[a] + self.length[a])
                 ok &= ti.select((x[a] >= lo + m) & (x[a] <= hi - m), 1, 0)
