@@ -136,8 +136,7 @@ class VerletList:
     """Force rows of slots at least r_c inside every periodic face skip the minimum image
     (:meth:`image_free`), and the displacement since the build corrects its image by a
     branch (:meth:`displacement_image`); the same values bit for bit. False only for the
-    A/B of ``tools/dem_pool_ab.py --modes image image-free`` (read when the passes
-    compile)."""
+    A/B of ``tools/dem_pool_ab.py --compare image`` (read when the passes compile)."""
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
