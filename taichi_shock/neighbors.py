@@ -394,37 +394,30 @@ class VerletList:
         for i in range(n):
             c = self.ncell
             if self.state.active[i] == 1:
-                x = self.state.position[i]
-                if self._outside_periodic(x):  # rare: a position placed off the box
-                    x = self._wrap_any(x)
+                x, moved = self._wrap_any(self.state.position[i])
+                if moved:  # rare: a position placed off the box
                     self.state.position[i] = x
                 c = self.cell_index(self.cell_coords(x))
             self.cell_of[i] = c
             ti.atomic_add(self.cell_count[c], 1)
 
     @ti.func
-    def _outside_periodic(self, x):
-        out = 0
-        for a in ti.static(range(3)):
-            if ti.static(self.periodic[a]):
-                lo = ti.static(self.lo[a])
-                out |= ti.select((x[a] < lo) | (x[a] >= ti.static(lo + self.length[a])), 1, 0)
-        return out
-
-    @ti.func
     def _wrap_any(self, x):
-        """x wrapped into [lower, upper) on the periodic axes, from any distance."""
+        """(x wrapped into [lower, upper) on the periodic axes from any distance, 1 if that
+        moved it else 0)."""
+        moved = 0
         for a in ti.static(range(3)):
             if ti.static(self.periodic[a]):
                 lo = ti.static(self.lo[a])
                 L = ti.static(self.length[a])
                 if x[a] < lo or x[a] >= lo + L:
+                    moved = 1
                     x[a] -= L * ti.floor((x[a] - lo) / L)
                     if x[a] >= lo + L:  # rounding of a tiny negative offset
                         x[a] -= L
                     if x[a] < lo:
                         x[a] = lo
-        return x
+        return x, moved
 
     @ti.func
     def _scan_func(self):
