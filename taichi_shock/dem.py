@@ -47,12 +47,24 @@ class DEMEngine:
         self._valid = False
         self._n_built = -1
         self.substeps = ti.field(ti.i32, ())
-        # counters of the pooled multi-step kernel, one per 64-byte line (_PAD apart)
-        self._sync = ti.field(ti.i32, (2 * self.POOL_SUBSTEPS + 2) * self._PAD)
+        # the pooled multi-step kernel: counters, one per 64-byte line (_PAD apart); the
+        # runs of chunks it claims (count, length), each run's dependencies and the order
+        # of a sweep's work items
+        sweeps = (self.POOL_SUBSTEPS + 1) // 2
+        self._sync = ti.field(ti.i32, (2 * sweeps + 2 + self.POOL_RUNS) * self._PAD)
+        self._plan = ti.field(ti.i32, 2)
+        self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
+        self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
+        self._items = ti.field(ti.i32, 2 * self.POOL_RUNS)
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
         self.steps = 0
+        self.pool_follow = 2
+        """How the pooled kernel's second pass of a sweep follows the first: k >= 1, k - 1
+        runs behind the last run it depends on (2: one run of slack, so it seldom waits
+        for the run the other thread has in hand); 0: after the whole first pass (the A/B
+        of ``tools/dem_pool_ab.py --compare follow``)."""
 
     def set_contact(self, contact: HertzContact) -> None:
         """Switch the contact coefficients (e.g. another restitution) without recompiling."""
@@ -116,11 +128,12 @@ class DEMEngine:
         left = steps - 1
         while left > 0:
             if stale:
-                self._rebuild()
+                self._rebuild(nl.run_chunk)
             workers = self._pool_workers()
             if workers:
                 m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
-                code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers)
+                code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
+                                              self.pool_follow)
             else:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
                 code = self._fused_steps(m, self.dt, self.dt, nl.csr)
@@ -131,7 +144,7 @@ class DEMEngine:
             left -= done
             self.steps += done
         if stale:
-            self._rebuild()
+            self._rebuild(nl.run_chunk)
         self.forces.compute(self.state.n, nl.n_active, nl.csr)
         self.second_half()
 
@@ -166,6 +179,7 @@ class DEMEngine:
     iterations (measured; ``loop_config(block_dim)`` is not honoured there): the pooled
     kernel asks for one such range per thread."""
     POOL_SUBSTEPS = 32  # most passes per pooled launch (sizes the counters)
+    POOL_RUNS = 128  # most runs of chunks per pass (nchunks // 64 chunks a run: < 128)
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
@@ -178,72 +192,195 @@ class DEMEngine:
         threads = int(cfg.cpu_max_num_threads)
         return self.POOL_BLOCK * threads if threads >= 2 else 0
 
+    @ti.func
+    def _pool_delay(self, q):
+        """A short busy wait between polls (never true: the result keeps the loop alive)."""
+        acc = ti.cast(q, ti.f64)
+        for _k in range(self.POOL_BACKOFF):
+            acc = acc * 0.5 + 1.0
+        return acc < -1.0
+
+    @ti.func
+    def _plan_sweeps(self, nch, follow):
+        """The runs of a pass (about 64, of whole chunks), the runs each one depends on
+        (:meth:`VerletList.row_reach`, cyclic over R runs: ``_dep_lo`` may be negative), and
+        the order of a sweep's 2R work items (``_items``: p * POOL_RUNS + r, pass p of the
+        sweep on run r). Item (1, r) follows (0, r + lag), lag the longest forward reach,
+        so every run it depends on was claimed before it; items whose dependencies wrap
+        past the last run (over a periodic x) go last. ``follow`` (:attr:`pool_follow`)
+        adds follow - 1 runs of slack to the lag; 0 makes it R: the second pass after the
+        first. Serial."""
+        nl = self.nlist
+        RM = ti.static(self.POOL_RUNS)
+        run = ti.max(1, nch // 64)
+        R = (nch + run - 1) // run
+        self._plan[0] = R
+        self._plan[1] = run
+        na = nl.chunk_start[nch]
+        lag = 1
+        for r in range(R):
+            lo, hi = nl.row_reach(nl.chunk_start[r * run],
+                                  nl.chunk_start[ti.min((r + 1) * run, nch)])
+            dlo = 0
+            dn = R
+            if hi - lo < na:
+                s0 = lo
+                if s0 < 0:
+                    s0 += na
+                s1 = hi - 1
+                if s1 >= na:
+                    s1 -= na
+                rl = self._run_of(s0, R, run)
+                rh = self._run_of(s1, R, run)
+                if lo < 0:
+                    rl -= R
+                if hi - 1 >= na:
+                    rh += R
+                dlo = rl
+                dn = ti.min(R, rh - rl + 1)
+            self._dep_lo[r] = dlo
+            self._dep_n[r] = dn
+            if dlo >= 0 and dn < R:
+                lag = ti.max(lag, dlo + dn - r)
+        if follow == 0:
+            lag = R
+        else:
+            lag = ti.min(R, lag + follow - 1)
+        q = 0
+        for k in range(R + lag):
+            if k < R:
+                self._items[q] = k
+                q += 1
+            r = k - lag
+            if r >= 0 and r < R:
+                if self._dep_lo[r] >= 0 and self._dep_n[r] < R:
+                    self._items[q] = RM + r
+                    q += 1
+        for r in range(R):
+            if self._dep_lo[r] < 0 or self._dep_n[r] >= R:
+                self._items[q] = RM + r
+                q += 1
+
+    @ti.func
+    def _run_of(self, slot, R, run):
+        """The run holding sorted slot ``slot`` (binary search of the runs' first slots)."""
+        nl = self.nlist
+        lo = 0
+        hi = R - 1
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if nl.chunk_start[mid * run] <= slot:
+                lo = mid
+            else:
+                hi = mid - 1
+        return lo
+
     @ti.kernel
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
-                          csr: ti.template(), workers: ti.i32) -> ti.i32:
-        """:meth:`_fused_steps` as ONE parallel task on the CPU: the m passes and their rebuild
-        checks run inside a single range-for, so the thread pool is woken once per launch
-        instead of once per pass (that wake-up is most of a step's cost at 1e4 particles).
+                          csr: ti.template(), workers: ti.i32, follow: ti.i32) -> ti.i32:
+        """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
+        passes and their rebuild checks run inside a single range-for, so the thread pool
+        is woken once per launch instead of once per pass (that wake-up is most of a
+        step's cost at 1e4 particles), and the second pass of each pair follows the first
+        a few runs behind, reading what the first just wrote while it is still in cache
+        (1e6 particles do not fit in it from one pass to the next).
 
-        The first iteration of each thread's range becomes a worker: it claims runs of
-        chunks of the open pass with an atomic counter, and the worker that finishes the
-        pass's last chunk runs the rebuild check (:meth:`VerletList.check_body`) and opens
-        the next pass (or none, when the criterion fired). A worker with nothing left to
-        claim waits for that. It waits only on chunks already claimed, i.e. on threads
-        that are running, so the kernel cannot deadlock whatever the number of threads or
-        the block layout (one thread simply does every pass itself). Each particle's
-        arithmetic is that of :meth:`_fused_steps`; the check merges per-chunk bounds with
-        min / max, so the result is the same bit for bit."""
+        The passes go in sweeps of two (the last one alone when m is odd). A pass is cut
+        into R runs of chunks (:meth:`_plan_sweeps`). The first iteration of each thread's
+        range becomes a worker: workers claim the sweep's work items in the planned order
+        with an atomic counter. The second pass may run run r once the first has finished
+        every run that r's rows read or whose rows read r (the list is symmetric): then
+        its inputs are written, and nobody still reads the slots it overwrites (the first
+        pass's inputs). It waits only on items claimed before it, by running threads, so
+        the kernel cannot deadlock whatever the number of threads or the block layout (one
+        thread simply does every item itself).
+
+        The worker that finishes a sweep's last item checks its first pass, then its
+        second (:meth:`VerletList.check_body`, each pass with its own set of chunk
+        bounds), and opens the next sweep, or none when the criterion fired. When it fired
+        after the first pass, the second, which ran on forces the list may have got wrong,
+        is discarded: its writes went to the first pass's inputs, and the result is the
+        first pass's output. Each particle's arithmetic is that of :meth:`_fused_steps`,
+        and the check merges per-chunk bounds with min / max, so the result is the same
+        bit for bit."""
         nl = self.nlist
         st = self.state
         pad = ti.static(self._PAD)
-        # counters (each on its own line): [p] chunks of pass p claimed, [m + p] finished,
-        # [2m] the pass now open (m: none), [2m + 1] passes done when the criterion fired
+        RM = ti.static(self.POOL_RUNS)
+        S = (m + 1) // 2
+        # counters: [s] items of sweep s claimed, [S + s] finished, [2S] the sweep now open
+        # (S: none), [2S + 1] passes done when the criterion fired, [2S + 2 + r] sweeps
+        # whose first pass has finished run r
         ti.loop_config(serialize=True)
         for _k0 in range(1):
-            for k in range(2 * m + 2):
+            for k in range(2 * S + 2 + RM):
                 self._sync[k * pad] = 0
             nl.flag[None] = 0
-            if nl.nchunks[None] == 0:
-                self._sync[2 * m * pad] = m
+            nch = nl.nchunks[None]
+            if nch == 0:
+                self._sync[2 * S * pad] = S
+            else:
+                self._plan_sweeps(nch, follow)
         for _w in range(workers):
-            p = ti.atomic_add(self._sync[2 * m * pad], 0)
-            while p < m:
+            s = ti.atomic_add(self._sync[2 * S * pad], 0)
+            while s < S:
                 nch = nl.nchunks[None]
-                run = ti.max(1, nch // 64)  # chunks per claim: ~64 claims per pass
-                c0 = ti.atomic_add(self._sync[p * pad], run)
-                while c0 < nch:
-                    c1 = ti.min(c0 + run, nch)
-                    for c in range(c0, c1):
-                        if p & 1 == 0:
+                R = self._plan[0]
+                run = self._plan[1]
+                two = 0
+                if 2 * s + 1 < m:
+                    two = 1
+                nitems = R * (1 + two)
+                q = ti.atomic_add(self._sync[s * pad], 1)
+                while q < nitems:
+                    p = 0
+                    r = q
+                    if two == 1:
+                        p = self._items[q] // RM
+                        r = self._items[q] % RM
+                    if p == 1:  # wait for the first pass on the runs r depends on
+                        d0 = self._dep_lo[r]
+                        for k in range(self._dep_n[r]):
+                            d = (d0 + k + R) % R
+                            got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
+                            while got <= s:
+                                if self._pool_delay(got):
+                                    got = -1
+                                got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
+                    for c in range(r * run, ti.min((r + 1) * run, nch)):
+                        if p == 0:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, st.position, st.velocity,
-                                self._xb, self._vb)
+                                self._xb, self._vb, 0)
                         else:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, self._xb, self._vb,
-                                st.position, st.velocity)
-                    if ti.atomic_add(self._sync[(m + p) * pad], c1 - c0) + c1 - c0 == nch:
-                        nl.check_body()  # the pass is complete: this thread is its last
-                        nxt = p + 1
+                                st.position, st.velocity, 1)
+                    if p == 0:
+                        ti.atomic_add(self._sync[(2 * S + 2 + r) * pad], 1)
+                    if ti.atomic_add(self._sync[(S + s) * pad], 1) + 1 == nitems:
+                        # the sweep is complete: this thread is its last
+                        nxt = s + 1
+                        nl.check_body(0)
                         if nl.flag[None] != 0:
-                            self._sync[(2 * m + 1) * pad] = p + 1
-                            nxt = m
-                        ti.atomic_add(self._sync[2 * m * pad], nxt - p)
-                    c0 = ti.atomic_add(self._sync[p * pad], run)
-                q = ti.atomic_add(self._sync[2 * m * pad], 0)
-                while q == p:
-                    if ti.static(self.POOL_BACKOFF > 0):
-                        acc = ti.cast(q, ti.f64)
-                        for _k in range(self.POOL_BACKOFF):
-                            acc = acc * 0.5 + 1.0
-                        if acc < -1.0:  # never: keeps the delay loop alive
-                            q = -1
-                    q = ti.atomic_add(self._sync[2 * m * pad], 0)
-                p = q
+                            self._sync[(2 * S + 1) * pad] = 2 * s + 1
+                            nxt = S
+                        elif two == 1:
+                            nl.check_body(1)
+                            if nl.flag[None] != 0:
+                                self._sync[(2 * S + 1) * pad] = 2 * s + 2
+                                nxt = S
+                        ti.atomic_add(self._sync[2 * S * pad], nxt - s)
+                    q = ti.atomic_add(self._sync[s * pad], 1)
+                t = ti.atomic_add(self._sync[2 * S * pad], 0)
+                while t == s:
+                    if self._pool_delay(t):
+                        t = -1
+                    t = ti.atomic_add(self._sync[2 * S * pad], 0)
+                s = t
         code = m
-        if self._sync[(2 * m + 1) * pad] != 0:
-            code = -self._sync[(2 * m + 1) * pad]
+        if self._sync[(2 * S + 1) * pad] != 0:
+            code = -self._sync[(2 * S + 1) * pad]
         return code
 
     # ------------------------------------------------------------------ internals
@@ -252,8 +389,8 @@ class DEMEngine:
         tracked drift (so the displacement criterion can vouch for it)."""
         return self._valid and self.state.n == self._n_built
 
-    def _rebuild(self) -> None:
-        self.nlist.rebuild()
+    def _rebuild(self, chunk: int | None = None) -> None:
+        self.nlist.rebuild(chunk)
         self._valid = True
         self._n_built = self.state.n
 

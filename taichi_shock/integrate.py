@@ -82,7 +82,7 @@ class VelocityVerlet:
                         x = self.wrap(self.state.position[i] + dt * v)
                         self.state.position[i] = x
                         lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
-                nl.track_chunk(c, lo, hi, m2)
+                nl.track_chunk(c, lo, hi, m2, 0)
 
     @ti.kernel
     def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
@@ -102,14 +102,16 @@ class VelocityVerlet:
         Slots in chunks are active (the sort puts holes after them)."""
         for c in range(nl.nchunks[None]):
             if nl.flag[None] == 0:
-                self.force_kick_drift_chunk(nl, forces, csr, h, dt, c, x_in, v_in, x_out, v_out)
+                self.force_kick_drift_chunk(nl, forces, csr, h, dt, c, x_in, v_in, x_out, v_out,
+                                            0)
 
     @ti.func
     def force_kick_drift_chunk(self, nl: ti.template(), forces: ti.template(),
                                csr: ti.template(), h: ti.template(), dt: ti.template(), c,
                                x_in: ti.template(), v_in: ti.template(), x_out: ti.template(),
-                               v_out: ti.template()):
-        """:meth:`force_kick_drift_func` for chunk ``c`` alone (one thread).
+                               v_out: ti.template(), par):
+        """:meth:`force_kick_drift_func` for chunk ``c`` alone (one thread), its displacement
+        bounds into the list's chunk-bound set ``par``.
 
         The force itself is not stored: only the kick uses it, and whoever ends a run of
         fused passes computes the forces of the final positions anyway (``DEMEngine.run``);
@@ -125,7 +127,7 @@ class VelocityVerlet:
             x = self.wrap(xi + dt * v)
             x_out[i] = x
             lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
-        nl.track_chunk(c, lo, hi, m2)
+        nl.track_chunk(c, lo, hi, m2, par)
 
     @ti.kernel
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):

@@ -132,6 +132,9 @@ class VerletList:
     """The build adds each wrapped cell's periodic image shift (axes of >= 5 cells) instead
     of a per-candidate minimum image; the same rows. False only for the A/B of
     ``tools/list_build_bench.py --ab`` (read when the build compiles)."""
+    RUN_CHUNK = 64
+    """Slots per chunk of the lists that ``DEMEngine.run`` builds on the CPU (at least
+    ``chunk``)."""
     IMAGE_FREE = True
     """Force rows of slots at least r_c inside every periodic face skip the minimum image
     (:meth:`image_free`), and the displacement since the build corrects its image by a
@@ -173,8 +176,9 @@ class VerletList:
         last = nc[0] - (self.nslab - 1) * self.slab_cells
         narrow = min(self.slab_cells, last) if box.periodic[0] else self.slab_cells
         self.slab_width = narrow * self.h[0]
+        arch_is_cuda = ti.lang.impl.current_cfg().arch == ti.cuda
         if chunk is None:
-            if ti.lang.impl.current_cfg().arch == ti.cuda:
+            if arch_is_cuda:
                 chunk = 16
             else:
                 # Taichi's CPU backend runs a loop of <= 512 iterations whose bound is read
@@ -182,6 +186,10 @@ class VerletList:
                 # (32 particles per chunk from 32k slots up, down to 4 for small states)
                 chunk = max(4, min(32, state.capacity // 1024))
         self.chunk = int(chunk)
+        # run()'s passes (the pooled kernel, or one thread) need no chunk count per thread:
+        # there a chunk's fixed cost (its bounds' stores and merge, the loop's start) is all
+        # that the size changes, so they take longer chunks
+        self.run_chunk = self.chunk if arch_is_cuda else max(self.chunk, self.RUN_CHUNK)
         cap = state.capacity
         dt = state.dtype
         self.capacity = cap
@@ -206,9 +214,11 @@ class VerletList:
         self.disp_hi = ti.Vector.field(3, dt, self.nslab)
         self.disp_max2 = ti.field(dt, self.nslab)
         # the same per chunk, written by the drift without atomics, merged by the check
-        self.chunk_lo = ti.Vector.field(3, dt, self.max_chunks)
-        self.chunk_hi = ti.Vector.field(3, dt, self.max_chunks)
-        self.chunk_max2 = ti.field(dt, self.max_chunks)
+        # two sets (``par`` 0 and 1, max_chunks apart): two passes in flight each write
+        # their own (DEMEngine's pooled kernel)
+        self.chunk_lo = ti.Vector.field(3, dt, 2 * self.max_chunks)
+        self.chunk_hi = ti.Vector.field(3, dt, 2 * self.max_chunks)
+        self.chunk_max2 = ti.field(dt, 2 * self.max_chunks)
         self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
         self.flag = ti.field(ti.i32, ())  # 1: the list may miss a contact, rebuild
         # compressed rows (CSR): row i is csr[row_start[i] : row_start[i + 1]]
@@ -274,10 +284,15 @@ class VerletList:
         return per_slot + cells
 
     # ------------------------------------------------------------------ host API
-    def rebuild(self) -> None:
-        """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list.
+    def rebuild(self, chunk: int | None = None) -> None:
+        """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list,
+        its slabs cut into chunks of ``chunk`` slots (default ``self.chunk``, at least it).
 
         Three launches: sort (bin, scan, scatter, permute), build, rows + finish."""
+        chunk = self.chunk if chunk is None else int(chunk)
+        if chunk < self.chunk:
+            raise ValueError(f"chunk {chunk} < {self.chunk}, the length the chunk table "
+                             "was sized for")
         n = self.state.n
         # the list, the cells and the slabs all assume slots in cell order
         self.n_active = int(self._sort(n))
@@ -288,7 +303,8 @@ class VerletList:
                 break
             self.grows += 1
             self._allocate_rows(int(m * 1.25) + 2)
-        self.nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr, self.csr_capacity))
+        self.nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr, self.csr_capacity,
+                                             chunk))
         if self.nnz > self.csr_capacity:
             self._allocate_csr(int(self.nnz * 1.25) + 16)
             self._compress(n, self.nbr, self.K, self.csr, self.csr_capacity)
@@ -623,16 +639,16 @@ class VerletList:
 
     @ti.kernel
     def _rows_and_finish(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
-                         cap: ti.i32) -> ti.i32:
+                         cap: ti.i32, chunk: ti.i32) -> ti.i32:
         """CSR offsets, compression (when it fits in ``cap``), x_ref, slabs and chunks;
         returns the number of entries."""
         self._row_offsets_func(n)
         self._compress_func(n, nbr, K, csr, cap)
-        self._finish_func(n)
+        self._finish_func(n, chunk)
         return self.row_start[n]
 
     @ti.func
-    def _finish_func(self, n):
+    def _finish_func(self, n, chunk):
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
         # slabs = contiguous ranges of sorted slots; chunks never straddle a slab
@@ -648,11 +664,13 @@ class VerletList:
                 while k < b:
                     self.chunk_start[w] = k
                     self.chunk_slab[w] = s
-                    self.chunk_lo[w] = ti.Vector([1e30, 1e30, 1e30])
-                    self.chunk_hi[w] = ti.Vector([-1e30, -1e30, -1e30])
-                    self.chunk_max2[w] = 0.0
+                    for par in ti.static(range(2)):
+                        iw = par * self.max_chunks + w
+                        self.chunk_lo[iw] = ti.Vector([1e30, 1e30, 1e30])
+                        self.chunk_hi[iw] = ti.Vector([-1e30, -1e30, -1e30])
+                        self.chunk_max2[iw] = 0.0
                     w += 1
-                    k = ti.min(k + self.chunk, b)
+                    k = ti.min(k + chunk, b)
             self.slab_start[self.nslab] = self.cell_start[self.ncell]
             self.chunk_start[w] = self.cell_start[self.ncell]
             self.nchunks[None] = w
@@ -686,18 +704,37 @@ class VerletList:
         kernels skip everything after it fired). A serial task of its own."""
         ti.loop_config(serialize=True)
         for _ in range(1):
-            self.check_body()
+            self.check_body(0)
 
     @ti.func
-    def check_body(self):
-        """:meth:`check_func`'s work, for a caller already inside a loop body (one thread:
-        the last finisher of a pass in the pooled multi-step kernel)."""
+    def check_body(self, par):
+        """:meth:`check_func`'s work on the chunk bounds of set ``par`` (0 or 1), for a
+        caller already inside a loop body (one thread: the last finisher of a sweep in the
+        pooled multi-step kernel)."""
         if self.flag[None] == 0:  # once fired, it stays fired until reset
-            for c in range(self.nchunks[None]):  # chunks of one slab are consecutive
-                s = self.chunk_slab[c]
-                self.disp_lo[s] = ti.min(self.disp_lo[s], self.chunk_lo[c])
-                self.disp_hi[s] = ti.max(self.disp_hi[s], self.chunk_hi[c])
-                self.disp_max2[s] = ti.max(self.disp_max2[s], self.chunk_max2[c])
+            # chunks of one slab are consecutive: merge each run of them in registers and
+            # store the slab once (a load and store of the slab per chunk chained every
+            # chunk's merge on the last one's store: ~10 us a pass at 1e4 particles)
+            cur = -1
+            lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
+            hi = -lo
+            m2 = ti.cast(0.0, self.disp_max2.dtype)
+            base = par * self.max_chunks
+            for c in range(self.nchunks[None]):
+                sc = self.chunk_slab[c]
+                if sc != cur:
+                    if cur >= 0:
+                        self._merge_slab(cur, lo, hi, m2)
+                    cur = sc
+                    lo = self.chunk_lo[base + c]
+                    hi = self.chunk_hi[base + c]
+                    m2 = self.chunk_max2[base + c]
+                else:
+                    lo = ti.min(lo, self.chunk_lo[base + c])
+                    hi = ti.max(hi, self.chunk_hi[base + c])
+                    m2 = ti.max(m2, self.chunk_max2[base + c])
+            if cur >= 0:
+                self._merge_slab(cur, lo, hi, m2)
             flag = 0
             local = 0.0
             glo = ti.Vector([1e30, 1e30, 1e30])
@@ -728,6 +765,12 @@ class VerletList:
                 self.disp_max2[s] = 0.0
             self.flag[None] = flag
 
+    @ti.func
+    def _merge_slab(self, s, lo, hi, m2):
+        self.disp_lo[s] = ti.min(self.disp_lo[s], lo)
+        self.disp_hi[s] = ti.max(self.disp_hi[s], hi)
+        self.disp_max2[s] = ti.max(self.disp_max2[s], m2)
+
     @ti.kernel
     def _check(self) -> ti.i32:
         self.flag[None] = 0
@@ -735,10 +778,61 @@ class VerletList:
         return self.flag[None]
 
     @ti.func
-    def track_chunk(self, c, lo, hi, m2):
-        """Store chunk ``c``'s displacement bounds (called by the drift; the check merges
-        them into the slabs). One writer per chunk: no atomics, no cache-line contention
-        between threads on the few slab entries."""
-        self.chunk_lo[c] = lo
-        self.chunk_hi[c] = hi
-        self.chunk_max2[c] = m2
+    def track_chunk(self, c, lo, hi, m2, par):
+        """Store chunk ``c``'s displacement bounds in set ``par`` (called by the drift; the
+        check merges them into the slabs). One writer per chunk: no atomics, no cache-line
+        contention between threads on the few slab entries."""
+        b = par * self.max_chunks + c
+        self.chunk_lo[b] = lo
+        self.chunk_hi[b] = hi
+        self.chunk_max2[b] = m2
+
+    @ti.func
+    def _layer_start(self, ix):
+        """First sorted slot of cell layer ``ix`` (x-major cells; ``ix = nc[0]``: n_active)."""
+        return self.cell_start[ti.min(ix * ti.static(self.nc[1] * self.nc[2]), self.ncell)]
+
+    @ti.func
+    def _layer_of(self, slot):
+        """The cell layer holding sorted slot ``slot`` (the last layer starting at or before
+        it: empty layers start where the next one does)."""
+        lo = 0
+        hi = self.nc[0] - 1
+        while lo < hi:
+            mid = (lo + hi + 1) // 2
+            if self._layer_start(mid) <= slot:
+                lo = mid
+            else:
+                hi = mid - 1
+        return lo
+
+    @ti.func
+    def row_reach(self, a, b):
+        """A slot interval [lo, hi) holding every list neighbour of the sorted slots [a, b)
+        (a < b), so also every slot whose row reads one of them (the list is symmetric).
+
+        Neighbours lie in the cells next to a particle's cell at the build (cells are at
+        least the list cutoff wide), so in the x-layers from one before a's to one after
+        (b - 1)'s. Over a periodic x the interval is unwrapped: lo < 0 stands for the last
+        layer's slots (minus n_active), hi > n_active for the first layer's. hi - lo >=
+        n_active when it covers every slot."""
+        nx = ti.static(self.nc[0])
+        na = self._layer_start(nx)
+        la = self._layer_of(a) - 1
+        lb = self._layer_of(b - 1) + 1
+        lo = 0
+        hi = na
+        if ti.static(self.periodic[0]):
+            if lb - la + 1 < nx:
+                if la >= 0:
+                    lo = self._layer_start(la)
+                else:
+                    lo = self._layer_start(nx - 1) - na
+                if lb + 1 <= nx:
+                    hi = self._layer_start(lb + 1)
+                else:
+                    hi = self._layer_start(1) + na
+        else:
+            lo = self._layer_start(ti.max(la, 0))
+            hi = self._layer_start(ti.min(lb + 1, nx))
+        return lo, hi

@@ -247,16 +247,33 @@ def test_single_precision_runs(arch, precision):
         init_taichi(arch, "f64")
 
 
-def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch):
+@pytest.mark.parametrize("box", ["cube", "channel"])
+def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
     """The CPU's single-task multi-step kernel gives the plain kernel's result bit for bit,
     rebuilds included, whatever the number of loop iterations it is given (one: a single
     worker does every pass; 3 or 700: one block, extra iterations that find nothing to do;
-    the production setting: one block per thread). One engine for every setting: each
-    engine compiles its own kernels."""
+    the production setting: one block per thread). It runs the passes in sweeps of two,
+    the second a few runs behind the first: the criterion must have fired after first
+    passes (the second is then discarded) and after second ones. Periodic x (the second
+    pass's runs whose rows reach across it go last) and open x (the shock runs' channel).
+    One engine for every setting: each engine compiles its own kernels."""
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=11)
     state = ParticleState(len(x))
-    eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+    if box == "cube":
+        b = Box.periodic_cube(L)
+    else:  # open x with a margin: the gas spreads a little beyond the lattice
+        b = Box((-2.0, 0.0, 0.0), (L + 2.0, L, L), (False, True, True))
+    eng = DEMEngine(state, table1_contact(0.7), b, dt=DT)
     pooled = eng._pool_workers
+    kernel = eng._fused_steps_pool
+    codes = []
+
+    def recorded(*args):
+        code = kernel(*args)
+        codes.append(code)
+        return code
+
+    eng._fused_steps_pool = recorded
     out = {}
     for mode in ("plain", pooled(), 1, 3, 700):
         state.load_numpy({"position": x, "velocity": v})
@@ -270,6 +287,8 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch):
         o = np.argsort(d["pid"])
         out[mode] = (d["position"][o], d["velocity"][o], d["force"][o], eng.rebuilds - r0)
     assert out["plain"][3] >= 3  # the criterion fired inside the multi-step launches
+    fired = {-c % 2 for c in codes if c < 0}
+    assert fired == {0, 1}, f"fired only after {'first' if 1 in fired else 'second'} passes"
     for mode in out:
         for a, b in zip(out["plain"], out[mode], strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"pool iterations {mode}")

@@ -94,3 +94,54 @@ def test_bytes_per_particle_below_1kib(arch):
     state = ParticleState(1000, dtype=ti.f64, force_components=True)
     nl = VerletList(state, Box.periodic_cube(12.0), cutoff=1.0, skin=0.1)
     assert nl.bytes_per_particle() < 700
+
+
+@pytest.mark.parametrize("periodic_x", [False, True])
+def test_chunks_and_row_reach(arch, periodic_x):
+    """The pooled kernel's two premises. Chunks cut every slab of sorted slots into pieces
+    of at most the length the rebuild was given, covering [0, n_active) in order. And
+    ``row_reach(a, b)`` holds every list neighbour of the slots [a, b) (modulo n_active
+    over a periodic x): the second pass of a sweep waits only on the runs it names."""
+    box = Box((0.0, 0.0, 0.0), (13.2, 4.4, 5.5), (periodic_x, True, True))  # 12 x 4 x 5 cells
+    state = ParticleState(700)
+    nl = VerletList(state, box, cutoff=1.0, skin=0.1, max_neighbors=4)
+    spans = [(a, a + w) for w in (1, 7, 40, 150) for a in (0, 3, 90, 310, 600)]
+    ns = len(spans)
+    a_f = ti.field(ti.i32, ns)
+    b_f = ti.field(ti.i32, ns)
+    lo_f = ti.field(ti.i32, ns)
+    hi_f = ti.field(ti.i32, ns)
+
+    @ti.kernel
+    def reach():
+        for k in range(ns):
+            lo_f[k], hi_f[k] = nl.row_reach(a_f[k], b_f[k])
+
+    rng = np.random.default_rng(5)
+    state.add(rng.uniform([0, 0, 0], box.upper, (640, 3)), np.zeros((640, 3)))
+    for chunk in (nl.chunk, 13):
+        state.load_numpy({"position": rng.uniform([0, 0, 0], box.upper, (640, 3))})
+        nl.rebuild(chunk)
+        n = nl.n_active
+        nch = nl.nchunks[None]
+        cs = nl.chunk_start.to_numpy()[: nch + 1]
+        slab = nl.chunk_slab.to_numpy()[:nch]
+        ss = nl.slab_start.to_numpy()[: nl.nslab + 1]
+        assert cs[0] == 0 and cs[-1] == n
+        assert (np.diff(cs) >= 1).all() and (np.diff(cs) <= chunk).all()
+        assert ((ss[slab] <= cs[:-1]) & (cs[1:] <= ss[slab + 1])).all()  # inside one slab
+        ok = [(a, min(b, n)) for a, b in spans if a < n]
+        a_f.from_numpy(np.array([a for a, _ in ok] + [0] * (len(spans) - len(ok)), np.int32))
+        b_f.from_numpy(np.array([b for _, b in ok] + [1] * (len(spans) - len(ok)), np.int32))
+        reach()
+        lo, hi = lo_f.to_numpy(), hi_f.to_numpy()
+        rows = nl.row_start.to_numpy()
+        csr = nl.csr.to_numpy()
+        for k, (a, b) in enumerate(ok):
+            nbrs = csr[rows[a]:rows[b]]
+            covered = np.zeros(n, bool)
+            covered[np.arange(lo[k], hi[k]) % n] = True
+            assert covered[nbrs].all(), (chunk, a, b, lo[k], hi[k])
+            assert covered[a:b].all()
+            if not periodic_x:
+                assert 0 <= lo[k] and hi[k] <= n

@@ -3,7 +3,7 @@
 from the same start.
 
     python tools/dem_pool_ab.py [--particles 10000] [--steps 3000] [--repeat 4] [--threads T]
-                                [--compare pool|image]
+                                [--compare pool|image|follow]
 
 ``--compare pool`` (default): the plain launches (``_fused_steps``: one parallel task per
 pass, plus the serial rebuild check) against the pooled one (``_fused_steps_pool``: up to
@@ -11,6 +11,9 @@ pass, plus the serial rebuild check) against the pooled one (``_fused_steps_pool
 ``--compare image``: the minimum image in every force row and displacement
 (``VerletList.IMAGE_FREE = False``) against the image-free rows away from the periodic
 faces (the default), on two engines.
+``--compare follow``: the pooled kernel's second pass of each sweep after the first
+(``DEMEngine.pool_follow = 0``) against a few runs behind it (the default), on one
+engine.
 
 The bench workload (``taichi_shock.bench.bench_workload``) is loaded; each repeat runs
 ``--steps`` steps of each variant from the same start. Prints ns per particle-step (wall
@@ -40,7 +43,7 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--repeat", type=int, default=4)
     ap.add_argument("--threads", type=int, default=None)
-    ap.add_argument("--compare", choices=("pool", "image"), default="pool")
+    ap.add_argument("--compare", choices=("pool", "image", "follow"), default="pool")
     a = ap.parse_args(argv)
     init_taichi("cpu", "f64", threads=a.threads)
     import taichi as ti
@@ -54,21 +57,26 @@ def main(argv=None) -> int:
         if pooled() == 0:
             print("one thread: run() never pools; nothing to compare")
             return 1
-        variants = {"plain": (eng, _no_pool), "pooled": (eng, pooled)}
+        f = eng.pool_follow
+        variants = {"plain": (eng, _no_pool, f), "pooled": (eng, pooled, f)}
+    elif a.compare == "follow":
+        variants = {"after": (eng, pooled, 0), "following": (eng, pooled, eng.pool_follow)}
     else:
         other = bench_engine(w)
         other.nlist.IMAGE_FREE = False  # read when its passes compile
-        variants = {"image": (other, other._pool_workers), "image-free": (eng, pooled)}
+        variants = {"image": (other, other._pool_workers, other.pool_follow),
+                    "image-free": (eng, pooled, eng.pool_follow)}
     names = list(variants)
     rows = {k: [] for k in names}
     for rep in range(a.repeat):
         ends = {}
-        for mode, (e, workers) in variants.items():
+        for mode, (e, workers, follow) in variants.items():
             state = e.state
             state.load_numpy({"position": start["position"], "velocity": start["velocity"]})
             e.invalidate()
             e.compute_forces()
             e._pool_workers = workers
+            e.pool_follow = follow
             e.run(40 if rep == 0 else 5)  # compiles every kernel the timed part uses
             ti.sync()
             r0 = e.rebuilds

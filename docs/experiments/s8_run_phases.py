@@ -36,9 +36,9 @@ for n in sizes:
         return r
     e._fused_steps_pool = timed_pool
     rb = e.nlist.rebuild
-    def timed_rb(_r=rb, _t=t):
+    def timed_rb(*a, _r=rb, _t=t):
         t0 = time.perf_counter()
-        _r()
+        _r(*a)
         ti.sync()
         _t['rebuild'] += time.perf_counter() - t0
     e.nlist.rebuild = timed_rb
