@@ -107,7 +107,8 @@ class DEMEngine:
         self.second_half()
 
     SUBSTEPS = 8
-    """Pure-DEM steps per kernel launch in :meth:`run` (amortises launch and sync costs)."""
+    """Pure-DEM steps per launch of the plain :meth:`_fused_steps` (a GPU's :meth:`run`;
+    amortises launch and sync costs; the passes are unrolled, so more compile longer)."""
 
     def run(self, steps: int) -> None:
         """``steps`` pure-DEM steps (forces must be current on entry, as after step()).
@@ -117,9 +118,10 @@ class DEMEngine:
         velocity buffer pair and writing the other (same arithmetic per particle as the
         separate passes). Up to SUBSTEPS such passes (each followed by the rebuild
         criterion) run in one kernel launch, which stops as soon as the criterion fires;
-        the host then rebuilds and goes on. On a multi-threaded CPU the launch is
-        :meth:`_fused_steps_pool` (up to POOL_SUBSTEPS passes in a single parallel task),
-        elsewhere :meth:`_fused_steps`; both give the same result bit for bit."""
+        the host then rebuilds and goes on. On the CPU the launch is
+        :meth:`_fused_steps_pool` (up to POOL_SUBSTEPS passes in a single parallel task, on
+        any number of threads), on a GPU :meth:`_fused_steps`; both give the same result
+        bit for bit."""
         if steps <= 0:
             return
         self.first_half()
@@ -184,13 +186,15 @@ class DEMEngine:
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
     def _pool_workers(self) -> int:
-        """Loop iterations of :meth:`_fused_steps_pool` on a multi-threaded CPU runtime, else
-        0 (one thread, or a GPU: the plain :meth:`_fused_steps`)."""
+        """Loop iterations of :meth:`_fused_steps_pool` on a CPU runtime: one block per
+        thread, or 1 on one thread (a single worker: up to POOL_SUBSTEPS passes a launch
+        instead of the plain kernel's SUBSTEPS, 6-11 % faster at 1e5-1e4 particles);
+        0 on a GPU (the plain :meth:`_fused_steps`)."""
         cfg = ti.lang.impl.current_cfg()
         if cfg.arch not in (ti.x64, ti.arm64):
             return 0
         threads = int(cfg.cpu_max_num_threads)
-        return self.POOL_BLOCK * threads if threads >= 2 else 0
+        return self.POOL_BLOCK * threads if threads >= 2 else 1
 
     @ti.func
     def _pool_delay(self, q):

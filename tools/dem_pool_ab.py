@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     pooled = eng._pool_workers
     if a.compare == "pool":
         if pooled() == 0:
-            print("one thread: run() never pools; nothing to compare")
+            print("a GPU: run() never pools; nothing to compare")
             return 1
         f = eng.pool_follow
         variants = {"plain": (eng, _no_pool, f), "pooled": (eng, pooled, f)}
