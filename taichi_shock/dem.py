@@ -56,6 +56,10 @@ class DEMEngine:
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
         self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
         self._items = ti.field(ti.i32, 2 * self.POOL_RUNS)
+        # the fewest chunks a run holds (``docs/experiments/s9_run_min_ab.py``): small
+        # systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and counters
+        self._run_min = ti.field(ti.i32, ())
+        self._run_min[None] = self.POOL_RUN_MIN
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
@@ -182,6 +186,7 @@ class DEMEngine:
     kernel asks for one such range per thread."""
     POOL_SUBSTEPS = 32  # most passes per pooled launch (sizes the counters)
     POOL_RUNS = 128  # most runs of chunks per pass (nchunks // 64 chunks a run: < 128)
+    POOL_RUN_MIN = 4  # fewest chunks a run (of 64 slots in run()'s lists) holds
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
@@ -206,17 +211,17 @@ class DEMEngine:
 
     @ti.func
     def _plan_sweeps(self, nch, follow):
-        """The runs of a pass (about 64, of whole chunks), the runs each one depends on
-        (:meth:`VerletList.row_reach`, cyclic over R runs: ``_dep_lo`` may be negative), and
-        the order of a sweep's 2R work items (``_items``: p * POOL_RUNS + r, pass p of the
-        sweep on run r). Item (1, r) follows (0, r + lag), lag the longest forward reach,
-        so every run it depends on was claimed before it; items whose dependencies wrap
-        past the last run (over a periodic x) go last. ``follow`` (:attr:`pool_follow`)
-        adds follow - 1 runs of slack to the lag; 0 makes it R: the second pass after the
-        first. Serial."""
+        """The runs of a pass (about 64, of whole chunks, at least POOL_RUN_MIN), the runs
+        each one depends on (:meth:`VerletList.row_reach`, cyclic over R runs: ``_dep_lo``
+        may be negative), and the order of a sweep's 2R work items (``_items``:
+        p * POOL_RUNS + r, pass p of the sweep on run r). Item (1, r) follows (0, r + lag),
+        lag the longest forward reach, so every run it depends on was claimed before it;
+        items whose dependencies wrap past the last run (over a periodic x) go last.
+        ``follow`` (:attr:`pool_follow`) adds follow - 1 runs of slack to the lag; 0 makes
+        it R: the second pass after the first. Serial."""
         nl = self.nlist
         RM = ti.static(self.POOL_RUNS)
-        run = ti.max(1, nch // 64)
+        run = ti.max(self._run_min[None], nch // 64)
         R = (nch + run - 1) // run
         self._plan[0] = R
         self._plan[1] = run

@@ -132,22 +132,30 @@ variants = {"dyn seq": ("d", R), "static seq": ("s", R), "dyn lag3": ("d", 3),
             "static lag3": ("s", 3)}
 
 
-def go(v):
+def prepare(v):
+    """The variant's order (outside the timing: from_numpy costs ~0.1 ms)."""
     kind, lag = variants[v]
     if kind == "d":
         seq(lag)
-        wave_dyn(W)
     else:
         lagf[None] = min(lag, R)
+
+
+def go(v):
+    if variants[v][0] == "d":
+        wave_dyn(W)
+    else:
         wave_static(W)
 
 
 for v in variants:
+    prepare(v)
     go(v)
 ti.sync()
 res = {v: [] for v in variants}
 for rep in range(reps):
     for v in variants:
+        prepare(v)
         ti.sync()
         t0 = time.perf_counter()
         go(v)
