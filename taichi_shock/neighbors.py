@@ -714,7 +714,8 @@ class VerletList:
         if self.flag[None] == 0:  # once fired, it stays fired until reset
             # chunks of one slab are consecutive: merge each run of them in registers and
             # store the slab once (a load and store of the slab per chunk chained every
-            # chunk's merge on the last one's store: ~10 us a pass at 1e4 particles)
+            # chunk's merge on the last one's store: 4.2 us a check at 1e4 particles in
+            # chunks of 9, 1.9 us merged in registers)
             cur = -1
             lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
             hi = -lo

@@ -7,7 +7,8 @@ from the same start.
 
 ``--compare pool`` (default): the plain launches (``_fused_steps``: one parallel task per
 pass, plus the serial rebuild check) against the pooled one (``_fused_steps_pool``: up to
-``DEMEngine.POOL_SUBSTEPS`` passes in one parallel task), on one engine.
+``DEMEngine.POOL_SUBSTEPS`` passes in one parallel task), on one engine; with
+``--threads 1`` the pooled kernel has a single worker (run()'s path there).
 ``--compare image``: the minimum image in every force row and displacement
 (``VerletList.IMAGE_FREE = False``) against the image-free rows away from the periodic
 faces (the default), on two engines.
