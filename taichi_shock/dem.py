@@ -22,7 +22,7 @@ import taichi as ti
 
 from .contact import ContactForces, HertzContact
 from .integrate import VelocityVerlet
-from .neighbors import Box, NeighborOverflowError, VerletList
+from .neighbors import Box, NeighborOverflowError, VerletList, group_of
 
 __all__ = ["Box", "DEMEngine", "NeighborOverflowError"]
 
@@ -56,10 +56,6 @@ class DEMEngine:
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
         self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
         self._items = ti.field(ti.i32, 2 * self.POOL_RUNS)
-        # the fewest chunks a run holds (``docs/experiments/s9_run_min_ab.py``): small
-        # systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and counters
-        self._run_min = ti.field(ti.i32, ())
-        self._run_min[None] = self.POOL_RUN_MIN
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
@@ -69,6 +65,10 @@ class DEMEngine:
         runs behind the last run it depends on (2: one run of slack, so it seldom waits
         for the run the other thread has in hand); 0: after the whole first pass (the A/B
         of ``tools/dem_pool_ab.py --compare follow``)."""
+        self.pool_run_min = 4
+        """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
+        small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
+        counters (``docs/experiments/s9_run_min_ab.py``)."""
 
     def set_contact(self, contact: HertzContact) -> None:
         """Switch the contact coefficients (e.g. another restitution) without recompiling."""
@@ -139,7 +139,7 @@ class DEMEngine:
             if workers:
                 m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
                 code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
-                                              self.pool_follow)
+                                              self.pool_follow, self.pool_run_min)
             else:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
                 code = self._fused_steps(m, self.dt, self.dt, nl.csr)
@@ -186,7 +186,6 @@ class DEMEngine:
     kernel asks for one such range per thread."""
     POOL_SUBSTEPS = 32  # most passes per pooled launch (sizes the counters)
     POOL_RUNS = 128  # most runs of chunks per pass (nchunks // 64 chunks a run: < 128)
-    POOL_RUN_MIN = 4  # fewest chunks a run (of 64 slots in run()'s lists) holds
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
@@ -210,8 +209,8 @@ class DEMEngine:
         return acc < -1.0
 
     @ti.func
-    def _plan_sweeps(self, nch, follow):
-        """The runs of a pass (about 64, of whole chunks, at least POOL_RUN_MIN), the runs
+    def _plan_sweeps(self, nch, follow, run_min):
+        """The runs of a pass (about 64, of whole chunks, at least ``run_min``), the runs
         each one depends on (:meth:`VerletList.row_reach`, cyclic over R runs: ``_dep_lo``
         may be negative), and the order of a sweep's 2R work items (``_items``:
         p * POOL_RUNS + r, pass p of the sweep on run r). Item (1, r) follows (0, r + lag),
@@ -221,7 +220,7 @@ class DEMEngine:
         it R: the second pass after the first. Serial."""
         nl = self.nlist
         RM = ti.static(self.POOL_RUNS)
-        run = ti.max(self._run_min[None], nch // 64)
+        run = ti.max(run_min, nch // 64)
         R = (nch + run - 1) // run
         self._plan[0] = R
         self._plan[1] = run
@@ -239,8 +238,8 @@ class DEMEngine:
                 s1 = hi - 1
                 if s1 >= na:
                     s1 -= na
-                rl = self._run_of(s0, R, run)
-                rh = self._run_of(s1, R, run)
+                rl = group_of(nl.chunk_start, run, nch, R, s0)  # the runs holding them
+                rh = group_of(nl.chunk_start, run, nch, R, s1)
                 if lo < 0:
                     rl -= R
                 if hi - 1 >= na:
@@ -270,23 +269,10 @@ class DEMEngine:
                 self._items[q] = RM + r
                 q += 1
 
-    @ti.func
-    def _run_of(self, slot, R, run):
-        """The run holding sorted slot ``slot`` (binary search of the runs' first slots)."""
-        nl = self.nlist
-        lo = 0
-        hi = R - 1
-        while lo < hi:
-            mid = (lo + hi + 1) // 2
-            if nl.chunk_start[mid * run] <= slot:
-                lo = mid
-            else:
-                hi = mid - 1
-        return lo
-
     @ti.kernel
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
-                          csr: ti.template(), workers: ti.i32, follow: ti.i32) -> ti.i32:
+                          csr: ti.template(), workers: ti.i32, follow: ti.i32,
+                          run_min: ti.i32) -> ti.i32:
         """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
         passes and their rebuild checks run inside a single range-for, so the thread pool
         is woken once per launch instead of once per pass (that wake-up is most of a
@@ -329,7 +315,7 @@ class DEMEngine:
             if nch == 0:
                 self._sync[2 * S * pad] = S
             else:
-                self._plan_sweeps(nch, follow)
+                self._plan_sweeps(nch, follow, run_min)
         for _w in range(workers):
             s = ti.atomic_add(self._sync[2 * S * pad], 0)
             while s < S:

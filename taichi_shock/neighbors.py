@@ -99,6 +99,24 @@ class Box:
         return cls((x_lo, 0.0, 0.0), (x_hi, width, width), (False, True, True))
 
 
+@ti.func
+def group_of(start: ti.template(), stride, cap, count, slot):
+    """The last of ``count`` groups of sorted slots, group k starting at slot
+    ``start[min(k * stride, cap)]``, whose start is at or before ``slot`` (binary search;
+    an empty group starts where the next one does, so this is the group holding ``slot``).
+    Cell layers (``start`` = cell_start, ``stride`` = cells a layer) and the pooled
+    kernel's runs of chunks (``start`` = chunk_start, ``stride`` = chunks a run)."""
+    lo = 0
+    hi = count - 1
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if start[ti.min(mid * stride, cap)] <= slot:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
 def minimum_image(d: np.ndarray, box: Box) -> np.ndarray:
     """NumPy minimum-image correction of separation vectors ``d`` (..., 3)."""
     d = np.array(d, dtype=np.float64, copy=True)
@@ -797,15 +815,8 @@ class VerletList:
     def _layer_of(self, slot):
         """The cell layer holding sorted slot ``slot`` (the last layer starting at or before
         it: empty layers start where the next one does)."""
-        lo = 0
-        hi = self.nc[0] - 1
-        while lo < hi:
-            mid = (lo + hi + 1) // 2
-            if self._layer_start(mid) <= slot:
-                lo = mid
-            else:
-                hi = mid - 1
-        return lo
+        return group_of(self.cell_start, ti.static(self.nc[1] * self.nc[2]), self.ncell,
+                        self.nc[0], slot)
 
     @ti.func
     def row_reach(self, a, b):

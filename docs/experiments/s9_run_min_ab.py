@@ -1,4 +1,4 @@
-"""Session 9 A/B: DEMEngine._run_min (the fewest chunks a run of the pooled kernel holds),
+"""Session 9 A/B: DEMEngine.pool_run_min (the fewest chunks a run of the pooled kernel holds),
 one engine, alternating from the same start, 2 threads.
 
     python docs/experiments/s9_run_min_ab.py 10000 3000 10 1,4,8   # N steps repeats values
@@ -19,7 +19,7 @@ start = e.state.to_numpy()
 res = {v: [] for v in vals}
 for rep in range(reps):
     for v in vals:
-        e._run_min[None] = v
+        e.pool_run_min = v
         e.state.load_numpy({"position": start["position"], "velocity": start["velocity"]})
         e.invalidate(); e.compute_forces(); e.run(40 if rep == 0 else 5); ti.sync()
         t0 = time.perf_counter(); e.run(steps); ti.sync()
