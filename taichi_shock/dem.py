@@ -65,10 +65,11 @@ class DEMEngine:
         runs behind the last run it depends on (2: one run of slack, so it seldom waits
         for the run the other thread has in hand); 0: after the whole first pass (the A/B
         of ``tools/dem_pool_ab.py --compare follow``)."""
-        self.pool_run_min = 4
+        self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
         small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
-        counters (``docs/experiments/s9_run_min_ab.py``)."""
+        counters; 8 against 4 was faster still at 1e4, 2e4 and 5e4 in sessions 9 and 10
+        (``docs/experiments/s9_run_min_ab.py``); 1e5 and up have longer runs anyway."""
 
     def set_contact(self, contact: HertzContact) -> None:
         """Switch the contact coefficients (e.g. another restitution) without recompiling."""

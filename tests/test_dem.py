@@ -275,12 +275,16 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
 
     eng._fused_steps_pool = recorded
     out = {}
-    for mode in ("plain", pooled(), 1, 3, 700):
+    run_min = eng.pool_run_min
+    # (name, loop iterations, fewest chunks a run holds): runs of one chunk give the most
+    # runs a pass (the longest dependency plans)
+    modes = [("plain", 0, run_min), (pooled(), pooled(), run_min), (1, 1, run_min),
+             (3, 3, run_min), (700, 700, run_min), ("runs of 1", pooled(), 1)]
+    for mode, n_it, eng.pool_run_min in modes:
         state.load_numpy({"position": x, "velocity": v})
         eng.invalidate()
         eng.compute_forces()
         r0 = eng.rebuilds
-        n_it = 0 if mode == "plain" else mode
         monkeypatch.setattr(eng, "_pool_workers", lambda n_it=n_it: n_it)
         eng.run(1000)
         d = state.to_numpy()

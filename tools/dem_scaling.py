@@ -2,12 +2,19 @@
 """Time per particle-step of the bench workload from 1e4 to 1e6 particles, in one process.
 
     python tools/dem_scaling.py [--sizes 10000 100000 1000000] [--arch cpu] [--repeat 2]
-                                [--threads T] [--keep-awake K]
+                                [--threads T] [--interleave P] [--keep-awake K]
 
 Each size: the bench workload (random sequential addition start, phi 0.30), ``warmup``
 steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``
 rounds; each round runs every size once, in turn, so drifting machine load weighs on all
 sizes alike.
+
+``--interleave P`` measures the same rounds in pieces of P steps, the sizes' pieces
+interleaved (each size gets its next piece when it is the furthest behind in its round), and
+times the total per size over all rounds: every size then sees the same spells of a noisy
+machine, where a best round per size favours the sizes whose rounds are short. Each round
+still starts every size from the same state (the same dynamics as without it); a piece
+costs about one extra pass of run()'s start and end, the same at every size.
 
 ``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
 (``tools/keep_awake.py``), which keep idle vCPUs from halting.
@@ -16,7 +23,10 @@ sizes alike.
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -35,6 +45,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep-awake", type=int, default=0, metavar="K",
                     help="K idle-priority spinners keep idle vCPUs awake (diagnostic)")
+    ap.add_argument("--interleave", type=int, default=0, metavar="P",
+                    help="pieces of P steps, the sizes interleaved; totals over all rounds")
     ap.add_argument("--kernels", action="store_true",
                     help="Taichi's kernel profiler: per-task min / mean / max after each round")
     args = ap.parse_args(argv)
@@ -45,7 +57,7 @@ def main(argv=None) -> int:
         ti.init = lambda **kw: init(**kw, kernel_profiler=True)
     spinners = keep_awake(args.keep_awake)
     try:
-        return _measure(args)
+        return _measure_interleaved(args) if args.interleave > 0 else _measure(args)
     finally:
         for p in spinners:
             p.terminate()
@@ -95,6 +107,80 @@ def _measure(args) -> int:
     else:
         print(f"max/min - 1 of time per particle-step: wall {100 * spread:.1f} %, "
               f"CPU {100 * cpu_spread:.1f} %")
+    return 0
+
+
+def _measure_interleaved(args) -> int:
+    """``--interleave P``: one engine per size, all alive at once. Each round resets every
+    size to its start (the bench workload after ``warmup`` steps), then runs the sizes'
+    steps in pieces of P, always the size with the smallest fraction of its round done, so
+    the sizes' pieces alternate throughout the round. Time per particle-step of a size: its
+    pieces' total wall time over all rounds; the median of its pieces is printed beside it."""
+    import taichi as ti
+
+    from taichi_shock.backend import init_taichi
+    from taichi_shock.bench import bench_engine
+
+    init_taichi(args.arch, args.precision, threads=args.threads)
+    sizes = list(args.sizes)
+    P = args.interleave
+    steps = {n: max(P, int(5e7 / n) // P * P) for n in sizes}
+    engines, starts = {}, {}
+    for n in sizes:
+        e = bench_engine(bench_workload(n), args.precision)
+        e.compute_forces()
+        e.run(20)  # run_bench's warmup: compiles, and the same start as its rounds
+        ti.sync()
+        engines[n] = e
+        starts[n] = e.state.to_numpy()
+    wall = {n: 0.0 for n in sizes}
+    pieces = {n: [] for n in sizes}
+    builds = {n: 0 for n in sizes}
+    for k in range(args.repeat):
+        done = {}
+        for n, e in engines.items():
+            e.state.load_numpy({f: starts[n][f] for f in ("position", "velocity")})
+            e.invalidate()
+            e.compute_forces()
+            done[n] = 0
+        ti.sync()
+        while any(done[n] < steps[n] for n in sizes):
+            n = min((m for m in sizes if done[m] < steps[m]), key=lambda m: done[m] / steps[m])
+            e = engines[n]
+            b0 = e.rebuilds
+            t0 = time.perf_counter()
+            e.run(P)
+            ti.sync()
+            dt = time.perf_counter() - t0
+            wall[n] += dt
+            pieces[n].append(dt / (e.state.n * P) * 1e9)
+            builds[n] += e.rebuilds - b0
+            done[n] += P
+        if not args.json:
+            print(f"  round {k + 1}: " + "  ".join(
+                f"N {n}: {wall[n] / (engines[n].state.n * steps[n] * (k + 1)) * 1e9:.2f} ns"
+                for n in sizes) + " (totals so far)", flush=True)
+    rows = []
+    for n in sizes:
+        e = engines[n]
+        ps = e.state.n * steps[n] * args.repeat
+        rows.append({"particles": e.state.n, "steps": steps[n], "rounds": args.repeat,
+                     "piece_steps": P, "wall_s": wall[n],
+                     "ns_per_particle_step": wall[n] / ps * 1e9,
+                     "median_piece_ns_per_particle_step": float(np.median(pieces[n])),
+                     "particle_steps_per_s": ps / wall[n], "rebuilds": builds[n],
+                     "bytes_per_particle": e.bytes_per_particle()})
+    t = [r["ns_per_particle_step"] for r in rows]
+    spread = max(t) / min(t) - 1.0
+    if args.json:
+        print(json.dumps({"rows": rows, "spread": spread}))
+        return 0
+    for r in rows:
+        print(f"N {r['particles']:>8}  steps {r['steps']:>5} x {r['rounds']} in pieces of {P}"
+              f"  ns/particle-step {r['ns_per_particle_step']:7.2f} (median piece "
+              f"{r['median_piece_ns_per_particle_step']:6.2f})  rebuilds {r['rebuilds']}",
+              flush=True)
+    print(f"max/min - 1 of time per particle-step (interleaved totals): {100 * spread:.1f} %")
     return 0
 
 
