@@ -124,7 +124,7 @@ def _measure_interleaved(args) -> int:
     init_taichi(args.arch, args.precision, threads=args.threads)
     sizes = list(args.sizes)
     P = args.interleave
-    steps = {n: max(P, int(5e7 / n) // P * P) for n in sizes}
+    steps = {n: -(-max(500, int(5e7 / n)) // P) * P for n in sizes}  # _measure's, in pieces
     engines, starts = {}, {}
     for n in sizes:
         e = bench_engine(bench_workload(n), args.precision)
