@@ -68,8 +68,9 @@ class DEMEngine:
         self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
         small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
-        counters; 8 against 4 was faster still at 1e4, 2e4 and 5e4 in sessions 9 and 10
-        (``docs/experiments/s9_run_min_ab.py``); 1e5 and up have longer runs anyway."""
+        counters; 8 against 4 was faster still at 1e4 and 2e4 in sessions 9 and 10
+        (``docs/experiments/s9_run_min_ab.py``). From about 33,000 particles (512 chunks)
+        the runs are longer anyway: nchunks // 64 >= 8."""
 
     def set_contact(self, contact: HertzContact) -> None:
         """Switch the contact coefficients (e.g. another restitution) without recompiling."""
