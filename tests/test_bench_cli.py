@@ -1,4 +1,5 @@
-"""`taichi-shock bench` / `collide` command contracts and the LIGGGHTS bench tool (tiny)."""
+"""`taichi-shock bench` / `collide` command contracts, the LIGGGHTS bench tool and the
+scaling tool (tiny)."""
 
 import json
 import sys
@@ -49,3 +50,24 @@ def test_liggghts_bench_tool_runs(cpu64, capsys):
     assert len(r["rows"]) == 2  # taichi_shock (2 threads), LIGGGHTS 1 rank
     assert all(row["particle_steps_per_s"] > 0 for row in r["rows"])
     assert r["rows"][1]["dangerous_builds"] == 0
+
+
+def test_scaling_tool_interleaved_rounds(cpu64, capsys):
+    """``tools/dem_scaling.py --interleave``: whole pieces, every round restarted from the
+    same state: the pooled kernel is deterministic, so every round ends where the first
+    did, bit for bit (the inelastic gas, run on, would go on cooling)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import dem_scaling
+
+    assert dem_scaling.main(["--sizes", "300", "600", "--repeat", "2", "--work", "1000",
+                             "--interleave", "64", "--json"]) == 0
+    r = _json_out(capsys)
+    assert [row["particles"] for row in r["rows"]] == [300, 600]
+    for row in r["rows"]:
+        assert row["steps"] == 512 and row["rounds"] == 2 and row["piece_steps"] == 64
+        first, second = row["rebuilds_per_round"]
+        assert first > 0 and second == first
+        first, second = row["end_kinetic_per_round"]
+        assert first > 0 and second == first
+        assert row["ns_per_particle_step"] > 0
+    assert r["spread"] >= 0

@@ -2,12 +2,13 @@
 """Time per particle-step of the bench workload from 1e4 to 1e6 particles, in one process.
 
     python tools/dem_scaling.py [--sizes 10000 100000 1000000] [--arch cpu] [--repeat 2]
-                                [--threads T] [--interleave P] [--keep-awake K]
+                                [--threads T] [--work W] [--interleave P]
+                                [--keep-awake K]
 
 Each size: the bench workload (random sequential addition start, phi 0.30), ``warmup``
-steps, then max(500, 5e7 / N) timed steps (several list rebuilds), best of ``--repeat``
-rounds; each round runs every size once, in turn, so drifting machine load weighs on all
-sizes alike.
+steps, then max(500, W / N) timed steps (``--work W``, 5e7; several list rebuilds), best of
+``--repeat`` rounds; each round runs every size once, in turn, so drifting machine load
+weighs on all sizes alike.
 
 ``--interleave P`` measures the same rounds in pieces of P steps, the sizes' pieces
 interleaved (each size gets its next piece when it is the furthest behind in its round), and
@@ -45,6 +46,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--keep-awake", type=int, default=0, metavar="K",
                     help="K idle-priority spinners keep idle vCPUs awake (diagnostic)")
+    ap.add_argument("--work", type=float, default=5e7,
+                    help="particle-steps per size and round (at least 500 steps): 5e7")
     ap.add_argument("--interleave", type=int, default=0, metavar="P",
                     help="pieces of P steps, the sizes interleaved; totals over all rounds")
     ap.add_argument("--kernels", action="store_true",
@@ -69,7 +72,7 @@ def _measure(args) -> int:
     every size alike. Best of the rounds per size; the median is printed beside it."""
     sizes = list(args.sizes)
     work = {n: bench_workload(n) for n in sizes}
-    steps = {n: max(500, int(5e7 / n)) for n in sizes}
+    steps = {n: max(500, int(args.work / n)) for n in sizes}
     runs = {n: [] for n in sizes}
     for k in range(args.repeat):
         for n in sizes:
@@ -124,7 +127,7 @@ def _measure_interleaved(args) -> int:
     init_taichi(args.arch, args.precision, threads=args.threads)
     sizes = list(args.sizes)
     P = args.interleave
-    steps = {n: -(-max(500, int(5e7 / n)) // P) * P for n in sizes}  # _measure's, in pieces
+    steps = {n: -(-max(500, int(args.work / n)) // P) * P for n in sizes}  # _measure's
     engines, starts = {}, {}
     for n in sizes:
         e = bench_engine(bench_workload(n), args.precision)
@@ -135,7 +138,8 @@ def _measure_interleaved(args) -> int:
         starts[n] = e.state.to_numpy()
     wall = {n: 0.0 for n in sizes}
     pieces = {n: [] for n in sizes}
-    builds = {n: 0 for n in sizes}
+    builds = {n: [] for n in sizes}  # per round
+    kinetic = {n: [] for n in sizes}  # per round, at its end (m = 1)
     for k in range(args.repeat):
         done = {}
         for n, e in engines.items():
@@ -143,6 +147,7 @@ def _measure_interleaved(args) -> int:
             e.invalidate()
             e.compute_forces()
             done[n] = 0
+            builds[n].append(0)
         ti.sync()
         while any(done[n] < steps[n] for n in sizes):
             n = min((m for m in sizes if done[m] < steps[m]), key=lambda m: done[m] / steps[m])
@@ -154,8 +159,11 @@ def _measure_interleaved(args) -> int:
             dt = time.perf_counter() - t0
             wall[n] += dt
             pieces[n].append(dt / (e.state.n * P) * 1e9)
-            builds[n] += e.rebuilds - b0
+            builds[n][-1] += e.rebuilds - b0
             done[n] += P
+        for n, e in engines.items():  # outside the timing: the round's end state
+            v = e.state.to_numpy(fields=("velocity",))["velocity"]
+            kinetic[n].append(float(0.5 * np.sum(v * v)))
         if not args.json:
             print(f"  round {k + 1}: " + "  ".join(
                 f"N {n}: {wall[n] / (engines[n].state.n * steps[n] * (k + 1)) * 1e9:.2f} ns"
@@ -168,7 +176,8 @@ def _measure_interleaved(args) -> int:
                      "piece_steps": P, "wall_s": wall[n],
                      "ns_per_particle_step": wall[n] / ps * 1e9,
                      "median_piece_ns_per_particle_step": float(np.median(pieces[n])),
-                     "particle_steps_per_s": ps / wall[n], "rebuilds": builds[n],
+                     "particle_steps_per_s": ps / wall[n], "rebuilds": sum(builds[n]),
+                     "rebuilds_per_round": builds[n], "end_kinetic_per_round": kinetic[n],
                      "bytes_per_particle": e.bytes_per_particle()})
     t = [r["ns_per_particle_step"] for r in rows]
     spread = max(t) / min(t) - 1.0
