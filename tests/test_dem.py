@@ -280,7 +280,8 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
     # runs a pass (the longest dependency plans)
     modes = [("plain", 0, run_min), (pooled(), pooled(), run_min), (1, 1, run_min),
              (3, 3, run_min), (700, 700, run_min), ("runs of 1", pooled(), 1)]
-    for mode, n_it, eng.pool_run_min in modes:
+    for mode, n_it, fewest in modes:
+        eng.pool_run_min = fewest
         state.load_numpy({"position": x, "velocity": v})
         eng.invalidate()
         eng.compute_forces()

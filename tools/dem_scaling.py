@@ -135,7 +135,7 @@ def _measure_interleaved(args) -> int:
         e.run(20)  # run_bench's warmup: compiles, and the same start as its rounds
         ti.sync()
         engines[n] = e
-        starts[n] = e.state.to_numpy()
+        starts[n] = e.state.to_numpy(fields=("position", "velocity"))
     wall = {n: 0.0 for n in sizes}
     pieces = {n: [] for n in sizes}
     builds = {n: [] for n in sizes}  # per round
@@ -143,7 +143,7 @@ def _measure_interleaved(args) -> int:
     for k in range(args.repeat):
         done = {}
         for n, e in engines.items():
-            e.state.load_numpy({f: starts[n][f] for f in ("position", "velocity")})
+            e.state.load_numpy(starts[n])
             e.invalidate()
             e.compute_forces()
             done[n] = 0
