@@ -116,8 +116,12 @@ def bench_engine(workload: Workload, precision: str = "f64"):
                      dt=w.dt_s / TIME_UNIT_S, skin=w.skin_d)
 
 
+WARMUP_STEPS = 20
+"""Untimed steps before a bench timing (compiles the kernels; every bench tool's start)."""
+
+
 def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str = "auto",
-              precision: str = "f64", warmup: int = 20, seed: int = 0,
+              precision: str = "f64", warmup: int = WARMUP_STEPS, seed: int = 0,
               skin_d: float = 0.1, workload: Workload | None = None,
               threads: int | None = None) -> dict:
     """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict."""
@@ -168,7 +172,8 @@ def register(subparsers) -> None:
     p.add_argument("--particles", type=int, default=50_000, help="particle count (50000)")
     p.add_argument("--phi", type=float, default=0.30, help="volume fraction (0.30)")
     p.add_argument("--steps", type=int, default=1000, help="timed steps (1000)")
-    p.add_argument("--warmup", type=int, default=20, help="untimed steps first (20)")
+    p.add_argument("--warmup", type=int, default=WARMUP_STEPS,
+                   help=f"untimed steps first ({WARMUP_STEPS})")
     p.add_argument("--arch", default="auto", choices=("auto", "cpu", "cuda"))
     p.add_argument("--precision", default="f64", choices=("f64", "f32"))
     p.add_argument("--skin", type=float, default=0.1, help="Verlet skin in d (0.1)")

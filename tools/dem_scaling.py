@@ -122,7 +122,7 @@ def _measure_interleaved(args) -> int:
     import taichi as ti
 
     from taichi_shock.backend import init_taichi
-    from taichi_shock.bench import bench_engine
+    from taichi_shock.bench import WARMUP_STEPS, bench_engine
 
     init_taichi(args.arch, args.precision, threads=args.threads)
     sizes = list(args.sizes)
@@ -132,7 +132,7 @@ def _measure_interleaved(args) -> int:
     for n in sizes:
         e = bench_engine(bench_workload(n), args.precision)
         e.compute_forces()
-        e.run(20)  # run_bench's warmup: compiles, and the same start as its rounds
+        e.run(WARMUP_STEPS)  # run_bench's warmup: compiles, and the same start as its rounds
         ti.sync()
         engines[n] = e
         starts[n] = e.state.to_numpy(fields=("position", "velocity"))
