@@ -7,7 +7,8 @@
 #       --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 #       --platform manylinux_2_17_x86_64 -d .whl taichi==1.7.4 dill pyvoro2==0.8.0
 # Then through the device tool: run(command="bash tools/device_check.sh", carry=[".whl"],
-#   timeout_s=540). Everything lands in $OUT: gpu.txt, tests.log, bench_*.json,
+#   timeout_s=560): the steps' own timeouts add up to 530 s (a device call may last 600 s,
+#   and a task has 15 minutes of device time in all, the machine's start included). Everything lands in $OUT: gpu.txt, tests.log, bench_*.json,
 #   voronoi.txt, summary.txt. pyvista and dask are not on the device image, so the tests
 #   that need them (VTK output, sweeps) are left out; the rest runs on every arch, cuda too.
 set -u -o pipefail
@@ -21,17 +22,18 @@ python3 -c "from taichi_shock.backend import available_arches; print(available_a
     | tee -a "$OUT/gpu.txt"
 
 # 1. tests: the arch-parametrised ones on cuda (the CPU runs are CI's job)
-timeout 300 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra -k "cuda" --ignore=tests/test_sweep.py \
+timeout 200 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra -k "cuda" --ignore=tests/test_sweep.py \
     tests/ 2>&1 | tee "$OUT/tests.log" | tail -5
 
 # 2. DEM throughput on the bench workload (target: 1e9 particle-steps/s on one H100)
 for n in 50000 1000000 4000000; do
-    timeout 120 python3 -m taichi_shock.cli bench --arch cuda --particles $n --steps 2000 \
+    case $n in 50000) t=60 ;; 1000000) t=80 ;; *) t=100 ;; esac
+    timeout $t python3 -m taichi_shock.cli bench --arch cuda --particles $n --steps 2000 \
         --json > "$OUT/bench_$n.json" 2> "$OUT/bench_$n.err"
 done
 
 # 3. Voronoi: the Taichi backend on the GPU against the host backend on this machine's CPU
-timeout 180 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
+timeout 90 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
     > "$OUT/voronoi.txt" 2>&1
 
 {
