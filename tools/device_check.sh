@@ -1,16 +1,20 @@
 #!/bin/bash
 # The GPU checks, as one short script for a session that is lent a device machine.
 #
-# Here, once (the wheels the device image lacks; .whl is git-ignored, ~57 MB):
+# Here, once (the wheels the device image lacks; .whl is git-ignored, ~61 MB with the points):
 #   echo /.whl/ >> "$(git rev-parse --git-path info/exclude)"
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
 #       --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 #       --platform manylinux_2_17_x86_64 -d .whl taichi==1.7.4 dill pyvoro2==0.8.0
+#   python tools/voronoi_bench.py --config shock --cache .whl/shock_points.npy --repeat 1 \
+#       --no-public    # the shock-like points (3.6 MB), so the device need not spend ~50 s
+#                      # generating them
 # Then through the device tool: run(command="bash tools/device_check.sh", carry=[".whl"],
 #   timeout_s=560): the steps' own timeouts add up to 530 s (a device call may last 600 s,
-#   and a task has 15 minutes of device time in all, the machine's start included). Everything lands in $OUT: gpu.txt, tests.log, bench_*.json,
-#   voronoi.txt, summary.txt. pyvista and dask are not on the device image, so the tests
-#   that need them (VTK output, sweeps) are left out; the rest runs on every arch, cuda too.
+#   and a task has 15 minutes of device time in all, the machine's start included).
+#   Everything lands in $OUT: gpu.txt, tests.log, bench_*.json, voronoi.txt, summary.txt.
+#   pyvista and dask are not on the device image, so the tests that need them (VTK output,
+#   sweeps) are left out; the rest runs on every arch, cuda too.
 set -u -o pipefail
 OUT=${OUT:-/tmp/device_out}
 mkdir -p "$OUT"
@@ -34,6 +38,7 @@ done
 
 # 3. Voronoi: the Taichi backend on the GPU against the host backend on this machine's CPU
 timeout 90 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
+    $( [ -f .whl/shock_points.npy ] && echo --cache .whl/shock_points.npy ) \
     > "$OUT/voronoi.txt" 2>&1
 
 {
