@@ -49,7 +49,9 @@ Then the list is still valid when
 Both bounds are rigorous for every pair, so taking the minimum of two of them is too. The
 check costs one reduction fused into the drift (one chunk of contiguous sorted slots lies in
 one slab: each chunk reduces in registers and stores its 7 bounds, no atomics) and one small
-serial pass per step that merges the chunks into their slabs and tests the slabs.
+serial pass per step that merges the chunks into their slabs and tests the slabs (on a GPU
+the merge runs in parallel, chunks into groups and groups into slabs, before the serial
+test: :attr:`VerletList.PARALLEL_CHECK`).
 """
 
 import math
@@ -159,6 +161,14 @@ class VerletList:
     branch (:meth:`displacement_image`); the same values bit for bit. False only for the
     A/B of ``tools/dem_pool_ab.py --compare image`` (read when the passes compile)."""
 
+    PARALLEL_CHECK = None
+    """How :meth:`check_func` merges the chunks' displacement bounds: None (auto) in
+    parallel on a GPU, serially on the CPU; True / False force one (the tests compare the
+    two on every arch). A GPU's single thread merging the ~62,500 chunks of 1e6 particles
+    would take milliseconds a pass, more than the pass itself."""
+    CHECK_GROUP = 64
+    """Chunks per group of the parallel check (groups never straddle a slab)."""
+
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
         if skin <= 0:
@@ -237,6 +247,18 @@ class VerletList:
         self.chunk_lo = ti.Vector.field(3, dt, 2 * self.max_chunks)
         self.chunk_hi = ti.Vector.field(3, dt, 2 * self.max_chunks)
         self.chunk_max2 = ti.field(dt, 2 * self.max_chunks)
+        # the parallel check's groups of chunks (CHECK_GROUP at most, within one slab):
+        # group g holds chunks [group_chunk0[g], group_chunk0[g + 1]), slab s the groups
+        # [slab_group0[s], slab_group0[s + 1])
+        self.parallel_check = arch_is_cuda if self.PARALLEL_CHECK is None \
+            else bool(self.PARALLEL_CHECK)
+        self.max_groups = self.max_chunks // self.CHECK_GROUP + self.nslab + 2
+        self.group_chunk0 = ti.field(ti.i32, self.max_groups + 1)
+        self.slab_group0 = ti.field(ti.i32, self.nslab + 1)
+        self.ngroups = ti.field(ti.i32, ())
+        self.group_lo = ti.Vector.field(3, dt, self.max_groups)
+        self.group_hi = ti.Vector.field(3, dt, self.max_groups)
+        self.group_max2 = ti.field(dt, self.max_groups)
         self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
         self.flag = ti.field(ti.i32, ())  # 1: the list may miss a contact, rebuild
         # compressed rows (CSR): row i is csr[row_start[i] : row_start[i + 1]]
@@ -673,25 +695,37 @@ class VerletList:
         ti.loop_config(serialize=True)
         for _ in range(1):
             per = self.slab_cells * self.nc[1] * self.nc[2]
+            G = ti.static(self.CHECK_GROUP)
             w = 0
+            g = 0
             for s in range(self.nslab):
                 a = self.cell_start[ti.min(s * per, self.ncell)]
                 b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
                 self.slab_start[s] = a
+                self.slab_group0[s] = g
                 k = a
+                m = 0  # chunks in the slab so far
                 while k < b:
+                    if m % G == 0:
+                        self.group_chunk0[g] = w
+                        g += 1
                     self.chunk_start[w] = k
                     self.chunk_slab[w] = s
-                    for par in ti.static(range(2)):
-                        iw = par * self.max_chunks + w
-                        self.chunk_lo[iw] = ti.Vector([1e30, 1e30, 1e30])
-                        self.chunk_hi[iw] = ti.Vector([-1e30, -1e30, -1e30])
-                        self.chunk_max2[iw] = 0.0
                     w += 1
+                    m += 1
                     k = ti.min(k + chunk, b)
             self.slab_start[self.nslab] = self.cell_start[self.ncell]
+            self.slab_group0[self.nslab] = g
             self.chunk_start[w] = self.cell_start[self.ncell]
+            self.group_chunk0[g] = w
             self.nchunks[None] = w
+            self.ngroups[None] = g
+        for c in range(self.nchunks[None]):
+            for par in ti.static(range(2)):
+                iw = par * self.max_chunks + c
+                self.chunk_lo[iw] = ti.Vector([1e30, 1e30, 1e30])
+                self.chunk_hi[iw] = ti.Vector([-1e30, -1e30, -1e30])
+                self.chunk_max2[iw] = 0.0
         for s in range(self.nslab):
             self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
             self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
@@ -719,10 +753,44 @@ class VerletList:
         """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds.
 
         Callers reset ``flag[None] = 0`` first; a set flag is left alone (multi-step
-        kernels skip everything after it fired). A serial task of its own."""
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            self.check_body(0)
+        kernels skip everything after it fired). A serial task of its own, or with
+        :attr:`parallel_check` (a GPU) two parallel tasks that merge the chunks into
+        groups and the groups into slabs, then the serial test of the slabs: the same
+        result bit for bit (min and max are exact in any order)."""
+        if ti.static(self.parallel_check):
+            for g in range(self.ngroups[None]):
+                if self.flag[None] == 0:
+                    lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
+                    hi = -lo
+                    m2 = ti.cast(0.0, self.disp_max2.dtype)
+                    for c in range(self.group_chunk0[g], self.group_chunk0[g + 1]):
+                        lo = ti.min(lo, self.chunk_lo[c])
+                        hi = ti.max(hi, self.chunk_hi[c])
+                        m2 = ti.max(m2, self.chunk_max2[c])
+                    self.group_lo[g] = lo
+                    self.group_hi[g] = hi
+                    self.group_max2[g] = m2
+            for s in range(self.nslab):
+                if self.flag[None] == 0:
+                    g0 = self.slab_group0[s]
+                    g1 = self.slab_group0[s + 1]
+                    if g1 > g0:
+                        lo = self.group_lo[g0]
+                        hi = self.group_hi[g0]
+                        m2 = self.group_max2[g0]
+                        for g in range(g0 + 1, g1):
+                            lo = ti.min(lo, self.group_lo[g])
+                            hi = ti.max(hi, self.group_hi[g])
+                            m2 = ti.max(m2, self.group_max2[g])
+                        self._merge_slab(s, lo, hi, m2)
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                if self.flag[None] == 0:
+                    self._test_slabs()
+        else:
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                self.check_body(0)
 
     @ti.func
     def check_body(self, par):
@@ -754,35 +822,40 @@ class VerletList:
                     m2 = ti.max(m2, self.chunk_max2[base + c])
             if cur >= 0:
                 self._merge_slab(cur, lo, hi, m2)
-            flag = 0
-            local = 0.0
-            glo = ti.Vector([1e30, 1e30, 1e30])
-            ghi = ti.Vector([-1e30, -1e30, -1e30])
-            gm2 = 0.0
-            for s in range(self.nslab):
-                local = ti.max(local, self._pair_bound(s, s))
-                if s + 1 < self.nslab:
-                    local = ti.max(local, self._pair_bound(s, s + 1))
-                glo = ti.min(glo, self.disp_lo[s])
-                ghi = ti.max(ghi, self.disp_hi[s])
-                gm2 = ti.max(gm2, self.disp_max2[s])
-            if ti.static(self.periodic[0] and self.nslab >= 2):
-                local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
-            glob = 0.0
-            if glo[0] <= ghi[0]:
-                glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
-            margin = ti.static(self.slab_width - self.cutoff)
-            self.last_bound[0] = local / self.skin
-            self.last_bound[1] = glob / margin
-            if local >= self.skin:
-                flag = 1
-            if ti.static(self.nslab >= 3) and glob >= margin:
-                flag = 1
-            for s in range(self.nslab):
-                self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-                self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-                self.disp_max2[s] = 0.0
-            self.flag[None] = flag
+            self._test_slabs()
+
+    @ti.func
+    def _test_slabs(self):
+        """The criterion on the slabs' merged bounds into ``flag[None]``; resets them."""
+        flag = 0
+        local = 0.0
+        glo = ti.Vector([1e30, 1e30, 1e30])
+        ghi = ti.Vector([-1e30, -1e30, -1e30])
+        gm2 = 0.0
+        for s in range(self.nslab):
+            local = ti.max(local, self._pair_bound(s, s))
+            if s + 1 < self.nslab:
+                local = ti.max(local, self._pair_bound(s, s + 1))
+            glo = ti.min(glo, self.disp_lo[s])
+            ghi = ti.max(ghi, self.disp_hi[s])
+            gm2 = ti.max(gm2, self.disp_max2[s])
+        if ti.static(self.periodic[0] and self.nslab >= 2):
+            local = ti.max(local, self._pair_bound(self.nslab - 1, 0))
+        glob = 0.0
+        if glo[0] <= ghi[0]:
+            glob = ti.min((ghi - glo).norm(), 2.0 * ti.sqrt(gm2))
+        margin = ti.static(self.slab_width - self.cutoff)
+        self.last_bound[0] = local / self.skin
+        self.last_bound[1] = glob / margin
+        if local >= self.skin:
+            flag = 1
+        if ti.static(self.nslab >= 3) and glob >= margin:
+            flag = 1
+        for s in range(self.nslab):
+            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+            self.disp_max2[s] = 0.0
+        self.flag[None] = flag
 
     @ti.func
     def _merge_slab(self, s, lo, hi, m2):

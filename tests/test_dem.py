@@ -297,3 +297,35 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
     for mode in out:
         for a, b in zip(out["plain"], out[mode], strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"pool iterations {mode}")
+
+
+def test_parallel_check_equals_serial_check(arch, monkeypatch):
+    """The rebuild check merged in parallel (chunks into groups, groups into slabs: a GPU's
+    default) fires when the serial merge does, with the same bounds, bit for bit, over
+    step()'s check (fused with the forces; chunks of 4, so most slabs hold two groups).
+    run()'s plain kernel calls the same check (test_step_parts_equal_step_and_run compares
+    the two paths on every arch, so on a GPU with this check)."""
+    from taichi_shock.neighbors import VerletList
+
+    x, v, L = _lattice_gas(12, 1.25, 10.0, seed=5)
+    engines = {}
+    for parallel in (False, True):
+        monkeypatch.setattr(VerletList, "PARALLEL_CHECK", parallel)
+        state = ParticleState(len(x))
+        state.add(x, v)
+        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+        assert eng.nlist.parallel_check is parallel
+        eng.compute_forces()
+        engines[parallel] = eng
+    nl = engines[True].nlist
+    assert nl.ngroups[None] > nl.nslab  # some slab holds more than one group
+    bounds = {True: [], False: []}
+    for _ in range(300):
+        for parallel, eng in engines.items():
+            eng.step()
+            bounds[parallel].append(eng.nlist.last_bound.to_numpy())
+    np.testing.assert_array_equal(np.array(bounds[True]), np.array(bounds[False]))
+    assert engines[True].rebuilds == engines[False].rebuilds >= 3
+    ends = [eng.state.to_numpy() for eng in engines.values()]
+    for key in ("position", "velocity", "pid"):
+        np.testing.assert_array_equal(ends[0][key], ends[1][key])
