@@ -302,13 +302,15 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
 def test_parallel_check_equals_serial_check(arch, monkeypatch):
     """The rebuild check merged in parallel (chunks into groups, groups into slabs: a GPU's
     default) fires when the serial merge does, with the same bounds, bit for bit, over
-    step()'s check (fused with the forces; chunks of 4, so most slabs hold two groups).
-    run()'s plain kernel calls the same check (test_step_parts_equal_step_and_run compares
-    the two paths on every arch, so on a GPU with this check)."""
+    step()'s check (fused with the forces). Groups of 8 chunks, so that every slab holds
+    several on every arch (4 particles a chunk here, 16 on a GPU). run()'s plain kernel
+    calls the same check (test_step_parts_equal_step_and_run compares the two paths on
+    every arch, so on a GPU with this check)."""
     from taichi_shock.neighbors import VerletList
 
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=5)
     engines = {}
+    monkeypatch.setattr(VerletList, "CHECK_GROUP", 8)
     for parallel in (False, True):
         monkeypatch.setattr(VerletList, "PARALLEL_CHECK", parallel)
         state = ParticleState(len(x))
@@ -318,7 +320,7 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
         eng.compute_forces()
         engines[parallel] = eng
     nl = engines[True].nlist
-    assert nl.ngroups[None] > nl.nslab  # some slab holds more than one group
+    assert nl.ngroups[None] >= 2 * nl.nslab  # slabs of several groups
     bounds = {True: [], False: []}
     for _ in range(300):
         for parallel, eng in engines.items():
