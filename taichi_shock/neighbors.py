@@ -711,6 +711,8 @@ class VerletList:
                         g += 1
                     self.chunk_start[w] = k
                     self.chunk_slab[w] = s
+                    if ti.static(not self.parallel_check):
+                        self._reset_chunk(w)
                     w += 1
                     m += 1
                     k = ti.min(k + chunk, b)
@@ -720,16 +722,22 @@ class VerletList:
             self.group_chunk0[g] = w
             self.nchunks[None] = w
             self.ngroups[None] = g
-        for c in range(self.nchunks[None]):
-            for par in ti.static(range(2)):
-                iw = par * self.max_chunks + c
-                self.chunk_lo[iw] = ti.Vector([1e30, 1e30, 1e30])
-                self.chunk_hi[iw] = ti.Vector([-1e30, -1e30, -1e30])
-                self.chunk_max2[iw] = 0.0
+        if ti.static(self.parallel_check):  # a GPU: not in its one thread's loop above
+            for c in range(self.nchunks[None]):
+                self._reset_chunk(c)
         for s in range(self.nslab):
             self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
             self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
             self.disp_max2[s] = 0.0
+
+    @ti.func
+    def _reset_chunk(self, c):
+        """Chunk c's displacement bounds, both sets, to empty."""
+        for par in ti.static(range(2)):
+            iw = par * self.max_chunks + c
+            self.chunk_lo[iw] = ti.Vector([1e30, 1e30, 1e30])
+            self.chunk_hi[iw] = ti.Vector([-1e30, -1e30, -1e30])
+            self.chunk_max2[iw] = 0.0
 
     @ti.kernel
     def _reset_bounds(self):
