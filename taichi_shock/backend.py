@@ -5,7 +5,9 @@ Never at import: ``import taichi_shock`` has no side effects on Taichi.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
 
 import taichi as ti
 
@@ -82,7 +84,10 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
         # a share of the card; parallel test workers (pytest-xdist) split it between them
         workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1))
         kwargs["device_memory_fraction"] = 0.8 / workers
-    ti.init(**kwargs)
+    # ti.init prints "[Taichi] Starting on arch=..." on stdout: on stderr it cannot spoil
+    # the commands' machine-readable stdout (--json)
+    with contextlib.redirect_stdout(sys.stderr):
+        ti.init(**kwargs)
     _current.clear()
     _current.update(key)
     return concrete

@@ -2,9 +2,11 @@
 scaling tool (tiny)."""
 
 import json
+import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from conftest import requires_liggghts
 
 from taichi_shock.cli import main
@@ -71,3 +73,16 @@ def test_scaling_tool_interleaved_rounds(cpu64, capsys):
         assert first > 0 and second == first
         assert row["ns_per_particle_step"] > 0
     assert r["spread"] >= 0
+
+
+@pytest.mark.parametrize("command", [["collide", "--e", "0.7", "--speed", "1"],
+                                     ["bench", "--particles", "2000", "--steps", "20"]],
+                         ids=["collide", "bench"])
+def test_json_stdout_is_one_object(command):
+    """With --json the whole stdout is one JSON object (Taichi's own start-up lines go to
+    stderr), so it pipes into jq or json.load as it is."""
+    r = subprocess.run([sys.executable, "-m", "taichi_shock.cli", *command, "--arch", "cpu",
+                        "--json"], capture_output=True, text=True, timeout=600,
+                       cwd=Path(__file__).resolve().parents[1])
+    assert r.returncode == 0, r.stderr
+    assert isinstance(json.loads(r.stdout), dict), r.stdout
