@@ -13,6 +13,10 @@ import taichi as ti
 
 _current: dict[str, object] = {}
 
+
+class BackendError(ValueError):
+    """A bad Taichi setting (arch, precision, CPU threads), named with its allowed values."""
+
 ARCHES = ("auto", "cpu", "cuda")
 PRECISIONS = ("f64", "f32")
 
@@ -50,7 +54,7 @@ def available_arches() -> list[str]:
 
 def resolve_arch(arch: str) -> str:
     if arch not in ARCHES:
-        raise ValueError(f"arch must be one of {ARCHES}, got {arch!r}")
+        raise BackendError(f"arch must be one of {ARCHES}, got {arch!r}")
     if arch == "auto":
         return "cuda" if cuda_available() else "cpu"
     if arch == "cuda" and not cuda_available():
@@ -66,10 +70,19 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     existing field and kernel is then invalid).
     """
     if precision not in PRECISIONS:
-        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        raise BackendError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     concrete = resolve_arch(arch)
     if threads is None and os.environ.get("TAICHI_SHOCK_THREADS"):
-        threads = int(os.environ["TAICHI_SHOCK_THREADS"])
+        raw = os.environ["TAICHI_SHOCK_THREADS"]
+        try:
+            threads = int(raw)
+        except ValueError:
+            raise BackendError(f"TAICHI_SHOCK_THREADS must be an integer >= 1, got {raw!r}") \
+                from None
+        if threads < 1:
+            raise BackendError(f"TAICHI_SHOCK_THREADS must be an integer >= 1, got {raw!r}")
+    if threads is not None and int(threads) < 1:
+        raise BackendError(f"threads must be >= 1 (CPU threads), got {threads}")
     key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug}
     if _current == key and not force:
         return concrete

@@ -183,10 +183,39 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_bench)
 
 
+def min_bench_particles(phi: float, skin_d: float) -> int:
+    """Fewest particles whose periodic bench cube at ``phi`` holds 3 list cells (side
+    1 + skin, in d) per axis, the neighbour list's least."""
+    return math.ceil(phi * (3.0 * (1.0 + skin_d)) ** 3 / (math.pi / 6.0) * (1.0 + 1e-12))
+
+
+def _bench_arg_errors(args: argparse.Namespace) -> list[str]:
+    """One message per bad option, naming it and its allowed range."""
+    bad = []
+    if not 0.0 < args.phi < 0.5:
+        bad.append(f"--phi must be in (0, 0.5) (a random gas), got {args.phi:g}")
+    if not args.skin > 0.0:
+        bad.append(f"--skin must be > 0 (in particle diameters), got {args.skin:g}")
+    if args.steps < 1:
+        bad.append(f"--steps must be >= 1, got {args.steps}")
+    if args.warmup < 0:
+        bad.append(f"--warmup must be >= 0, got {args.warmup}")
+    if args.threads is not None and args.threads < 1:
+        bad.append(f"--threads must be >= 1, got {args.threads}")
+    if not bad:
+        least = min_bench_particles(args.phi, args.skin)
+        if args.particles < least:
+            bad.append(f"--particles must be >= {least} at --phi {args.phi:g} and --skin "
+                       f"{args.skin:g} (the periodic cube must hold 3 list cells of 1 + skin "
+                       f"per side), got {args.particles}")
+    return bad
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
-    if args.particles < 8 or not 0.0 < args.phi < 0.5 or args.steps < 1:
-        print("taichi-shock bench: need --particles >= 8, 0 < --phi < 0.5, --steps >= 1",
-              file=sys.stderr)
+    bad = _bench_arg_errors(args)
+    if bad:
+        for message in bad:
+            print(f"taichi-shock bench: {message}", file=sys.stderr)
         return 2
     try:
         r = run_bench(args.particles, args.phi, args.steps, args.arch, args.precision,

@@ -152,7 +152,13 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    return int(args.func(args) or 0)
+    from .backend import BackendError
+
+    try:
+        return int(args.func(args) or 0)
+    except BackendError as exc:  # e.g. TAICHI_SHOCK_THREADS=0: one line, not a traceback
+        print(f"taichi-shock {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -58,6 +58,15 @@ def prepare_out_dir(out: Path, resume: bool, overwrite: bool) -> bool:
     return False
 
 
+def _empty_dir(out: Path) -> None:
+    """Remove what a fresh run wrote into ``out`` (empty when it began: prepare_out_dir)."""
+    for child in out.iterdir():
+        if child.is_dir() and not child.is_symlink():
+            shutil.rmtree(child)
+        else:
+            child.unlink()
+
+
 def default_out_dir(scene: Scene) -> Path:
     return Path(scene.output.dir) if scene.output.dir else Path("runs") / scene.name
 
@@ -120,15 +129,19 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     else:
         atomic_write_text(scene_file, scene.to_toml())
 
-    sim = Simulation(scene, arch=arch, precision=precision)
-    total, warm = sim.planned_steps()
-    if steps is not None:
-        total = int(steps)
-        warm = min(warm, total // 2)
-    sim.phase = "warm-up"
-    monitor = StationarityMonitor.for_run(warm, sim.steps_per_flow_through, total)
-
-    writer = HDF5Writer(out / "run.h5", scene, sim.params, resume=resuming)
+    try:
+        sim = Simulation(scene, arch=arch, precision=precision)
+        total, warm = sim.planned_steps()
+        if steps is not None:
+            total = int(steps)
+            warm = min(warm, total // 2)
+        sim.phase = "warm-up"
+        monitor = StationarityMonitor.for_run(warm, sim.steps_per_flow_through, total)
+        writer = HDF5Writer(out / "run.h5", scene, sim.params, resume=resuming)
+    except BaseException:
+        if not resuming:  # a fresh run that could not start: leave its folder as it was
+            _empty_dir(out)
+        raise
     ckpt_dir = out / "checkpoints"
     if resuming:
         loaded = load_latest_checkpoint(ckpt_dir)
@@ -143,9 +156,14 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
         truncate_outputs(out, sim.step_count)
     else:
-        sim.initialise()
-        writer.append_ledger(0, **_counts(sim.ledger))
-        writer.flush()
+        try:
+            sim.initialise()
+            writer.append_ledger(0, **_counts(sim.ledger))
+            writer.flush()
+        except BaseException:  # e.g. interrupted while the inflow batches are generated
+            writer.close()
+            _empty_dir(out)
+            raise
 
     o = scene.output
     stats_every = o.stats_interval

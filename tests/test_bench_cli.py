@@ -86,3 +86,27 @@ def test_json_stdout_is_one_object(command):
                        cwd=Path(__file__).resolve().parents[1])
     assert r.returncode == 0, r.stderr
     assert isinstance(json.loads(r.stdout), dict), r.stdout
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--particles", "10"], "--particles must be >= 21 at --phi 0.3 and --skin 0.1"),
+    (["--phi", "0.9"], "--phi must be in (0, 0.5)"),
+    (["--skin", "0"], "--skin must be > 0"),
+    (["--steps", "0"], "--steps must be >= 1, got 0"),
+    (["--threads", "0"], "--threads must be >= 1, got 0"),
+])
+def test_bench_rejects_bad_options(argv, message, capsys):
+    """Exit 2 before Taichi starts, one line naming the option and its range (a thread
+    count of 0 used to abort inside Taichi's C++)."""
+    assert main(["bench", *argv]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_init_taichi_rejects_zero_threads(monkeypatch):
+    from taichi_shock.backend import init_taichi
+
+    with pytest.raises(ValueError, match="threads must be >= 1"):
+        init_taichi("cpu", "f64", threads=0)
+    monkeypatch.setenv("TAICHI_SHOCK_THREADS", "two")
+    with pytest.raises(ValueError, match="TAICHI_SHOCK_THREADS must be an integer"):
+        init_taichi("cpu", "f64")

@@ -109,3 +109,38 @@ def test_set_override_validated(tmp_path):
     scene.write_text(TINY)
     r = run_cli(str(scene), "--out", str(tmp_path / "o"), "--set", "particles.restitution=1.5")
     assert r.returncode == 2 and "particles.restitution" in r.stderr
+
+
+def test_fresh_run_that_cannot_start_leaves_its_folder_empty(tmp_path, monkeypatch):
+    """A bad backend setting, or an interrupt while the run is set up, leaves the folder as
+    it was (empty), so the next `run` into it needs no --overwrite."""
+    import taichi_shock as ts
+    from taichi_shock.backend import BackendError
+    from taichi_shock.runner import run_scene
+    from taichi_shock.simulation import Simulation
+
+    (tmp_path / "tiny.toml").write_text(TINY)
+    scene = ts.load_scene(tmp_path / "tiny.toml")
+    out = tmp_path / "out"
+    with monkeypatch.context() as m:
+        m.setenv("TAICHI_SHOCK_THREADS", "0")
+        with pytest.raises(BackendError, match="TAICHI_SHOCK_THREADS"):
+            run_scene(scene, out, arch="cpu", progress=False, analyze=False)
+    assert out.is_dir() and not any(out.iterdir())
+
+    def interrupted(self):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Simulation, "initialise", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_scene(scene, out, arch="cpu", progress=False, analyze=False)
+    assert not any(out.iterdir())
+
+
+def test_bad_backend_setting_is_one_line(tmp_path, monkeypatch):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    monkeypatch.setenv("TAICHI_SHOCK_THREADS", "0")
+    r = run_cli(str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"), "--arch", "cpu")
+    assert r.returncode == 2
+    assert "taichi-shock run: TAICHI_SHOCK_THREADS must be an integer >= 1, got '0'" in r.stderr
+    assert "Traceback" not in r.stderr
