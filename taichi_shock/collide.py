@@ -138,9 +138,16 @@ def register(subparsers) -> None:
 
 
 def cmd_collide(args: argparse.Namespace) -> int:
-    if not 0.0 < args.e <= 1.0 or not args.speed > 0.0 or not args.dt > 0.0:
-        print("taichi-shock collide: need 0 < --e <= 1, --speed > 0, --dt > 0",
-              file=sys.stderr)
+    bad = []
+    if not 0.0 < args.e <= 1.0:
+        bad.append(f"--e must be in (0, 1] (the target restitution), got {args.e:g}")
+    if not args.speed > 0.0:
+        bad.append(f"--speed must be > 0 (m/s), got {args.speed:g}")
+    if not args.dt > 0.0:
+        bad.append(f"--dt must be > 0 (s), got {args.dt:g}")
+    if bad:
+        for message in bad:
+            print(f"taichi-shock collide: {message}", file=sys.stderr)
         return 2
     try:
         r = collide(args.e, args.speed, args.dt, args.arch, args.precision, args.x)

@@ -37,7 +37,10 @@ def test_collide_json(arch, capsys):
 
 
 def test_bad_arguments_exit_2(capsys):
-    assert main(["collide", "--e", "1.5", "--speed", "1"]) == 2
+    assert main(["collide", "--e", "1.5", "--speed", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--e must be in (0, 1] (the target restitution), got 1.5" in err
+    assert "--speed must be > 0 (m/s), got -1" in err
     assert main(["bench", "--phi", "0.9"]) == 2
 
 
