@@ -168,6 +168,9 @@ class VerletList:
     would take milliseconds a pass, more than the pass itself."""
     CHECK_GROUP = 64
     """Chunks per group of the parallel check (groups never straddle a slab)."""
+    GPU_CHUNK = 16
+    """Slots per chunk on a GPU (one thread walks a chunk: 16 gives 62,500 threads at 1e6
+    particles); not yet measured on a GPU, ``tools/gpu_chunk_sweep.py`` compares values."""
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None):
@@ -207,7 +210,7 @@ class VerletList:
         arch_is_cuda = ti.lang.impl.current_cfg().arch == ti.cuda
         if chunk is None:
             if arch_is_cuda:
-                chunk = 16
+                chunk = int(self.GPU_CHUNK)
             else:
                 # Taichi's CPU backend runs a loop of <= 512 iterations whose bound is read
                 # from a field on one thread: keep more than 1024 chunks when the state allows

@@ -113,3 +113,19 @@ def test_init_taichi_rejects_zero_threads(monkeypatch):
     monkeypatch.setenv("TAICHI_SHOCK_THREADS", "two")
     with pytest.raises(ValueError, match="TAICHI_SHOCK_THREADS must be an integer"):
         init_taichi("cpu", "f64")
+
+
+def test_gpu_chunk_sweep_tool(arch, capsys):
+    """``tools/gpu_chunk_sweep.py``: one row per chunk length, the same end state for all
+    (the chunks only group the displacement bounds). On a GPU the lengths are really used."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import gpu_chunk_sweep
+
+    assert gpu_chunk_sweep.main(["--particles", "2000", "--steps", "30", "--chunks", "4",
+                                 "32", "--arch", arch, "--json"]) == 0
+    r = _json_out(capsys)
+    assert [row["chunk"] for row in r["rows"]] == [4, 32]
+    assert all(row["end_state_equals_first"] and row["particle_steps_per_s"] > 0
+               for row in r["rows"])
+    if arch == "cuda":
+        assert [row["slots_per_chunk"] for row in r["rows"]] == [4, 32]

@@ -12,7 +12,8 @@
 # Then through the device tool: run(command="bash tools/device_check.sh", carry=[".whl"],
 #   timeout_s=560): the steps' own timeouts add up to 530 s (a device call may last 600 s,
 #   and a task has 15 minutes of device time in all, the machine's start included).
-#   Everything lands in $OUT: gpu.txt, tests.log, bench_*.json, voronoi.txt, summary.txt.
+#   Everything lands in $OUT: gpu.txt, tests.log, bench_*.json, chunk_sweep.txt, voronoi.txt,
+#   summary.txt.
 #   pyvista and dask are not on the device image, so the tests that need them (VTK output,
 #   sweeps) are left out; the rest runs on every arch, cuda too.
 set -u -o pipefail
@@ -30,11 +31,14 @@ timeout 200 python3 -m pytest -q -p no:cacheprovider -o addopts=-ra -k "cuda" --
     tests/ 2>&1 | tee "$OUT/tests.log" | tail -5
 
 # 2. DEM throughput on the bench workload (target: 1e9 particle-steps/s on one H100)
-for n in 50000 1000000 4000000; do
-    case $n in 50000) t=60 ;; 1000000) t=80 ;; *) t=100 ;; esac
+for n in 50000 1000000; do
+    case $n in 50000) t=60 ;; *) t=80 ;; esac
     timeout $t python3 -m taichi_shock.cli bench --arch cuda --particles $n --steps 2000 \
         --json > "$OUT/bench_$n.json" 2> "$OUT/bench_$n.err"
 done
+# the GPU's chunk length (VerletList.GPU_CHUNK, 16 by default, never measured)
+timeout 100 python3 tools/gpu_chunk_sweep.py --arch cuda --particles 1000000 --steps 500 \
+    --chunks 4 8 16 32 > "$OUT/chunk_sweep.txt" 2>&1
 
 # 3. Voronoi: the Taichi backend on the GPU against the host backend on this machine's CPU
 timeout 90 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
@@ -44,11 +48,12 @@ timeout 90 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
 {
     cat "$OUT/gpu.txt"
     tail -3 "$OUT/tests.log"
-    for n in 50000 1000000 4000000; do
+    for n in 50000 1000000; do
         python3 -c "import json; t=open('$OUT/bench_$n.json').read(); \
 d=json.loads(t[t.index('{'):]); print($n, 'particle_steps_per_s %.3g' % d['particle_steps_per_s'])" \
             2>/dev/null \
             || echo "$n bench failed: $(tail -2 "$OUT/bench_$n.err")"
     done
+    tail -6 "$OUT/chunk_sweep.txt"
     tail -12 "$OUT/voronoi.txt"
 } | tee "$OUT/summary.txt"

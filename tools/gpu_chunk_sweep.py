@@ -1,0 +1,85 @@
+#!/usr/bin/env python3
+"""DEM throughput of the bench workload against the GPU's chunk length (benchmark, not a
+test): ``VerletList.GPU_CHUNK`` slots per chunk, one GPU thread per chunk.
+
+    python tools/gpu_chunk_sweep.py --particles 1000000 --steps 500 --chunks 4 8 16 32 \\
+        [--arch cuda] [--json]
+
+Every chunk length runs the same start for the same steps, so the end states must agree bit
+for bit (the chunks only group the displacement bounds, whose min / max are exact): the
+script checks that and prints one row per length. On the CPU the chunk length of ``run()``
+is at least 64 whatever ``GPU_CHUNK`` says, so there the rows differ only by noise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "False")  # --json: stdout is the object
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--particles", type=int, default=1_000_000)
+    ap.add_argument("--steps", type=int, default=500)
+    ap.add_argument("--chunks", type=int, nargs="+", default=[4, 8, 16, 32])
+    ap.add_argument("--arch", default="auto", choices=("auto", "cpu", "cuda"))
+    ap.add_argument("--json", action="store_true", help="one JSON object")
+    a = ap.parse_args(argv)
+    if a.steps < 1 or a.particles < 21 or min(a.chunks) < 1:
+        ap.error("need --steps >= 1, --particles >= 21, --chunks >= 1")
+
+    import numpy as np
+    import taichi as ti
+
+    from taichi_shock.backend import init_taichi
+    from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload
+    from taichi_shock.neighbors import VerletList
+
+    arch = init_taichi(a.arch, "f64")
+    workload = bench_workload(a.particles)
+    rows, first = [], None
+    default = VerletList.GPU_CHUNK
+    try:
+        for chunk in a.chunks:
+            VerletList.GPU_CHUNK = chunk
+            eng = bench_engine(workload)
+            eng.compute_forces()
+            eng.run(WARMUP_STEPS)
+            ti.sync()
+            t0 = time.perf_counter()
+            eng.run(a.steps)
+            ti.sync()
+            wall = time.perf_counter() - t0
+            d = eng.state.to_numpy()
+            end = d["position"][np.argsort(d["pid"])]
+            same = True if first is None else bool(np.array_equal(end, first))
+            first = end if first is None else first
+            rows.append({"chunk": chunk, "slots_per_chunk": eng.nlist.chunk,
+                         "particle_steps_per_s": eng.state.n * a.steps / wall,
+                         "wall_s": wall, "rebuilds": eng.rebuilds,
+                         "end_state_equals_first": same})
+    finally:
+        VerletList.GPU_CHUNK = default
+    out = {"arch": arch, "particles": int(workload.positions_d.shape[0]), "steps": a.steps,
+           "rows": rows}
+    if a.json:
+        print(json.dumps(out))
+    else:
+        print(f"{out['particles']} particles, {a.steps} steps, arch {arch}")
+        for r in rows:
+            print(f"  chunk {r['chunk']:4d} ({r['slots_per_chunk']} slots): "
+                  f"{r['particle_steps_per_s']:.4g} particle-steps/s, {r['rebuilds']} builds, "
+                  f"end state {'equal' if r['end_state_equals_first'] else 'DIFFERENT'}")
+    return 0 if all(r["end_state_equals_first"] for r in rows) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
