@@ -102,6 +102,12 @@ class Box:
 
 
 @ti.func
+def _merged(lo, hi, m2, lo2, hi2, m22):
+    """Two displacement bounds (box corners lo / hi, largest |dx|^2) merged into one."""
+    return ti.min(lo, lo2), ti.max(hi, hi2), ti.max(m2, m22)
+
+
+@ti.func
 def group_of(start: ti.template(), stride, cap, count, slot):
     """The last of ``count`` groups of sorted slots, group k starting at slot
     ``start[min(k * stride, cap)]``, whose start is at or before ``slot`` (binary search;
@@ -775,9 +781,8 @@ class VerletList:
                     hi = -lo
                     m2 = ti.cast(0.0, self.disp_max2.dtype)
                     for c in range(self.group_chunk0[g], self.group_chunk0[g + 1]):
-                        lo = ti.min(lo, self.chunk_lo[c])
-                        hi = ti.max(hi, self.chunk_hi[c])
-                        m2 = ti.max(m2, self.chunk_max2[c])
+                        lo, hi, m2 = _merged(lo, hi, m2, self.chunk_lo[c], self.chunk_hi[c],
+                                             self.chunk_max2[c])
                     self.group_lo[g] = lo
                     self.group_hi[g] = hi
                     self.group_max2[g] = m2
@@ -790,9 +795,8 @@ class VerletList:
                         hi = self.group_hi[g0]
                         m2 = self.group_max2[g0]
                         for g in range(g0 + 1, g1):
-                            lo = ti.min(lo, self.group_lo[g])
-                            hi = ti.max(hi, self.group_hi[g])
-                            m2 = ti.max(m2, self.group_max2[g])
+                            lo, hi, m2 = _merged(lo, hi, m2, self.group_lo[g],
+                                                 self.group_hi[g], self.group_max2[g])
                         self._merge_slab(s, lo, hi, m2)
             ti.loop_config(serialize=True)
             for _ in range(1):
@@ -828,9 +832,8 @@ class VerletList:
                     hi = self.chunk_hi[base + c]
                     m2 = self.chunk_max2[base + c]
                 else:
-                    lo = ti.min(lo, self.chunk_lo[base + c])
-                    hi = ti.max(hi, self.chunk_hi[base + c])
-                    m2 = ti.max(m2, self.chunk_max2[base + c])
+                    lo, hi, m2 = _merged(lo, hi, m2, self.chunk_lo[base + c],
+                                         self.chunk_hi[base + c], self.chunk_max2[base + c])
             if cur >= 0:
                 self._merge_slab(cur, lo, hi, m2)
             self._test_slabs()
@@ -870,9 +873,8 @@ class VerletList:
 
     @ti.func
     def _merge_slab(self, s, lo, hi, m2):
-        self.disp_lo[s] = ti.min(self.disp_lo[s], lo)
-        self.disp_hi[s] = ti.max(self.disp_hi[s], hi)
-        self.disp_max2[s] = ti.max(self.disp_max2[s], m2)
+        self.disp_lo[s], self.disp_hi[s], self.disp_max2[s] = _merged(
+            self.disp_lo[s], self.disp_hi[s], self.disp_max2[s], lo, hi, m2)
 
     @ti.kernel
     def _check(self) -> ti.i32:

@@ -129,6 +129,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     else:
         atomic_write_text(scene_file, scene.to_toml())
 
+    writer = None
     try:
         sim = Simulation(scene, arch=arch, precision=precision)
         total, warm = sim.planned_steps()
@@ -138,8 +139,16 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         sim.phase = "warm-up"
         monitor = StationarityMonitor.for_run(warm, sim.steps_per_flow_through, total)
         writer = HDF5Writer(out / "run.h5", scene, sim.params, resume=resuming)
+        if not resuming:
+            sim.initialise()
+            writer.append_ledger(0, **_counts(sim.ledger))
+            writer.flush()
     except BaseException:
-        if not resuming:  # a fresh run that could not start: leave its folder as it was
+        # a fresh run that could not start (a bad backend setting, an interrupt while the
+        # first inflow batches are made): leave its folder as it was, empty
+        if not resuming:
+            if writer is not None:
+                writer.close()
             _empty_dir(out)
         raise
     ckpt_dir = out / "checkpoints"
@@ -155,15 +164,6 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             monitor.record(sim.step_count, sim.ledger.active)
         writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
         truncate_outputs(out, sim.step_count)
-    else:
-        try:
-            sim.initialise()
-            writer.append_ledger(0, **_counts(sim.ledger))
-            writer.flush()
-        except BaseException:  # e.g. interrupted while the inflow batches are generated
-            writer.close()
-            _empty_dir(out)
-            raise
 
     o = scene.output
     stats_every = o.stats_interval
