@@ -264,6 +264,7 @@ class VerletList:
         self.max_groups = self.max_chunks // self.CHECK_GROUP + self.nslab + 2
         self.group_chunk0 = ti.field(ti.i32, self.max_groups + 1)
         self.slab_group0 = ti.field(ti.i32, self.nslab + 1)
+        self.slab_chunk0 = ti.field(ti.i32, self.nslab + 1)  # a GPU's layout: first chunks
         self.ngroups = ti.field(ti.i32, ())
         self.group_lo = ti.Vector.field(3, dt, self.max_groups)
         self.group_hi = ti.Vector.field(3, dt, self.max_groups)
@@ -700,44 +701,73 @@ class VerletList:
     def _finish_func(self, n, chunk):
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
-        # slabs = contiguous ranges of sorted slots; chunks never straddle a slab
-        ti.loop_config(serialize=True)
-        for _ in range(1):
-            per = self.slab_cells * self.nc[1] * self.nc[2]
-            G = ti.static(self.CHECK_GROUP)
-            w = 0
-            g = 0
-            for s in range(self.nslab):
-                a = self.cell_start[ti.min(s * per, self.ncell)]
-                b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
-                self.slab_start[s] = a
-                self.slab_group0[s] = g
-                k = a
-                m = 0  # chunks in the slab so far
-                while k < b:
-                    if m % G == 0:
-                        self.group_chunk0[g] = w
-                        g += 1
-                    self.chunk_start[w] = k
-                    self.chunk_slab[w] = s
-                    if ti.static(not self.parallel_check):
+        # slabs = contiguous ranges of sorted slots; chunks never straddle a slab; groups
+        # of CHECK_GROUP chunks start at the slab's first chunk
+        per = ti.static(self.slab_cells * self.nc[1] * self.nc[2])
+        G = ti.static(self.CHECK_GROUP)
+        if ti.static(not self.parallel_check):
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                w = 0
+                g = 0
+                for s in range(self.nslab):
+                    a = self.cell_start[ti.min(s * per, self.ncell)]
+                    b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
+                    self.slab_start[s] = a
+                    self.slab_group0[s] = g
+                    k = a
+                    m = 0  # chunks in the slab so far
+                    while k < b:
+                        if m % G == 0:
+                            self.group_chunk0[g] = w
+                            g += 1
+                        self.chunk_start[w] = k
+                        self.chunk_slab[w] = s
                         self._reset_chunk(w)
-                    w += 1
-                    m += 1
-                    k = ti.min(k + chunk, b)
-            self.slab_start[self.nslab] = self.cell_start[self.ncell]
-            self.slab_group0[self.nslab] = g
-            self.chunk_start[w] = self.cell_start[self.ncell]
-            self.group_chunk0[g] = w
-            self.nchunks[None] = w
-            self.ngroups[None] = g
-        if ti.static(self.parallel_check):  # a GPU: not in its one thread's loop above
+                        w += 1
+                        m += 1
+                        k = ti.min(k + chunk, b)
+                self._close_tables(w, g)
+        else:
+            # a GPU: one thread lays out the slabs, the chunks are filled in parallel (one
+            # thread over the ~62,500 chunks of 1e6 particles would take milliseconds)
+            ti.loop_config(serialize=True)
+            for _ in range(1):
+                w = 0
+                g = 0
+                for s in range(self.nslab):
+                    a = self.cell_start[ti.min(s * per, self.ncell)]
+                    b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
+                    self.slab_start[s] = a
+                    self.slab_chunk0[s] = w
+                    self.slab_group0[s] = g
+                    m = (b - a + chunk - 1) // chunk
+                    w += m
+                    g += (m + G - 1) // G
+                self.slab_chunk0[self.nslab] = w
+                self._close_tables(w, g)
             for c in range(self.nchunks[None]):
+                s = group_of(self.slab_chunk0, 1, self.nslab, self.nslab, c)
+                j = c - self.slab_chunk0[s]
+                self.chunk_start[c] = self.slab_start[s] + j * chunk
+                self.chunk_slab[c] = s
+                if j % G == 0:
+                    self.group_chunk0[self.slab_group0[s] + j // G] = c
                 self._reset_chunk(c)
         for s in range(self.nslab):
             self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
             self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
             self.disp_max2[s] = 0.0
+
+    @ti.func
+    def _close_tables(self, w, g):
+        """The sentinels and counts of the slab / chunk / group tables: w chunks, g groups."""
+        self.slab_start[self.nslab] = self.cell_start[self.ncell]
+        self.slab_group0[self.nslab] = g
+        self.chunk_start[w] = self.cell_start[self.ncell]
+        self.group_chunk0[g] = w
+        self.nchunks[None] = w
+        self.ngroups[None] = g
 
     @ti.func
     def _reset_chunk(self, c):

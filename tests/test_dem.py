@@ -301,7 +301,8 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
 
 def test_parallel_check_equals_serial_check(arch, monkeypatch):
     """The rebuild check merged in parallel (chunks into groups, groups into slabs: a GPU's
-    default) fires when the serial merge does, with the same bounds, bit for bit, over
+    default, with the chunk table filled in parallel) builds the same tables as the CPU's
+    serial loop and fires when the serial merge does, with the same bounds, bit for bit, over
     step()'s check (fused with the forces). Groups of 8 chunks, so that every slab holds
     several on every arch (4 particles a chunk here, 16 on a GPU). run()'s plain kernel
     calls the same check (test_step_parts_equal_step_and_run compares the two paths on
@@ -319,8 +320,20 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
         assert eng.nlist.parallel_check is parallel
         eng.compute_forces()
         engines[parallel] = eng
+    def tables(nl):
+        nc, ng = nl.nchunks[None], nl.ngroups[None]
+        return (nc, ng, nl.chunk_start.to_numpy()[: nc + 1], nl.chunk_slab.to_numpy()[:nc],
+                nl.group_chunk0.to_numpy()[: ng + 1], nl.slab_group0.to_numpy(),
+                nl.slab_start.to_numpy())
+
+    def same_tables():  # a GPU lays out the chunks in parallel, the CPU in one loop
+        for a, b in zip(tables(engines[False].nlist), tables(engines[True].nlist),
+                        strict=True):
+            np.testing.assert_array_equal(a, b)
+
     nl = engines[True].nlist
     assert nl.ngroups[None] >= 2 * nl.nslab  # slabs of several groups
+    same_tables()
     bounds = {True: [], False: []}
     for _ in range(300):
         for parallel, eng in engines.items():
@@ -328,6 +341,7 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
             bounds[parallel].append(eng.nlist.last_bound.to_numpy())
     np.testing.assert_array_equal(np.array(bounds[True]), np.array(bounds[False]))
     assert engines[True].rebuilds == engines[False].rebuilds >= 3
+    same_tables()
     ends = [eng.state.to_numpy() for eng in engines.values()]
     for key in ("position", "velocity", "pid"):
         np.testing.assert_array_equal(ends[0][key], ends[1][key])
