@@ -264,7 +264,7 @@ class VerletList:
         self.max_groups = self.max_chunks // self.CHECK_GROUP + self.nslab + 2
         self.group_chunk0 = ti.field(ti.i32, self.max_groups + 1)
         self.slab_group0 = ti.field(ti.i32, self.nslab + 1)
-        self.slab_chunk0 = ti.field(ti.i32, self.nslab + 1)  # a GPU's layout: first chunks
+        self.slab_chunk0 = ti.field(ti.i32, self.nslab + 1)  # first chunk of each slab
         self.ngroups = ti.field(ti.i32, ())
         self.group_lo = ti.Vector.field(3, dt, self.max_groups)
         self.group_hi = ti.Vector.field(3, dt, self.max_groups)
@@ -702,62 +702,47 @@ class VerletList:
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
         # slabs = contiguous ranges of sorted slots; chunks never straddle a slab; groups
-        # of CHECK_GROUP chunks start at the slab's first chunk
+        # of CHECK_GROUP chunks start at the slab's first chunk. One thread lays out the
+        # slabs; the CPU fills their chunks in the same loop, a GPU in parallel after it
+        # (one GPU thread over the ~62,500 chunks of 1e6 particles takes milliseconds)
         per = ti.static(self.slab_cells * self.nc[1] * self.nc[2])
         G = ti.static(self.CHECK_GROUP)
-        if ti.static(not self.parallel_check):
-            ti.loop_config(serialize=True)
-            for _ in range(1):
-                w = 0
-                g = 0
-                for s in range(self.nslab):
-                    a = self.cell_start[ti.min(s * per, self.ncell)]
-                    b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
-                    self.slab_start[s] = a
-                    self.slab_group0[s] = g
-                    k = a
-                    m = 0  # chunks in the slab so far
-                    while k < b:
-                        if m % G == 0:
-                            self.group_chunk0[g] = w
-                            g += 1
-                        self.chunk_start[w] = k
-                        self.chunk_slab[w] = s
-                        self._reset_chunk(w)
-                        w += 1
-                        m += 1
-                        k = ti.min(k + chunk, b)
-                self._close_tables(w, g)
-        else:
-            # a GPU: one thread lays out the slabs, the chunks are filled in parallel (one
-            # thread over the ~62,500 chunks of 1e6 particles would take milliseconds)
-            ti.loop_config(serialize=True)
-            for _ in range(1):
-                w = 0
-                g = 0
-                for s in range(self.nslab):
-                    a = self.cell_start[ti.min(s * per, self.ncell)]
-                    b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
-                    self.slab_start[s] = a
-                    self.slab_chunk0[s] = w
-                    self.slab_group0[s] = g
-                    m = (b - a + chunk - 1) // chunk
-                    w += m
-                    g += (m + G - 1) // G
-                self.slab_chunk0[self.nslab] = w
-                self._close_tables(w, g)
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            w = 0
+            g = 0
+            for s in range(self.nslab):
+                a = self.cell_start[ti.min(s * per, self.ncell)]
+                b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
+                self.slab_start[s] = a
+                self.slab_chunk0[s] = w
+                self.slab_group0[s] = g
+                m = (b - a + chunk - 1) // chunk  # the slab's chunks
+                if ti.static(not self.parallel_check):
+                    for j in range(m):
+                        self._fill_chunk(w + j, s, j, chunk)
+                w += m
+                g += (m + G - 1) // G
+            self.slab_chunk0[self.nslab] = w
+            self._close_tables(w, g)
+        if ti.static(self.parallel_check):
             for c in range(self.nchunks[None]):
                 s = group_of(self.slab_chunk0, 1, self.nslab, self.nslab, c)
-                j = c - self.slab_chunk0[s]
-                self.chunk_start[c] = self.slab_start[s] + j * chunk
-                self.chunk_slab[c] = s
-                if j % G == 0:
-                    self.group_chunk0[self.slab_group0[s] + j // G] = c
-                self._reset_chunk(c)
+                self._fill_chunk(c, s, c - self.slab_chunk0[s], chunk)
         for s in range(self.nslab):
             self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
             self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
             self.disp_max2[s] = 0.0
+
+    @ti.func
+    def _fill_chunk(self, c, s, j, chunk):
+        """Chunk c, the j-th of slab s: its first slot, its slab, its group's start if it
+        opens one, its bounds reset."""
+        self.chunk_start[c] = self.slab_start[s] + j * chunk
+        self.chunk_slab[c] = s
+        if j % ti.static(self.CHECK_GROUP) == 0:
+            self.group_chunk0[self.slab_group0[s] + j // ti.static(self.CHECK_GROUP)] = c
+        self._reset_chunk(c)
 
     @ti.func
     def _close_tables(self, w, g):

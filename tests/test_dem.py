@@ -331,9 +331,24 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
                         strict=True):
             np.testing.assert_array_equal(a, b)
 
+    def groups_partition_slabs(nl):
+        """Groups cut the chunks into consecutive runs of 1..G chunks, each in one slab,
+        the slab's groups [slab_group0[s], slab_group0[s + 1])."""
+        nc, ng = nl.nchunks[None], nl.ngroups[None]
+        slab_of = nl.chunk_slab.to_numpy()[:nc]
+        g0 = nl.group_chunk0.to_numpy()[: ng + 1]
+        sg = nl.slab_group0.to_numpy()
+        assert g0[0] == 0 and g0[-1] == nc
+        assert ((np.diff(g0) >= 1) & (np.diff(g0) <= VerletList.CHECK_GROUP)).all()
+        assert sg[0] == 0 and sg[-1] == ng
+        for slab in range(nl.nslab):
+            for g in range(sg[slab], sg[slab + 1]):
+                assert (slab_of[g0[g]:g0[g + 1]] == slab).all()
+
     nl = engines[True].nlist
     assert nl.ngroups[None] >= 2 * nl.nslab  # slabs of several groups
     same_tables()
+    groups_partition_slabs(nl)
     bounds = {True: [], False: []}
     for _ in range(300):
         for parallel, eng in engines.items():
