@@ -357,6 +357,22 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
     np.testing.assert_array_equal(np.array(bounds[True]), np.array(bounds[False]))
     assert engines[True].rebuilds == engines[False].rebuilds >= 3
     same_tables()
+
+    # every chunk counts: with all bounds empty but one chunk's (a displacement box wider
+    # than the skin), the check must fire, whichever group and slab that chunk is in
+    for eng in engines.values():
+        nl = eng.nlist
+        big = 2.0 * nl.skin
+        for c in range(nl.nchunks[None]):
+            lo = np.full((2 * nl.max_chunks, 3), 1e30)
+            hi = -lo
+            m2 = np.zeros(2 * nl.max_chunks)
+            lo[c], hi[c], m2[c] = -big, big, (2.0 * big) ** 2
+            nl.chunk_lo.from_numpy(lo)
+            nl.chunk_hi.from_numpy(hi)
+            nl.chunk_max2.from_numpy(m2)
+            assert nl.needs_rebuild(), f"chunk {c} ignored (parallel: {nl.parallel_check})"
+        eng.invalidate()
     ends = [eng.state.to_numpy() for eng in engines.values()]
     for key in ("position", "velocity", "pid"):
         np.testing.assert_array_equal(ends[0][key], ends[1][key])
