@@ -723,16 +723,13 @@ class VerletList:
                         self._fill_chunk(w + j, s, j, chunk)
                 w += m
                 g += (m + G - 1) // G
-            self.slab_chunk0[self.nslab] = w
             self._close_tables(w, g)
         if ti.static(self.parallel_check):
             for c in range(self.nchunks[None]):
                 s = group_of(self.slab_chunk0, 1, self.nslab, self.nslab, c)
                 self._fill_chunk(c, s, c - self.slab_chunk0[s], chunk)
         for s in range(self.nslab):
-            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-            self.disp_max2[s] = 0.0
+            self._reset_slab(s)
 
     @ti.func
     def _fill_chunk(self, c, s, j, chunk):
@@ -748,11 +745,19 @@ class VerletList:
     def _close_tables(self, w, g):
         """The sentinels and counts of the slab / chunk / group tables: w chunks, g groups."""
         self.slab_start[self.nslab] = self.cell_start[self.ncell]
+        self.slab_chunk0[self.nslab] = w
         self.slab_group0[self.nslab] = g
         self.chunk_start[w] = self.cell_start[self.ncell]
         self.group_chunk0[g] = w
         self.nchunks[None] = w
         self.ngroups[None] = g
+
+    @ti.func
+    def _reset_slab(self, s):
+        """Slab s's merged displacement bounds to empty."""
+        self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
+        self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
+        self.disp_max2[s] = 0.0
 
     @ti.func
     def _reset_chunk(self, c):
@@ -766,9 +771,7 @@ class VerletList:
     @ti.kernel
     def _reset_bounds(self):
         for s in range(self.nslab):
-            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-            self.disp_max2[s] = 0.0
+            self._reset_slab(s)
 
     @ti.func
     def _pair_bound(self, s, t):
@@ -802,17 +805,14 @@ class VerletList:
                     self.group_hi[g] = hi
                     self.group_max2[g] = m2
             for s in range(self.nslab):
-                if self.flag[None] == 0:
-                    g0 = self.slab_group0[s]
-                    g1 = self.slab_group0[s + 1]
-                    if g1 > g0:
-                        lo = self.group_lo[g0]
-                        hi = self.group_hi[g0]
-                        m2 = self.group_max2[g0]
-                        for g in range(g0 + 1, g1):
-                            lo, hi, m2 = _merged(lo, hi, m2, self.group_lo[g],
-                                                 self.group_hi[g], self.group_max2[g])
-                        self._merge_slab(s, lo, hi, m2)
+                if self.flag[None] == 0:  # an empty slab merges the empty bounds: no-op
+                    lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
+                    hi = -lo
+                    m2 = ti.cast(0.0, self.disp_max2.dtype)
+                    for g in range(self.slab_group0[s], self.slab_group0[s + 1]):
+                        lo, hi, m2 = _merged(lo, hi, m2, self.group_lo[g], self.group_hi[g],
+                                             self.group_max2[g])
+                    self._merge_slab(s, lo, hi, m2)
             ti.loop_config(serialize=True)
             for _ in range(1):
                 if self.flag[None] == 0:
@@ -881,9 +881,7 @@ class VerletList:
         if ti.static(self.nslab >= 3) and glob >= margin:
             flag = 1
         for s in range(self.nslab):
-            self.disp_lo[s] = ti.Vector([1e30, 1e30, 1e30])
-            self.disp_hi[s] = ti.Vector([-1e30, -1e30, -1e30])
-            self.disp_max2[s] = 0.0
+            self._reset_slab(s)
         self.flag[None] = flag
 
     @ti.func

@@ -60,8 +60,9 @@ def main(argv=None) -> int:
             wall = time.perf_counter() - t0
             d = eng.state.to_numpy()
             end = d["position"][np.argsort(d["pid"])]
-            same = True if first is None else bool(np.array_equal(end, first))
-            first = end if first is None else first
+            if first is None:
+                first = end
+            same = bool(np.array_equal(end, first))
             rows.append({"chunk": chunk, "slots_per_chunk": eng.nlist.chunk,
                          "particle_steps_per_s": eng.state.n * a.steps / wall,
                          "wall_s": wall, "rebuilds": eng.rebuilds,
