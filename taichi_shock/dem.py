@@ -186,7 +186,13 @@ class DEMEngine:
     """Taichi's CPU range-for gives each thread a contiguous range of at least this many
     iterations (measured; ``loop_config(block_dim)`` is not honoured there): the pooled
     kernel asks for one such range per thread."""
-    POOL_SUBSTEPS = 32  # most passes per pooled launch (sizes the counters)
+    POOL_SUBSTEPS = 128
+    """Most passes a pooled launch runs (sizes its counters). A launch ends anyway when the
+    rebuild criterion fires, every ~100-130 steps on the bench workload, so 128 leaves
+    about one launch per list build. Each launch costs the host's work around it and the
+    wake-up of the pool's threads: at 1e4 particles on 2 threads 128 against 32 was
+    0.87-0.91 of the time of run() less its rebuilds, at 1e5 1.00
+    (``docs/experiments/s12_attr_ab.py``, session 12)."""
     POOL_RUNS = 128  # most runs of chunks per pass (nchunks // 64 chunks a run: < 128)
     POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
     _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
@@ -194,8 +200,8 @@ class DEMEngine:
     def _pool_workers(self) -> int:
         """Loop iterations of :meth:`_fused_steps_pool` on a CPU runtime: one block per
         thread, or 1 on one thread (a single worker: up to POOL_SUBSTEPS passes a launch
-        instead of the plain kernel's SUBSTEPS, 6-11 % faster at 1e5-1e4 particles);
-        0 on a GPU (the plain :meth:`_fused_steps`)."""
+        instead of the plain kernel's SUBSTEPS: with 32, 6-11 % faster at 1e5-1e4
+        particles); 0 on a GPU (the plain :meth:`_fused_steps`)."""
         cfg = ti.lang.impl.current_cfg()
         if cfg.arch not in (ti.x64, ti.arm64):
             return 0

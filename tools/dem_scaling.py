@@ -10,6 +10,10 @@ steps, then max(500, W / N) timed steps (``--work W``, 5e7; several list rebuild
 ``--repeat`` rounds; each round runs every size once, in turn, so drifting machine load
 weighs on all sizes alike.
 
+The flatness target's measurement is ``--repeat 15 --interleave 100`` (docs/performance.md):
+five rounds sample only ~3 s of the small sizes, and this shared VM's speed changes from one
+second to the next.
+
 ``--interleave P`` measures the same rounds in pieces of P steps, the sizes' pieces
 interleaved (each size gets its next piece when it is the furthest behind in its round), and
 times the total per size over all rounds: every size then sees the same spells of a noisy
