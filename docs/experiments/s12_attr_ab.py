@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
+from ab_engine import restart  # noqa: E402
+
 from taichi_shock.backend import init_taichi  # noqa: E402
 
 init_taichi("cpu", "f64", threads=int(sys.argv[4]))
@@ -60,9 +62,7 @@ start = e.state.to_numpy()
 tot = {k: 0.0 for k in labels}
 ratios = {k: [] for k in labels}
 for b in range(blocks):
-    e.state.load_numpy({"position": start["position"], "velocity": start["velocity"]})
-    e.invalidate()
-    e.compute_forces()
+    restart(e, start)
     for k in labels:
         spent[k] = 0.0
     order = labels[b % len(labels):] + labels[:b % len(labels)]
