@@ -784,6 +784,17 @@ class VerletList:
         return b
 
     @ti.func
+    def _merged_range(self, lo_f: ti.template(), hi_f: ti.template(), m2_f: ti.template(),
+                      a, b):
+        """Bounds k in [a, b) of one table (chunks or groups) merged, from empty bounds."""
+        lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
+        hi = -lo
+        m2 = ti.cast(0.0, self.disp_max2.dtype)
+        for k in range(a, b):
+            lo, hi, m2 = _merged(lo, hi, m2, lo_f[k], hi_f[k], m2_f[k])
+        return lo, hi, m2
+
+    @ti.func
     def check_func(self):
         """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds.
 
@@ -795,23 +806,17 @@ class VerletList:
         if ti.static(self.parallel_check):
             for g in range(self.ngroups[None]):
                 if self.flag[None] == 0:
-                    lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
-                    hi = -lo
-                    m2 = ti.cast(0.0, self.disp_max2.dtype)
-                    for c in range(self.group_chunk0[g], self.group_chunk0[g + 1]):
-                        lo, hi, m2 = _merged(lo, hi, m2, self.chunk_lo[c], self.chunk_hi[c],
-                                             self.chunk_max2[c])
+                    lo, hi, m2 = self._merged_range(self.chunk_lo, self.chunk_hi,
+                                                    self.chunk_max2, self.group_chunk0[g],
+                                                    self.group_chunk0[g + 1])
                     self.group_lo[g] = lo
                     self.group_hi[g] = hi
                     self.group_max2[g] = m2
             for s in range(self.nslab):
                 if self.flag[None] == 0:  # an empty slab merges the empty bounds: no-op
-                    lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
-                    hi = -lo
-                    m2 = ti.cast(0.0, self.disp_max2.dtype)
-                    for g in range(self.slab_group0[s], self.slab_group0[s + 1]):
-                        lo, hi, m2 = _merged(lo, hi, m2, self.group_lo[g], self.group_hi[g],
-                                             self.group_max2[g])
+                    lo, hi, m2 = self._merged_range(self.group_lo, self.group_hi,
+                                                    self.group_max2, self.slab_group0[s],
+                                                    self.slab_group0[s + 1])
                     self._merge_slab(s, lo, hi, m2)
             ti.loop_config(serialize=True)
             for _ in range(1):
