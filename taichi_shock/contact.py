@@ -275,7 +275,7 @@ class ContactForces:
     def check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
         """Rebuild criterion, then the forces unless it fired; returns the flag."""
         self.nl.flag[None] = 0
-        self.nl.check_func()
+        self.nl.check_func(0, 0)
         self.compute_func(n, n_act, csr, True)
         return self.nl.flag[None]
 

@@ -65,6 +65,18 @@ class DEMEngine:
         runs behind the last run it depends on (2: one run of slack, so it seldom waits
         for the run the other thread has in hand); 0: after the whole first pass (the A/B
         of ``tools/dem_pool_ab.py --compare follow``)."""
+        self.stepped_bounds = state.dtype == ti.f64
+        """The rebuild criterion's displacement bounds in run()'s pooled launches: the first
+        pass of a launch measures each chunk's displacements since the build against the
+        build positions, every later pass advances the bounds of the pass before by its
+        own steps (:meth:`VerletList.advance_chunk`). They contain the measured bounds
+        (rounding padded), and on the bench gas they exceed them by ~1e-12 relative, so
+        the list is rebuilt at the same steps; the passes no longer read the build
+        positions (24 bytes a particle). One thread, pooled launches alone, stepped over
+        measured: 0.93-0.95 at 1e6, 0.90 at 1e5, 0.91-0.94 at 1e4, against A/A controls of
+        0.97-1.02 (``docs/experiments/s12_attr_ab.py``, session 13). False (the default in
+        f32, whose rounding pad, ~1e-4 d a pass 500 d from the origin, would eat into the
+        skin): every pass measures."""
         self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
         small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
@@ -126,8 +138,11 @@ class DEMEngine:
         criterion) run in one kernel launch, which stops as soon as the criterion fires;
         the host then rebuilds and goes on. On the CPU the launch is
         :meth:`_fused_steps_pool` (up to POOL_SUBSTEPS passes in a single parallel task, on
-        any number of threads), on a GPU :meth:`_fused_steps`; both give the same result
-        bit for bit."""
+        any number of threads, its criterion on :attr:`stepped_bounds`), on a GPU
+        :meth:`_fused_steps`. Both do the same arithmetic per particle, so they give the
+        same result bit for bit whenever their criteria fire after the same passes (the
+        stepped bounds contain the measured ones and exceed them by ~1e-12 relative on
+        the bench gas: they may fire a pass earlier, never later)."""
         if steps <= 0:
             return
         self.first_half()
@@ -141,10 +156,11 @@ class DEMEngine:
             if workers:
                 m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
                 code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
-                                              self.pool_follow, self.pool_run_min)
+                                              self.pool_follow, self.pool_run_min,
+                                              int(self.stepped_bounds))
             else:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
-                code = self._fused_steps(m, self.dt, self.dt, nl.csr)
+                code = self._fused_steps(m, self.dt, self.dt, nl.csr, int(self.stepped_bounds))
             done = code if code > 0 else -code
             if done % 2 == 1:  # the last pass wrote the second buffers
                 self.integrator.copy_back(nl.n_active, self._xb, self._vb)
@@ -158,25 +174,30 @@ class DEMEngine:
 
     @ti.kernel
     def _fused_steps(self, m: ti.template(), h: ti.template(), dt: ti.template(),
-                     csr: ti.template()) -> ti.i32:
+                     csr: ti.template(), stepped_bounds: ti.i32) -> ti.i32:
         """m x (forces + kick + drift, criterion), alternating between the state's position /
         velocity and the second buffers; returns the number of passes done, negated when the
-        criterion fired after the last one (its positions need a rebuild)."""
+        criterion fired after the last one (its positions need a rebuild). With
+        ``stepped_bounds`` (:attr:`stepped_bounds`) the passes after the first bound their
+        steps instead of their displacements since the build."""
         self.nlist.flag[None] = 0
         self.substeps[None] = 0
         st = self.state
         for s in ti.static(range(m)):
             if self.nlist.flag[None] == 0:
                 self.substeps[None] += 1
+            stepped = 0
+            if ti.static(s > 0):
+                stepped = stepped_bounds
             if ti.static(s % 2 == 0):
                 self.integrator.force_kick_drift_func(self.nlist, self.forces, csr, h, dt,
                                                       st.position, st.velocity,
-                                                      self._xb, self._vb)
+                                                      self._xb, self._vb, stepped)
             else:
                 self.integrator.force_kick_drift_func(self.nlist, self.forces, csr, h, dt,
                                                       self._xb, self._vb,
-                                                      st.position, st.velocity)
-            self.nlist.check_func()
+                                                      st.position, st.velocity, stepped)
+            self.nlist.check_func(stepped, stepped_bounds)
         code = self.substeps[None]
         if self.nlist.flag[None] != 0:
             code = -code
@@ -280,7 +301,7 @@ class DEMEngine:
     @ti.kernel
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
                           csr: ti.template(), workers: ti.i32, follow: ti.i32,
-                          run_min: ti.i32) -> ti.i32:
+                          run_min: ti.i32, stepped_bounds: ti.i32) -> ti.i32:
         """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
         passes and their rebuild checks run inside a single range-for, so the thread pool
         is woken once per launch instead of once per pass (that wake-up is most of a
@@ -305,7 +326,12 @@ class DEMEngine:
         is discarded: its writes went to the first pass's inputs, and the result is the
         first pass's output. Each particle's arithmetic is that of :meth:`_fused_steps`,
         and the check merges per-chunk bounds with min / max, so the result is the same
-        bit for bit."""
+        bit for bit as long as the criterion fires after the same passes.
+
+        With ``stepped_bounds`` (:attr:`stepped_bounds`) every pass but the launch's first
+        bounds its chunks' steps dt v instead of their displacements since the build, and
+        the check adds them to the bounds it kept from the pass before
+        (:meth:`VerletList.check_body`)."""
         nl = self.nlist
         st = self.state
         pad = ti.static(self._PAD)
@@ -350,26 +376,32 @@ class DEMEngine:
                                 if self._pool_delay(got):
                                     got = -1
                                 got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
+                    stepped = 0  # the launch's first pass measures, the others step
+                    if stepped_bounds != 0 and (p == 1 or s > 0):
+                        stepped = 1
                     for c in range(r * run, ti.min((r + 1) * run, nch)):
                         if p == 0:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, st.position, st.velocity,
-                                self._xb, self._vb, 0)
+                                self._xb, self._vb, 0, stepped)
                         else:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, self._xb, self._vb,
-                                st.position, st.velocity, 1)
+                                st.position, st.velocity, 1, stepped)
                     if p == 0:
                         ti.atomic_add(self._sync[(2 * S + 2 + r) * pad], 1)
                     if ti.atomic_add(self._sync[(S + s) * pad], 1) + 1 == nitems:
                         # the sweep is complete: this thread is its last
                         nxt = s + 1
-                        nl.check_body(0)
+                        st0 = 0
+                        if stepped_bounds != 0 and s > 0:
+                            st0 = 1
+                        nl.check_body(0, st0, stepped_bounds)
                         if nl.flag[None] != 0:
                             self._sync[(2 * S + 1) * pad] = 2 * s + 1
                             nxt = S
                         elif two == 1:
-                            nl.check_body(1)
+                            nl.check_body(1, stepped_bounds, stepped_bounds)
                             if nl.flag[None] != 0:
                                 self._sync[(2 * S + 1) * pad] = 2 * s + 2
                                 nxt = S

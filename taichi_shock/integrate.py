@@ -24,6 +24,9 @@ class VelocityVerlet:
         self.lo = box.lower
         self.length = box.lengths
         self.periodic = box.periodic
+        # the largest coordinate magnitude a wrapped position can have on a periodic axis
+        self.wrapped_reach = max([max(abs(self.lo[a]), abs(self.lo[a] + self.length[a]))
+                                  for a in range(3) if self.periodic[a]], default=0.0)
 
     @ti.func
     def wrap(self, x):
@@ -91,7 +94,8 @@ class VelocityVerlet:
     @ti.func
     def force_kick_drift_func(self, nl: ti.template(), forces: ti.template(), csr: ti.template(),
                               h: ti.template(), dt: ti.template(), x_in: ti.template(),
-                              v_in: ti.template(), x_out: ti.template(), v_out: ti.template()):
+                              v_in: ti.template(), x_out: ti.template(), v_out: ti.template(),
+                              stepped):
         """One fused pass over the sorted active slots (chunks of ``nl``), unless ``nl.flag``
         is set: f = contact force from (x_in, v_in) (not stored); v_out = v_in + h f;
         x_out = wrap(x_in + dt v_out); the displacement bounds as in the tracked drift.
@@ -99,19 +103,24 @@ class VelocityVerlet:
         Reading one buffer pair and writing the other keeps every particle's force computed
         from the old positions and velocities of its neighbours, whatever the thread order,
         so the arithmetic per particle is that of a force pass followed by a kick-drift pass.
-        Slots in chunks are active (the sort puts holes after them)."""
+        Slots in chunks are active (the sort puts holes after them). The displacement
+        bounds into set 0, measured or (``stepped``) of the steps, as in
+        :meth:`force_kick_drift_chunk`."""
         for c in range(nl.nchunks[None]):
             if nl.flag[None] == 0:
                 self.force_kick_drift_chunk(nl, forces, csr, h, dt, c, x_in, v_in, x_out, v_out,
-                                            0)
+                                            0, stepped)
 
     @ti.func
     def force_kick_drift_chunk(self, nl: ti.template(), forces: ti.template(),
                                csr: ti.template(), h: ti.template(), dt: ti.template(), c,
                                x_in: ti.template(), v_in: ti.template(), x_out: ti.template(),
-                               v_out: ti.template(), par):
+                               v_out: ti.template(), par, stepped):
         """:meth:`force_kick_drift_func` for chunk ``c`` alone (one thread), its displacement
-        bounds into the list's chunk-bound set ``par``.
+        bounds into the list's chunk-bound set ``par``: of the displacements since the build,
+        measured against the build positions (``stepped`` 0), or (``stepped`` 1) of this
+        pass's steps dt v, padded for rounding, which reads no build positions: the check
+        adds them to the bounds of the pass before (``VerletList.check_body``).
 
         The force itself is not stored: only the kick uses it, and whoever ends a run of
         fused passes computes the forces of the final positions anyway (``DEMEngine.run``);
@@ -119,15 +128,40 @@ class VelocityVerlet:
         lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
         hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
         m2 = ti.cast(0.0, self.state.dtype)
-        for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-            xi = x_in[i]
-            f = forces.row_force(i, xi, x_in, v_in, csr)
-            v = v_in[i] + h * f
-            v_out[i] = v
-            x = self.wrap(xi + dt * v)
-            x_out[i] = x
-            lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
-        nl.track_chunk(c, lo, hi, m2, par)
+        if stepped == 0:
+            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+                xi = x_in[i]
+                f = forces.row_force(i, xi, x_in, v_in, csr)
+                v = v_in[i] + h * f
+                v_out[i] = v
+                x = self.wrap(xi + dt * v)
+                x_out[i] = x
+                lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
+            nl.track_chunk(c, lo, hi, m2, par)
+        else:
+            # the largest coordinate magnitude: known on periodic axes (positions are wrapped)
+            reach = ti.cast(ti.static(self.wrapped_reach), self.state.dtype)
+            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+                xi = x_in[i]
+                f = forces.row_force(i, xi, x_in, v_in, csr)
+                v = v_in[i] + h * f
+                v_out[i] = v
+                s = dt * v
+                x = self.wrap(xi + s)
+                x_out[i] = x
+                lo = ti.min(lo, s)
+                hi = ti.max(hi, s)
+                m2 = ti.max(m2, s.dot(s))
+                for a in ti.static(range(3)):
+                    if ti.static(not self.periodic[a]):
+                        reach = ti.max(reach, ti.max(ti.abs(xi[a]), ti.abs(x[a])))
+            # the stored position moved by dt v up to the rounding of the new position and
+            # of a wrap: 2 u reach an axis, u the unit roundoff (the compiler may also
+            # evaluate x_new - x_old as dt v)
+            pad = ti.static(2.0 * (2.0 ** -53 if self.state.dtype == ti.f64 else 2.0 ** -24))
+            e = pad * (reach + ti.sqrt(m2))
+            r = (ti.sqrt(m2) + 2.0 * e) * (1.0 + pad)
+            nl.track_chunk(c, lo - e, hi + e, r * r, par)
 
     @ti.kernel
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):

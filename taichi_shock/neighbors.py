@@ -52,6 +52,15 @@ one slab: each chunk reduces in registers and stores its 7 bounds, no atomics) a
 serial pass per step that merges the chunks into their slabs and tests the slabs (on a GPU
 the merge runs in parallel, chunks into groups and groups into slabs, before the serial
 test: :attr:`VerletList.PARALLEL_CHECK`).
+
+A chunk's bounds need not be measured against the build positions at every step: if its
+displacements lay in a box B and had lengths up to m at one check, and this step's
+displacements dt v lie in a box S with lengths up to m_S, they now lie in B + S (the
+Minkowski sum: add the corners) with lengths up to m + m_S. ``DEMEngine.run``'s pooled
+passes after a launch's first do that (``DEMEngine.stepped_bounds``): the step bounds are
+padded for the rounding of the positions and the sums for their own, so the result still
+contains the measured bounds, and the passes read no build positions. Per chunk of 64 slots
+the sum stays tight: a chunk's fastest particle is mostly the one that has moved furthest.
 """
 
 import math
@@ -256,6 +265,11 @@ class VerletList:
         self.chunk_lo = ti.Vector.field(3, dt, 2 * self.max_chunks)
         self.chunk_hi = ti.Vector.field(3, dt, 2 * self.max_chunks)
         self.chunk_max2 = ti.field(dt, 2 * self.max_chunks)
+        # each chunk's displacement bounds kept by a check for the next one's stepped
+        # bounds (check_body)
+        self.kept_lo = ti.Vector.field(3, dt, self.max_chunks)
+        self.kept_hi = ti.Vector.field(3, dt, self.max_chunks)
+        self.kept_max2 = ti.field(dt, self.max_chunks)
         # the parallel check's groups of chunks (CHECK_GROUP at most, within one slab):
         # group g holds chunks [group_chunk0[g], group_chunk0[g + 1]), slab s the groups
         # [slab_group0[s], slab_group0[s + 1])
@@ -331,7 +345,10 @@ class VerletList:
             n = f.n if isinstance(f, ti.MatrixField) else 1
             per_slot += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
         cells = (2 * (self.ncell + 2) * 4) / self.capacity
-        return per_slot + cells
+        # per chunk: two sets of displacement bounds and the kept one (7 floats each), its
+        # first slot and slab
+        chunks = (3 * 7 * fb + 2 * 4) * self.max_chunks / self.capacity
+        return per_slot + cells + chunks
 
     # ------------------------------------------------------------------ host API
     def rebuild(self, chunk: int | None = None) -> None:
@@ -783,20 +800,11 @@ class VerletList:
             b = ti.min(diag, ti.sqrt(self.disp_max2[s]) + ti.sqrt(self.disp_max2[t]))
         return b
 
-    @ti.func
-    def _merged_range(self, lo_f: ti.template(), hi_f: ti.template(), m2_f: ti.template(),
-                      a, b):
-        """Bounds k in [a, b) of one table (chunks or groups) merged, from empty bounds."""
-        lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
-        hi = -lo
-        m2 = ti.cast(0.0, self.disp_max2.dtype)
-        for k in range(a, b):
-            lo, hi, m2 = _merged(lo, hi, m2, lo_f[k], hi_f[k], m2_f[k])
-        return lo, hi, m2
 
     @ti.func
-    def check_func(self):
+    def check_func(self, stepped, keep):
         """The rebuild criterion (module docstring) into ``flag[None]``; resets the bounds.
+        On the chunk bounds of set 0, ``stepped`` and ``keep`` as in :meth:`check_body`.
 
         Callers reset ``flag[None] = 0`` first; a set flag is left alone (multi-step
         kernels skip everything after it fired). A serial task of its own, or with
@@ -806,17 +814,15 @@ class VerletList:
         if ti.static(self.parallel_check):
             for g in range(self.ngroups[None]):
                 if self.flag[None] == 0:
-                    lo, hi, m2 = self._merged_range(self.chunk_lo, self.chunk_hi,
-                                                    self.chunk_max2, self.group_chunk0[g],
-                                                    self.group_chunk0[g + 1])
+                    lo, hi, m2 = self._merged_range(self.group_chunk0[g],
+                                                    self.group_chunk0[g + 1], 0, stepped, keep)
                     self.group_lo[g] = lo
                     self.group_hi[g] = hi
                     self.group_max2[g] = m2
             for s in range(self.nslab):
                 if self.flag[None] == 0:  # an empty slab merges the empty bounds: no-op
-                    lo, hi, m2 = self._merged_range(self.group_lo, self.group_hi,
-                                                    self.group_max2, self.slab_group0[s],
-                                                    self.slab_group0[s + 1])
+                    lo, hi, m2 = self._merged_range(self.slab_group0[s],
+                                                    self.slab_group0[s + 1], -1, 0, 0)
                     self._merge_slab(s, lo, hi, m2)
             ti.loop_config(serialize=True)
             for _ in range(1):
@@ -825,13 +831,34 @@ class VerletList:
         else:
             ti.loop_config(serialize=True)
             for _ in range(1):
-                self.check_body(0)
+                self.check_body(0, stepped, keep)
 
     @ti.func
-    def check_body(self, par):
+    def _merged_range(self, a, b, par: ti.template(), stepped, keep):
+        """Bounds k in [a, b) of one table merged, from empty bounds: the groups' (``par``
+        -1), or the chunks' of set ``par`` (:meth:`_chunk_bounds`)."""
+        lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
+        hi = -lo
+        m2 = ti.cast(0.0, self.disp_max2.dtype)
+        for k in range(a, b):
+            if ti.static(par < 0):
+                lo, hi, m2 = _merged(lo, hi, m2, self.group_lo[k], self.group_hi[k],
+                                     self.group_max2[k])
+            else:
+                klo, khi, km2 = self._chunk_bounds(k, par, stepped, keep)
+                lo, hi, m2 = _merged(lo, hi, m2, klo, khi, km2)
+        return lo, hi, m2
+
+    @ti.func
+    def check_body(self, par, stepped, keep):
         """:meth:`check_func`'s work on the chunk bounds of set ``par`` (0 or 1), for a
         caller already inside a loop body (one thread: the last finisher of a sweep in the
-        pooled multi-step kernel)."""
+        pooled multi-step kernel).
+
+        With ``stepped`` 1 the chunk bounds are those of one pass's steps, not of the
+        displacements since the build: each chunk's displacement bounds are then its
+        bounds at the check before (which kept them) plus these (:meth:`_stepped_chunk`).
+        With ``keep`` 1 they are kept for the next check."""
         if self.flag[None] == 0:  # once fired, it stays fired until reset
             # chunks of one slab are consecutive: merge each run of them in registers and
             # store the slab once (a load and store of the slab per chunk chained every
@@ -841,22 +868,56 @@ class VerletList:
             lo = ti.Vector([1e30, 1e30, 1e30], dt=self.disp_lo.dtype)
             hi = -lo
             m2 = ti.cast(0.0, self.disp_max2.dtype)
-            base = par * self.max_chunks
             for c in range(self.nchunks[None]):
                 sc = self.chunk_slab[c]
+                clo, chi, cm2 = self._chunk_bounds(c, par, stepped, keep)
                 if sc != cur:
                     if cur >= 0:
                         self._merge_slab(cur, lo, hi, m2)
                     cur = sc
-                    lo = self.chunk_lo[base + c]
-                    hi = self.chunk_hi[base + c]
-                    m2 = self.chunk_max2[base + c]
+                    lo = clo
+                    hi = chi
+                    m2 = cm2
                 else:
-                    lo, hi, m2 = _merged(lo, hi, m2, self.chunk_lo[base + c],
-                                         self.chunk_hi[base + c], self.chunk_max2[base + c])
+                    lo, hi, m2 = _merged(lo, hi, m2, clo, chi, cm2)
             if cur >= 0:
                 self._merge_slab(cur, lo, hi, m2)
             self._test_slabs()
+
+    @ti.func
+    def _chunk_bounds(self, c, par, stepped, keep):
+        """Chunk c's displacement bounds from its set ``par``: as stored, or with
+        ``stepped`` advanced from the kept ones (:meth:`_stepped_chunk`); kept with
+        ``keep``."""
+        b = par * self.max_chunks + c
+        lo = self.chunk_lo[b]
+        hi = self.chunk_hi[b]
+        m2 = self.chunk_max2[b]
+        if stepped != 0:
+            lo, hi, m2 = self._stepped_chunk(c, lo, hi, m2)
+        if keep != 0:
+            self.kept_lo[c] = lo
+            self.kept_hi[c] = hi
+            self.kept_max2[c] = m2
+        return lo, hi, m2
+
+    @ti.func
+    def _stepped_chunk(self, c, ls, hs, m2s):
+        """Chunk c's displacement bounds: its kept ones advanced by one pass's step bounds
+        (ls, hs, m2s), which cover the rounding of the positions.
+
+        A particle's displacement was d in the kept bounds and is now d + s: it lies in
+        [lo_d + ls, hi_d + hs] and |d + s| <= |d| + |s|. These sums are widened by a few
+        units in the last place of their terms. (Chunks are never empty.)"""
+        u = ti.static(8.0 * (2.0 ** -53 if self.disp_lo.dtype == ti.f64 else 2.0 ** -24))
+        la = self.kept_lo[c]
+        ha = self.kept_hi[c]
+        ra = ti.sqrt(self.kept_max2[c])
+        rs = ti.sqrt(m2s)
+        e = u * (ti.max(ti.max(la.norm(), ha.norm()), ra) +
+                 ti.max(ti.max(ls.norm(), hs.norm()), rs))
+        r = (ra + rs + e) * (1.0 + u)
+        return la + ls - e, ha + hs + e, r * r
 
     @ti.func
     def _test_slabs(self):
@@ -897,7 +958,7 @@ class VerletList:
     @ti.kernel
     def _check(self) -> ti.i32:
         self.flag[None] = 0
-        self.check_func()
+        self.check_func(0, 0)
         return self.flag[None]
 
     @ti.func

@@ -299,6 +299,59 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
             np.testing.assert_array_equal(a, b, err_msg=f"pool iterations {mode}")
 
 
+@pytest.mark.parametrize("box,kernel", [("cube", "pooled"), ("channel", "pooled"),
+                                        ("cube", "plain, parallel check")])
+def test_stepped_bounds_contain_measured_displacements(arch, monkeypatch, box, kernel):
+    """run()'s passes after a launch's first bound their steps dt v instead of measuring
+    each displacement against its build position, and the check adds those bounds to the
+    chunks' bounds of the check before. After 120 passes (no rebuild: a wide skin), every
+    particle's measured displacement lies in its chunk's bounds, in a colliding gas whose
+    particles start at the periodic faces (so they wrap). And the stepped criterion is
+    close to the measured one (same start, every pass measured). The CPU's pooled kernel
+    (one launch), and the GPU's plain kernel with its parallel check (launches of
+    SUBSTEPS passes)."""
+    from taichi_shock.neighbors import VerletList
+
+    if kernel == "pooled" and arch != "cpu":
+        pytest.skip("the pooled kernel is the CPU's")
+    if kernel != "pooled":
+        monkeypatch.setattr(DEMEngine, "_pool_workers", lambda self: 0)
+        monkeypatch.setattr(VerletList, "PARALLEL_CHECK", True)
+    x, v, L = _lattice_gas(9, 1.02, 2.0, seed=4)
+    x = (x + 0.5 * 1.02 - 0.004) % L  # a layer 0.004 d inside the upper faces
+    if box == "cube":
+        b = Box.periodic_cube(L)
+    else:
+        b = Box((-2.0, 0.0, 0.0), (L + 2.0, L, L), (False, True, True))
+    state = ParticleState(len(x))
+    eng = DEMEngine(state, table1_contact(0.7), b, dt=DT, skin=0.6)
+    nl = eng.nlist
+    bounds = {}
+    for stepped in (True, False):
+        eng.stepped_bounds = stepped
+        state.load_numpy({"position": x, "velocity": v})
+        eng.invalidate()
+        eng.compute_forces()
+        r0 = nl.rebuilds
+        eng.run(121)  # the first half-step, then 120 passes (15 x SUBSTEPS)
+        assert nl.rebuilds == r0, "the criterion fired: widen the skin"
+        bounds[stepped] = nl.last_bound.to_numpy()
+        if stepped:
+            n = nl.n_active
+            cs = nl.chunk_start.to_numpy()[: nl.nchunks[None] + 1]
+            c = np.searchsorted(cs, np.arange(n), side="right") - 1
+            lo, hi = nl.kept_lo.to_numpy()[c], nl.kept_hi.to_numpy()[c]
+            m2 = nl.kept_max2.to_numpy()[c]
+            pos, ref = state.position.to_numpy()[:n], nl.x_ref.to_numpy()[:n]
+            d = minimum_image(pos - ref, b)
+            assert ((lo <= d) & (d <= hi)).all()
+            assert (np.einsum("ij,ij->i", d, d) <= m2).all()
+            assert (np.abs(pos - ref) > 0.5 * L).any(axis=1).sum() >= 20  # wrapped
+            assert np.sqrt(m2).max() > 0.05  # the particles moved some way
+    assert (bounds[True] >= bounds[False]).all()
+    assert (bounds[True] <= 1.05 * bounds[False]).all(), bounds
+
+
 def test_parallel_check_equals_serial_check(arch, monkeypatch):
     """The rebuild check merged in parallel (chunks into groups, groups into slabs: a GPU's
     default, with the chunk table filled in parallel) builds the same tables as the CPU's

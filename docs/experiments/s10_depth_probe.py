@@ -139,7 +139,8 @@ def run_pass(j, r):
                 if ti.static(a != b):
                     if src == a and dst == b:
                         itg.force_kick_drift_chunk(nl, fo, nl.csr, h, h, c, PAIRS[a][0],
-                                                   PAIRS[a][1], PAIRS[b][0], PAIRS[b][1], 0)
+                                                   PAIRS[a][1], PAIRS[b][0], PAIRS[b][1], 0,
+                                                   0)
 
 
 @ti.kernel

@@ -41,7 +41,7 @@ def many(reps: ti.i32):
             if ti.static(OLD):
                 nl.check_body()
             else:
-                nl.check_body(0)
+                nl.check_body(0, 0, 0)  # (0) in trees before session 13's stepped bounds
 
 
 many(10)

@@ -61,10 +61,10 @@ def run_pass(par: ti.template(), r, run, nch):
     for c in range(r * run, ti.min((r + 1) * run, nch)):
         if ti.static(par == 0):
             itg.force_kick_drift_chunk(nl, fo, nl.csr, h, h, c, st.position, st.velocity,
-                                       e._xb, e._vb, 0)
+                                       e._xb, e._vb, 0, 0)
         else:
             itg.force_kick_drift_chunk(nl, fo, nl.csr, h, h, c, e._xb, e._vb,
-                                       st.position, st.velocity, 0)
+                                       st.position, st.velocity, 0, 0)
 
 
 @ti.func
