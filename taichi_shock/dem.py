@@ -66,16 +66,17 @@ class DEMEngine:
         for the run the other thread has in hand); 0: after the whole first pass (the A/B
         of ``tools/dem_pool_ab.py --compare follow``)."""
         self.stepped_bounds = state.dtype == ti.f64
-        """The rebuild criterion's displacement bounds in run()'s pooled launches: the first
-        pass of a launch measures each chunk's displacements since the build against the
-        build positions, every later pass advances the bounds of the pass before by its
-        own steps (:meth:`VerletList.advance_chunk`). They contain the measured bounds
-        (rounding padded), and on the bench gas they exceed them by ~1e-12 relative, so
-        the list is rebuilt at the same steps; the passes no longer read the build
-        positions (24 bytes a particle). One thread, pooled launches alone, stepped over
-        measured: 0.93-0.95 at 1e6, 0.90 at 1e5, 0.91-0.94 at 1e4, against A/A controls of
-        0.97-1.02 (``docs/experiments/s12_attr_ab.py``, session 13). False (the default in
-        f32, whose rounding pad, ~1e-4 d a pass 500 d from the origin, would eat into the
+        """The rebuild criterion's displacement bounds in run()'s launches (pooled or
+        plain): the first pass of a launch measures each chunk's displacements since the
+        build against the build positions; every later pass bounds only its own steps dt v,
+        and the check adds those to the bounds it kept from the pass before
+        (:meth:`VerletList.check_body`). The result contains the measured bounds (rounding
+        padded); on the bench gas it exceeds them by ~1e-12 relative, so the list is
+        rebuilt at the same steps. The passes no longer load the build positions (24 bytes
+        a particle) nor correct their image. Pooled launches alone, stepped over measured:
+        0.83-0.94 at 1e4-1e6 on 1 and 2 threads, against A/A controls of 0.99-1.05
+        (``docs/experiments/s12_attr_ab.py``, session 13). False (the default in f32,
+        whose rounding pad, ~1e-4 d a pass 500 d from the origin, would eat into the
         skin): every pass measures."""
         self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:

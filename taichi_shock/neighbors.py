@@ -56,8 +56,8 @@ test: :attr:`VerletList.PARALLEL_CHECK`).
 A chunk's bounds need not be measured against the build positions at every step: if its
 displacements lay in a box B and had lengths up to m at one check, and this step's
 displacements dt v lie in a box S with lengths up to m_S, they now lie in B + S (the
-Minkowski sum: add the corners) with lengths up to m + m_S. ``DEMEngine.run``'s pooled
-passes after a launch's first do that (``DEMEngine.stepped_bounds``): the step bounds are
+Minkowski sum: add the corners) with lengths up to m + m_S. ``DEMEngine.run``'s passes
+after a launch's first do that (``DEMEngine.stepped_bounds``): the step bounds are
 padded for the rounding of the positions and the sums for their own, so the result still
 contains the measured bounds, and the passes read no build positions. Per chunk of 64 slots
 the sum stays tight: a chunk's fastest particle is mostly the one that has moved furthest.
@@ -799,7 +799,6 @@ class VerletList:
             diag = (hi - lo).norm()
             b = ti.min(diag, ti.sqrt(self.disp_max2[s]) + ti.sqrt(self.disp_max2[t]))
         return b
-
 
     @ti.func
     def check_func(self, stepped, keep):
