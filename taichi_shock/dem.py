@@ -361,6 +361,9 @@ class DEMEngine:
                 if 2 * s + 1 < m:
                     two = 1
                 nitems = R * (1 + two)
+                first = 0  # the launch's first pass measures its bounds, later ones step
+                if s > 0:
+                    first = stepped_bounds
                 q = ti.atomic_add(self._sync[s * pad], 1)
                 while q < nitems:
                     p = 0
@@ -377,9 +380,9 @@ class DEMEngine:
                                 if self._pool_delay(got):
                                     got = -1
                                 got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
-                    stepped = 0  # the launch's first pass measures, the others step
-                    if stepped_bounds != 0 and (p == 1 or s > 0):
-                        stepped = 1
+                    stepped = first
+                    if p == 1:
+                        stepped = stepped_bounds
                     for c in range(r * run, ti.min((r + 1) * run, nch)):
                         if p == 0:
                             self.integrator.force_kick_drift_chunk(
@@ -394,10 +397,7 @@ class DEMEngine:
                     if ti.atomic_add(self._sync[(S + s) * pad], 1) + 1 == nitems:
                         # the sweep is complete: this thread is its last
                         nxt = s + 1
-                        st0 = 0
-                        if stepped_bounds != 0 and s > 0:
-                            st0 = 1
-                        nl.check_body(0, st0, stepped_bounds)
+                        nl.check_body(0, first, stepped_bounds)
                         if nl.flag[None] != 0:
                             self._sync[(2 * S + 1) * pad] = 2 * s + 1
                             nxt = S

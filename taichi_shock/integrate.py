@@ -14,6 +14,8 @@ one pass (``v += dt f; x += dt v``), which is the same arithmetic up to rounding
 
 import taichi as ti
 
+from .neighbors import unit_roundoff
+
 
 @ti.data_oriented
 class VelocityVerlet:
@@ -158,7 +160,7 @@ class VelocityVerlet:
             # the stored position moved by dt v up to the rounding of the new position and
             # of a wrap: 2 u reach an axis, u the unit roundoff (the compiler may also
             # evaluate x_new - x_old as dt v)
-            pad = ti.static(2.0 * (2.0 ** -53 if self.state.dtype == ti.f64 else 2.0 ** -24))
+            pad = ti.static(2.0 * unit_roundoff(self.state.dtype))
             e = pad * (reach + ti.sqrt(m2))
             r = (ti.sqrt(m2) + 2.0 * e) * (1.0 + pad)
             nl.track_chunk(c, lo - e, hi + e, r * r, par)

@@ -110,6 +110,11 @@ class Box:
         return cls((x_lo, 0.0, 0.0), (x_hi, width, width), (False, True, True))
 
 
+def unit_roundoff(dtype) -> float:
+    """The unit roundoff u of a Taichi float type: |fl(x) - x| <= u |x|."""
+    return 2.0 ** -53 if dtype == ti.f64 else 2.0 ** -24
+
+
 @ti.func
 def _merged(lo, hi, m2, lo2, hi2, m22):
     """Two displacement bounds (box corners lo / hi, largest |dx|^2) merged into one."""
@@ -908,7 +913,7 @@ class VerletList:
         A particle's displacement was d in the kept bounds and is now d + s: it lies in
         [lo_d + ls, hi_d + hs] and |d + s| <= |d| + |s|. These sums are widened by a few
         units in the last place of their terms. (Chunks are never empty.)"""
-        u = ti.static(8.0 * (2.0 ** -53 if self.disp_lo.dtype == ti.f64 else 2.0 ** -24))
+        u = ti.static(8.0 * unit_roundoff(self.disp_lo.dtype))
         la = self.kept_lo[c]
         ha = self.kept_hi[c]
         ra = ti.sqrt(self.kept_max2[c])
