@@ -75,6 +75,8 @@ def test_scaling_tool_interleaved_rounds(cpu64, capsys):
         first, second = row["end_kinetic_per_round"]
         assert first > 0 and second == first
         assert row["ns_per_particle_step"] > 0
+        if Path("/proc/stat").exists():  # the hypervisor's share of the pieces' CPU time
+            assert 0.0 <= row["steal_share"] <= 1.0
     assert r["spread"] >= 0
 
 

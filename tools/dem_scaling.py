@@ -19,7 +19,11 @@ interleaved (each size gets its next piece when it is the furthest behind in its
 times the total per size over all rounds: every size then sees the same spells of a noisy
 machine, where a best round per size favours the sizes whose rounds are short. Each round
 still starts every size from the same state (the same dynamics as without it); a piece
-costs about one extra pass of run()'s start and end, the same at every size.
+costs about one extra pass of run()'s start and end, the same at every size. It also
+prints, per size, the share of its pieces' CPU time the hypervisor took from this VM
+(``steal``, Linux's /proc/stat, ``tools/proc_stat.py``): on 2 threads a vCPU taken away
+stalls the other thread at the next dependency, which comes within microseconds at 1e4,
+so a run's spread is to be read with it.
 
 ``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
 (``tools/keep_awake.py``), which keep idle vCPUs from halting.
@@ -36,6 +40,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from keep_awake import keep_awake  # noqa: E402
+from proc_stat import proc_stat  # noqa: E402
 
 from taichi_shock.bench import bench_workload, run_bench  # noqa: E402
 
@@ -143,6 +148,7 @@ def _measure_interleaved(args) -> int:
     wall = {n: 0.0 for n in sizes}
     pieces = {n: [] for n in sizes}
     builds = {n: [] for n in sizes}  # per round
+    stolen = {n: [0, 0] for n in sizes}  # steal and total jiffies during the size's pieces
     kinetic = {n: [] for n in sizes}  # per round, at its end (m = 1)
     for k in range(args.repeat):
         done = {}
@@ -157,10 +163,15 @@ def _measure_interleaved(args) -> int:
             n = min((m for m in sizes if done[m] < steps[m]), key=lambda m: done[m] / steps[m])
             e = engines[n]
             b0 = e.rebuilds
+            j0 = proc_stat()
             t0 = time.perf_counter()
             e.run(P)
             ti.sync()
             dt = time.perf_counter() - t0
+            j1 = proc_stat()
+            if j0 and j1:
+                stolen[n][0] += j1[1] - j0[1]
+                stolen[n][1] += j1[2] - j0[2]
             wall[n] += dt
             pieces[n].append(dt / (e.state.n * P) * 1e9)
             builds[n][-1] += e.rebuilds - b0
@@ -182,17 +193,19 @@ def _measure_interleaved(args) -> int:
                      "median_piece_ns_per_particle_step": float(np.median(pieces[n])),
                      "particle_steps_per_s": ps / wall[n], "rebuilds": sum(builds[n]),
                      "rebuilds_per_round": builds[n], "end_kinetic_per_round": kinetic[n],
-                     "bytes_per_particle": e.bytes_per_particle()})
+                     "bytes_per_particle": e.bytes_per_particle(),
+                     "steal_share": stolen[n][0] / stolen[n][1] if stolen[n][1] else None})
     t = [r["ns_per_particle_step"] for r in rows]
     spread = max(t) / min(t) - 1.0
     if args.json:
         print(json.dumps({"rows": rows, "spread": spread}))
         return 0
     for r in rows:
+        steal = "" if r["steal_share"] is None else f"  steal {100 * r['steal_share']:.1f} %"
         print(f"N {r['particles']:>8}  steps {r['steps']:>5} x {r['rounds']} in pieces of {P}"
               f"  ns/particle-step {r['ns_per_particle_step']:7.2f} (median piece "
-              f"{r['median_piece_ns_per_particle_step']:6.2f})  rebuilds {r['rebuilds']}",
-              flush=True)
+              f"{r['median_piece_ns_per_particle_step']:6.2f})  rebuilds {r['rebuilds']}"
+              + steal, flush=True)
     print(f"max/min - 1 of time per particle-step (interleaved totals): {100 * spread:.1f} %")
     return 0
 

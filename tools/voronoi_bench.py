@@ -26,6 +26,9 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from proc_stat import proc_stat  # noqa: E402
+
 BOUNDS = ((-100.0, 100.0), (-15.0, 15.0), (-15.0, 15.0))
 PERIODIC = (False, True, True)
 
@@ -109,17 +112,6 @@ def shock_like(seed=2, phi_up=0.1, phi_down=0.56, sweeps=80):
     return p, info
 
 
-def _proc_stat():
-    """(busy, steal, total) jiffies of the whole machine, or None off Linux."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except OSError:
-        return None
-    user, nice, system, idle, iowait, irq, softirq, steal = v
-    return user + nice + system + irq + softirq, steal, sum(v)
-
-
 def _cpu_s():
     r = resource.getrusage(resource.RUSAGE_SELF)
     return r.ru_utime + r.ru_stime
@@ -160,7 +152,7 @@ def main(argv=None):
     arch = init_taichi(args.arch, "f64", threads=args.threads)
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "arch": arch,
                "load_avg_start": os.getloadavg()}
-    stat0 = _proc_stat()
+    stat0 = proc_stat()
     configs = ["uniform", "shock"] if args.config == "both" else [args.config]
     results = []
     for name in configs:
@@ -204,7 +196,7 @@ def main(argv=None):
               + f"   max rel diff {row['max_rel_diff']:.2e}"
               + f"   (cpu s: taichi {c_taichi:.2f}, host {c_host:.2f})", flush=True)
     machine["load_avg_end"] = os.getloadavg()
-    stat1 = _proc_stat()
+    stat1 = proc_stat()
     if stat0 and stat1:
         total = stat1[2] - stat0[2]
         machine["machine_busy_fraction"] = (stat1[0] - stat0[0]) / total
