@@ -114,6 +114,23 @@ class VelocityVerlet:
                                             0, stepped)
 
     @ti.func
+    def _advance(self, forces: ti.template(), csr: ti.template(), h: ti.template(),
+                 dt: ti.template(), i, x_in: ti.template(), v_in: ti.template(),
+                 x_out: ti.template(), v_out: ti.template()):
+        """Slot i's fused step: f from its row (not stored), v_out = v_in + h f,
+        x_out = wrap(x_in + s) with the step s = dt v_out; returns (x_in, x_out, s).
+        Inlined: the callers' two loops (measured and stepped bounds) differ only in what
+        they bound, and keep their branch outside the loop."""
+        xi = x_in[i]
+        f = forces.row_force(i, xi, x_in, v_in, csr)
+        v = v_in[i] + h * f
+        v_out[i] = v
+        s = dt * v
+        x = self.wrap(xi + s)
+        x_out[i] = x
+        return xi, x, s
+
+    @ti.func
     def force_kick_drift_chunk(self, nl: ti.template(), forces: ti.template(),
                                csr: ti.template(), h: ti.template(), dt: ti.template(), c,
                                x_in: ti.template(), v_in: ti.template(), x_out: ti.template(),
@@ -132,25 +149,14 @@ class VelocityVerlet:
         m2 = ti.cast(0.0, self.state.dtype)
         if stepped == 0:
             for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                xi = x_in[i]
-                f = forces.row_force(i, xi, x_in, v_in, csr)
-                v = v_in[i] + h * f
-                v_out[i] = v
-                x = self.wrap(xi + dt * v)
-                x_out[i] = x
+                _xi, x, _s = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out)
                 lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
             nl.track_chunk(c, lo, hi, m2, par)
         else:
             # the largest coordinate magnitude: known on periodic axes (positions are wrapped)
             reach = ti.cast(ti.static(self.wrapped_reach), self.state.dtype)
             for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                xi = x_in[i]
-                f = forces.row_force(i, xi, x_in, v_in, csr)
-                v = v_in[i] + h * f
-                v_out[i] = v
-                s = dt * v
-                x = self.wrap(xi + s)
-                x_out[i] = x
+                xi, x, s = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out)
                 lo = ti.min(lo, s)
                 hi = ti.max(hi, s)
                 m2 = ti.max(m2, s.dot(s))
