@@ -12,6 +12,7 @@ import sys
 import taichi as ti
 
 _current: dict[str, object] = {}
+_affinity_before: set[int] | None = None  # the calling thread's CPUs before init pinned it
 
 
 class BackendError(ValueError):
@@ -62,16 +63,79 @@ def resolve_arch(arch: str) -> str:
     return arch
 
 
+def parse_cpus(raw: str, name: str = "TAICHI_SHOCK_CPUS") -> tuple[int, ...]:
+    """CPU numbers from a Linux CPU list (``"0"``, ``"0,2"``, ``"0-3"``, ``"0-1,4"``),
+    sorted; each must be one this process may run on."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    cpus: set[int] = set()
+    try:
+        for part in raw.replace(" ", "").split(","):
+            lo, _, hi = part.partition("-")
+            cpus.update(range(int(lo), int(hi or lo) + 1))
+    except ValueError:
+        cpus = set()
+    if not cpus:
+        raise BackendError(f"{name} must be a CPU list such as '0' or '0-1' of the CPUs "
+                           f"{_cpu_list(allowed)}, got {raw!r}")
+    return check_cpus(cpus, name)
+
+
+def check_cpus(cpus, name: str = "cpus") -> tuple[int, ...]:
+    """``cpus`` as a sorted tuple, if this process may run on each of them (Linux only)."""
+    if not hasattr(os, "sched_setaffinity"):
+        raise BackendError(f"{name} needs Linux (os.sched_setaffinity); leave it unset here")
+    allowed = os.sched_getaffinity(0) | (_affinity_before or set())
+    cpus = tuple(sorted(int(c) for c in cpus))
+    bad = [c for c in cpus if c not in allowed]
+    if not cpus or bad:
+        raise BackendError(f"{name} must name CPUs among {_cpu_list(sorted(allowed))} "
+                           f"(this process's), got {list(cpus)}")
+    return cpus
+
+
+def _cpu_list(cpus) -> str:
+    return ",".join(str(c) for c in cpus) or "(none)"
+
+
+def _pin(cpus: tuple[int, ...] | None) -> None:
+    """Pin the calling thread to ``cpus`` before ti.init, so that Taichi's CPU thread pool,
+    created by ti.init, inherits them; ``None`` restores what an earlier pin replaced."""
+    global _affinity_before
+    if cpus:
+        if _affinity_before is None:
+            _affinity_before = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, cpus)
+    elif _affinity_before is not None:
+        os.sched_setaffinity(0, _affinity_before)
+        _affinity_before = None
+
+
 def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None = None,
-                debug: bool = False, force: bool = False) -> str:
+                debug: bool = False, force: bool = False, cpus=None) -> str:
     """Initialise Taichi once for (arch, precision); returns the concrete arch.
 
     Calling again with the same settings is a no-op; other settings reset Taichi (every
     existing field and kernel is then invalid).
+
+    ``cpus`` (or the environment's ``TAICHI_SHOCK_CPUS``, a CPU list such as ``0`` or
+    ``0-1``) pins the calling thread, and with it Taichi's CPU thread pool, to those CPUs,
+    and defaults ``threads`` to their number (Linux). On a VM whose idle vCPUs halt,
+    each parallel loop wakes a pool thread on another vCPU; one thread pinned beside the
+    calling thread hands over on its own CPU instead, which made the default scene's step
+    1.7x faster on the development VM (docs/performance.md, "Simulation step overhead").
+    The pin lasts as long as this runtime: a later init without ``cpus`` restores the
+    calling thread's CPUs. Concurrent runs (``taichi-shock sweep``) keep every vCPU busy,
+    so there it bought nothing (measured), and their runs are not pinned.
     """
     if precision not in PRECISIONS:
         raise BackendError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     concrete = resolve_arch(arch)
+    if cpus is None and os.environ.get("TAICHI_SHOCK_CPUS"):
+        cpus = parse_cpus(os.environ["TAICHI_SHOCK_CPUS"])
+    elif cpus is not None:
+        cpus = check_cpus(cpus)
+    if cpus and threads is None and not os.environ.get("TAICHI_SHOCK_THREADS"):
+        threads = len(cpus)
     if threads is None and os.environ.get("TAICHI_SHOCK_THREADS"):
         raw = os.environ["TAICHI_SHOCK_THREADS"]
         try:
@@ -83,11 +147,13 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
             raise BackendError(f"TAICHI_SHOCK_THREADS must be an integer >= 1, got {raw!r}")
     if threads is not None and int(threads) < 1:
         raise BackendError(f"threads must be >= 1 (CPU threads), got {threads}")
-    key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug}
+    key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug,
+           "cpus": cpus or None}
     if _current == key and not force:
         return concrete
     if _current:
         ti.reset()
+    _pin(cpus or None)
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=getattr(ti, concrete), default_fp=fp, default_ip=ti.i32,
                   debug=debug, log_level=ti.WARN, offline_cache=True)
@@ -109,6 +175,17 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
 def current() -> dict[str, object]:
     """Settings of the live Taichi runtime ({} before init)."""
     return dict(_current)
+
+
+def cpu_settings() -> dict[str, object]:
+    """The live CPU runtime's thread count and pinned CPUs (None: not pinned), for run
+    summaries; {} on a GPU or before init."""
+    cfg = ti.lang.impl.current_cfg()
+    if not _current or cfg.arch not in (ti.x64, ti.arm64):
+        return {}
+    cpus = _current.get("cpus")
+    return {"cpu_threads": int(cfg.cpu_max_num_threads),
+            "cpus": list(cpus) if cpus else None}
 
 
 def runtime_on_cpu() -> bool:

@@ -123,11 +123,12 @@ WARMUP_STEPS = 20
 def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str = "auto",
               precision: str = "f64", warmup: int = WARMUP_STEPS, seed: int = 0,
               skin_d: float = 0.1, workload: Workload | None = None,
-              threads: int | None = None) -> dict:
-    """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict."""
-    from .backend import init_taichi
+              threads: int | None = None, cpus=None) -> dict:
+    """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict.
+    ``threads`` / ``cpus``: as :func:`~taichi_shock.backend.init_taichi`'s."""
+    from .backend import cpu_settings, init_taichi
 
-    concrete = init_taichi(arch, precision, threads=threads)
+    concrete = init_taichi(arch, precision, threads=threads, cpus=cpus)
     import taichi as ti
 
     w = workload or bench_workload(n, phi, skin_d=skin_d, seed=seed)
@@ -148,6 +149,7 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
         "arch": concrete,
         "precision": precision,
         "threads": threads,
+        **cpu_settings(),
         "particles": n,
         "phi": w.phi,
         "steps": steps,
@@ -179,6 +181,8 @@ def register(subparsers) -> None:
     p.add_argument("--skin", type=float, default=0.1, help="Verlet skin in d (0.1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None, help="CPU threads (all cores)")
+    p.add_argument("--cpus", metavar="LIST", help="pin to these CPUs, one thread each (e.g. "
+                   "0 or 0-1; Linux)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_bench)
 
@@ -202,6 +206,13 @@ def _bench_arg_errors(args: argparse.Namespace) -> list[str]:
         bad.append(f"--warmup must be >= 0, got {args.warmup}")
     if args.threads is not None and args.threads < 1:
         bad.append(f"--threads must be >= 1, got {args.threads}")
+    if args.cpus is not None:
+        from .backend import BackendError, parse_cpus
+
+        try:
+            parse_cpus(args.cpus, "--cpus")
+        except BackendError as exc:
+            bad.append(str(exc))
     if not bad:
         least = min_bench_particles(args.phi, args.skin)
         if args.particles < least:
@@ -212,6 +223,8 @@ def _bench_arg_errors(args: argparse.Namespace) -> list[str]:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    from .backend import parse_cpus
+
     bad = _bench_arg_errors(args)
     if bad:
         for message in bad:
@@ -219,7 +232,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 2
     try:
         r = run_bench(args.particles, args.phi, args.steps, args.arch, args.precision,
-                      args.warmup, args.seed, args.skin, threads=args.threads)
+                      args.warmup, args.seed, args.skin, threads=args.threads,
+                      cpus=parse_cpus(args.cpus, "--cpus") if args.cpus else None)
     except (RuntimeError, ValueError) as exc:
         print(f"taichi-shock bench: {exc}", file=sys.stderr)
         return 1

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from .backend import cpu_settings
 from .scene import Scene, SceneError, load_scene
 
 SAMPLE_FIELDS = ("position", "velocity", "phi_v")
@@ -99,8 +100,12 @@ class _Progress:
 def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool = False,
               overwrite: bool = False, steps: int | None = None, arch: str | None = None,
               precision: str | None = None, progress: bool | None = None,
-              analyze: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+              analyze: bool = True, stop_after: int | None = None,
+              cpus=None) -> dict[str, Any]:
     """Run ``scene`` with its outputs into ``out_dir``; returns the summary dictionary.
+
+    ``cpus`` pins the run's Taichi threads, one per CPU (:class:`Simulation`); the summary
+    records ``cpu_threads`` and ``cpus``.
 
     ``stop_after`` ends the call after that many steps of this call without finishing the
     run (no summary.json) — used to test resuming.
@@ -131,7 +136,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
 
     writer = None
     try:
-        sim = Simulation(scene, arch=arch, precision=precision)
+        sim = Simulation(scene, arch=arch, precision=precision, cpus=cpus)
         total, warm = sim.planned_steps()
         if steps is not None:
             total = int(steps)
@@ -246,6 +251,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "dem_particle_steps_per_s": sim.particle_steps / max(timings["dem_s"], 1e-9),
         "arch": sim.arch,
         "precision": sim.precision,
+        **cpu_settings(),
         "voronoi_s": timings["voronoi_s"],
         "voronoi_backend": timings["voronoi_backend"],
         "voronoi_calls": timings["voronoi_calls"],
@@ -292,6 +298,8 @@ def register(sub) -> None:
     p.add_argument("--steps", type=int, help="override the run length in steps")
     p.add_argument("--arch", choices=("auto", "cpu", "cuda"), help="override numerics.arch")
     p.add_argument("--precision", choices=("f64", "f32"), help="override numerics.precision")
+    p.add_argument("--cpus", metavar="LIST", help="pin the run to these CPUs, one thread "
+                   "each (e.g. 0 or 0-1; Linux; fastest for small scenes: one CPU)")
     p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override one scene key (TOML value), may repeat")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -315,8 +323,11 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 
 def cmd_run(args) -> int:
+    from .backend import parse_cpus
     from .io.checkpoint import CheckpointError
     from .io.hdf5 import RunFileError
+
+    cpus = parse_cpus(args.cpus, "--cpus") if args.cpus else None  # before any output
 
     try:
         scene = load_scene(args.scene)
@@ -329,7 +340,8 @@ def cmd_run(args) -> int:
     try:
         summary = run_scene(scene, args.out, resume=args.resume, overwrite=args.overwrite,
                             steps=args.steps, arch=args.arch, precision=args.precision,
-                            progress=not args.no_progress, analyze=not args.no_analyze)
+                            progress=not args.no_progress, analyze=not args.no_analyze,
+                            cpus=cpus)
     except RunFolderError as exc:
         print(f"taichi-shock run: {exc}", file=sys.stderr)
         return 2

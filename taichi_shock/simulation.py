@@ -75,10 +75,11 @@ class Observer:
 
 class Simulation:
     """The engine for one scene. Taichi is initialised here (arch and precision of the scene
-    unless overridden)."""
+    unless overridden; ``threads`` and ``cpus`` as in :func:`~taichi_shock.backend.init_taichi`,
+    e.g. ``cpus=[0]``: one thread pinned to CPU 0, the fastest for small scenes)."""
 
     def __init__(self, scene: Scene, *, arch: str | None = None, precision: str | None = None,
-                 threads: int | None = None, capacity: int | None = None):
+                 threads: int | None = None, capacity: int | None = None, cpus=None):
         import taichi as ti
 
         from .boundaries import InflowInserter, OutflowRemover, ParticleLedger
@@ -90,7 +91,7 @@ class Simulation:
         self.params: NondimParameters = nondimensionalize(scene)
         p = self.params
         self.arch = init_taichi(arch or scene.numerics.arch,
-                                precision or scene.numerics.precision, threads)
+                                precision or scene.numerics.precision, threads, cpus=cpus)
         self.precision = precision or scene.numerics.precision
         self.rng = np.random.default_rng(scene.numerics.seed)
         self.capacity = capacity or self.expected_capacity()

@@ -2,6 +2,7 @@
 scaling tool (tiny)."""
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -99,6 +100,7 @@ def test_json_stdout_is_one_object(command):
     (["--skin", "0"], "--skin must be > 0"),
     (["--steps", "0"], "--steps must be >= 1, got 0"),
     (["--threads", "0"], "--threads must be >= 1, got 0"),
+    (["--cpus", "zero"], "--cpus must be a CPU list such as '0' or '0-1'"),
 ])
 def test_bench_rejects_bad_options(argv, message, capsys):
     """Exit 2 before Taichi starts, one line naming the option and its range (a thread
@@ -115,6 +117,66 @@ def test_init_taichi_rejects_zero_threads(monkeypatch):
     monkeypatch.setenv("TAICHI_SHOCK_THREADS", "two")
     with pytest.raises(ValueError, match="TAICHI_SHOCK_THREADS must be an integer"):
         init_taichi("cpu", "f64")
+
+
+def _thread_cpus() -> dict[int, set[int]]:
+    """Each thread of this process and the CPUs it may run on (Linux)."""
+    out = {}
+    for task in Path("/proc/self/task").iterdir():
+        for line in (task / "status").read_text().splitlines():
+            if line.startswith("Cpus_allowed_list:"):
+                cpus = set()
+                for part in line.split(":")[1].strip().split(","):
+                    lo, _, hi = part.partition("-")
+                    cpus.update(range(int(lo), int(hi or lo) + 1))
+                out[int(task.name)] = cpus
+    return out
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux only")
+def test_init_taichi_pins_its_thread_pool_and_restores(monkeypatch):
+    """``cpus`` / TAICHI_SHOCK_CPUS: the calling thread and the thread pool ti.init starts
+    run on those CPUs only, the thread count defaults to their number, and a later init
+    without them gives the calling thread its CPUs back. Bad lists are refused with the
+    variable's name and the CPUs allowed."""
+    import taichi as ti
+
+    from taichi_shock.backend import BackendError, cpu_settings, init_taichi
+
+    before = os.sched_getaffinity(0)
+    last = max(before)
+    threads_before = set(_thread_cpus())
+    try:
+        init_taichi("cpu", "f64", cpus=[last])
+        assert os.sched_getaffinity(0) == {last}
+        assert cpu_settings() == {"cpu_threads": 1, "cpus": [last]}
+        x = ti.field(ti.f64, 4096)
+
+        @ti.kernel
+        def fill():
+            for i in x:
+                x[i] = i
+
+        fill()  # the pool's threads exist and ran
+        assert x.to_numpy().sum() == 4095 * 4096 / 2
+        new = {t: c for t, c in _thread_cpus().items() if t not in threads_before}
+        assert new and all(c == {last} for c in new.values()), new
+        init_taichi("cpu", "f64")
+        assert os.sched_getaffinity(0) == before
+        assert cpu_settings()["cpus"] is None
+        monkeypatch.setenv("TAICHI_SHOCK_CPUS", f"{last}")
+        init_taichi("cpu", "f64")
+        assert os.sched_getaffinity(0) == {last}
+        for raw, message in (("x", "TAICHI_SHOCK_CPUS must be a CPU list"),
+                             ("1-0", "TAICHI_SHOCK_CPUS must be a CPU list"),
+                             (str(last + 4096), "must name CPUs among")):
+            monkeypatch.setenv("TAICHI_SHOCK_CPUS", raw)
+            with pytest.raises(BackendError, match=message):
+                init_taichi("cpu", "f64")
+    finally:
+        monkeypatch.delenv("TAICHI_SHOCK_CPUS", raising=False)
+        init_taichi("cpu", "f64")
+    assert os.sched_getaffinity(0) == before
 
 
 def test_gpu_chunk_sweep_tool(arch, capsys):

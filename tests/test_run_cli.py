@@ -1,6 +1,7 @@
 """`taichi-shock run`: refuses bad scenes and occupied folders before any work; summary keys."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -144,3 +145,21 @@ def test_bad_backend_setting_is_one_line(tmp_path, monkeypatch):
     assert r.returncode == 2
     assert "taichi-shock run: TAICHI_SHOCK_THREADS must be an integer >= 1, got '0'" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="CPU lists: Linux only")
+@pytest.mark.parametrize("how", ["--cpus", "TAICHI_SHOCK_CPUS"])
+def test_bad_cpu_list_is_one_line_and_writes_nothing(tmp_path, monkeypatch, how):
+    """A CPU list naming a CPU this process may not use: exit 2, one line naming the
+    option (or variable) and the CPUs allowed, and no run folder content."""
+    (tmp_path / "tiny.toml").write_text(TINY)
+    argv = [str(tmp_path / "tiny.toml"), "--out", str(tmp_path / "out"), "--arch", "cpu"]
+    if how == "--cpus":
+        argv += ["--cpus", "4096"]
+    else:
+        monkeypatch.setenv("TAICHI_SHOCK_CPUS", "4096")
+    r = run_cli(*argv)
+    assert r.returncode == 2, r.stderr
+    assert f"taichi-shock run: {how} must name CPUs among" in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())

@@ -23,7 +23,10 @@ def test_sweep_runs_skips_and_reports(tmp_path):
     out = tmp_path / "runs"
     res = {r["scene"]: r for r in sweep(scenes, out, threads_per_run=1)}
     assert res["a"]["status"] == "done"
-    assert json.loads((out / "a" / "summary.json").read_text())["steps"] == 30
+    summary = json.loads((out / "a" / "summary.json").read_text())
+    assert summary["steps"] == 30
+    if summary["arch"] == "cpu":  # threads_per_run reaches the run, which records it
+        assert summary["cpu_threads"] == 1 and summary["cpus"] is None
     assert res[str(invalid)]["status"] == "invalid" and "gas.phi0" in res[str(invalid)]["error"]
     if "c" in res:
         assert res["c"]["status"] == "failed"
