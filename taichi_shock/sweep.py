@@ -55,6 +55,9 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
     cmd = [sys.executable, "-m", "taichi_shock.cli", "run", scene_path, "--out", str(run_dir),
            "--no-progress", *flags, *extra]
     env = dict(os.environ)
+    # runs go side by side: one CPU list for all of them would stack them on those CPUs
+    # (and pinning concurrent runs each to its own bought nothing, docs/performance.md)
+    env.pop("TAICHI_SHOCK_CPUS", None)
     if threads:
         env["TAICHI_SHOCK_THREADS"] = str(threads)
     t0 = time.perf_counter()

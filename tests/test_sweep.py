@@ -9,7 +9,8 @@ from taichi_shock.backend import cuda_available
 from taichi_shock.sweep import plan_run, sweep
 
 
-def test_sweep_runs_skips_and_reports(tmp_path):
+def test_sweep_runs_skips_and_reports(tmp_path, monkeypatch):
+    monkeypatch.setenv("TAICHI_SHOCK_CPUS", "0")  # not passed on: the runs go side by side
     a = tmp_path / "a.toml"
     a.write_text(TINY.replace('name = "tiny"', 'name = "a"').replace("steps = 120", "steps = 30"))
     invalid = tmp_path / "bad.toml"
