@@ -145,3 +145,32 @@ def test_chunks_and_row_reach(arch, periodic_x):
             assert covered[a:b].all()
             if not periodic_x:
                 assert 0 <= lo[k] and hi[k] <= n
+
+
+def test_neighbour_search_work_is_linear_in_n(cpu64):
+    """The search is O(N), shown on its work, not its time: on the bench gas (phi 0.3)
+    from 2,000 to 128,000 particles, the cells have a side of at least cutoff + skin and
+    their number grows with N, each particle's candidates (the slots of the 27 cells
+    around its own, from the list's cell table) are the same per unit of cell volume
+    within 2 %, and so are its list entries. An all-pairs search, or cells that grew with
+    the box, would fail this."""
+    from taichi_shock.bench import bench_engine, bench_workload
+
+    rows = []
+    for n in (2000, 16000, 128000):
+        nl = bench_engine(bench_workload(n)).nlist
+        nl.rebuild()
+        assert min(nl.h) >= nl.list_cutoff
+        count = np.diff(nl.cell_start.to_numpy()[: nl.ncell + 1]).reshape(nl.nc)
+        assert count.sum() == n
+        around = sum(np.roll(count, (a, b, c), axis=(0, 1, 2))
+                     for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1))
+        candidates = float((count * around).sum()) / n
+        density = n / float(np.prod(nl.length))
+        per_volume = candidates / (27.0 * density * float(np.prod(nl.h)))
+        rows.append((nl.ncell / n, candidates, per_volume, nl.nnz / n))
+    cells, candidates, per_volume, entries = (np.array(c) for c in zip(*rows, strict=True))
+    assert cells.max() / cells.min() < 1.25
+    assert candidates.max() < 30.0  # vs N - 1 for all pairs
+    assert per_volume.max() / per_volume.min() - 1.0 < 0.02
+    assert entries.max() / entries.min() - 1.0 < 0.02
