@@ -16,7 +16,8 @@ _affinity_before: set[int] | None = None  # the calling thread's CPUs before ini
 
 
 class BackendError(ValueError):
-    """A bad Taichi setting (arch, precision, CPU threads), named with its allowed values."""
+    """A bad Taichi setting (arch, precision, CPU threads or CPUs), named with its allowed
+    values."""
 
 ARCHES = ("auto", "cpu", "cuda")
 PRECISIONS = ("f64", "f32")
@@ -122,7 +123,8 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     and defaults ``threads`` to their number (Linux). On a VM whose idle vCPUs halt,
     each parallel loop wakes a pool thread on another vCPU; one thread pinned beside the
     calling thread hands over on its own CPU instead, which made the default scene's step
-    1.7x faster on the development VM (docs/performance.md, "Simulation step overhead").
+    1.4-2.2x faster on the development VM (docs/performance.md, "Simulation step
+    overhead").
     The pin lasts as long as this runtime: a later init without ``cpus`` restores the
     calling thread's CPUs. Concurrent runs (``taichi-shock sweep``) keep every vCPU busy,
     so there it bought nothing (measured), and their runs are not pinned.
