@@ -59,6 +59,8 @@ class DEMEngine:
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
+        # the pooled kernel's force bits per chunk and pass parity (skip_still_velocities)
+        self._still = ti.field(ti.u64, (2, self.nlist.max_chunks + 1))
         self.steps = 0
         self.pool_follow = 2
         """How the pooled kernel's second pass of a sweep follows the first: k >= 1, k - 1
@@ -78,6 +80,12 @@ class DEMEngine:
         (``docs/experiments/s12_attr_ab.py``, session 13). False (the default in f32,
         whose rounding pad, ~1e-4 d a pass 500 d from the origin, would eat into the
         skin): every pass measures."""
+        self.skip_still_velocities = True
+        """run()'s pooled passes leave out the velocity store of a particle that had no
+        contact force in this pass nor in the one before: its second buffer holds that
+        velocity already (:meth:`VelocityVerlet.force_kick_drift_chunk`). The same values
+        bit for bit; most particles of a gas are between contacts, so most passes store
+        24 bytes a particle less (and read as many less for ownership)."""
         self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
         small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
@@ -158,7 +166,8 @@ class DEMEngine:
                 m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
                 code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
                                               self.pool_follow, self.pool_run_min,
-                                              int(self.stepped_bounds))
+                                              int(self.stepped_bounds),
+                                              int(self.skip_still_velocities))
             else:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
                 code = self._fused_steps(m, self.dt, self.dt, nl.csr, int(self.stepped_bounds))
@@ -302,7 +311,7 @@ class DEMEngine:
     @ti.kernel
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
                           csr: ti.template(), workers: ti.i32, follow: ti.i32,
-                          run_min: ti.i32, stepped_bounds: ti.i32) -> ti.i32:
+                          run_min: ti.i32, stepped_bounds: ti.i32, skip_still: ti.i32) -> ti.i32:
         """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
         passes and their rebuild checks run inside a single range-for, so the thread pool
         is woken once per launch instead of once per pass (that wake-up is most of a
@@ -381,17 +390,20 @@ class DEMEngine:
                                     got = -1
                                 got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
                     stepped = first
+                    prev = skip_still  # the pass before's force bits are valid
                     if p == 1:
                         stepped = stepped_bounds
+                    elif s == 0:
+                        prev = 0  # a launch's first pass: the second buffers are stale
                     for c in range(r * run, ti.min((r + 1) * run, nch)):
                         if p == 0:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, st.position, st.velocity,
-                                self._xb, self._vb, 0, stepped)
+                                self._xb, self._vb, 0, stepped, self._still, prev)
                         else:
                             self.integrator.force_kick_drift_chunk(
                                 nl, self.forces, csr, h, dt, c, self._xb, self._vb,
-                                st.position, st.velocity, 1, stepped)
+                                st.position, st.velocity, 1, stepped, self._still, prev)
                     if p == 0:
                         ti.atomic_add(self._sync[(2 * S + 2 + r) * pad], 1)
                     if ti.atomic_add(self._sync[(S + s) * pad], 1) + 1 == nitems:
@@ -461,4 +473,5 @@ class DEMEngine:
             n = f.n if isinstance(f, ti.MatrixField) else 1
             per += n * (8 if f.dtype in (ti.f64, ti.i64) else 4)
         per += 2 * 3 * (8 if self.state.dtype == ti.f64 else 4)  # run()'s second buffers
+        per += 2 * 8 * self._still.shape[1] / self.state.capacity  # their force bits
         return per + self.nlist.bytes_per_particle()

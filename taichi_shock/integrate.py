@@ -116,25 +116,35 @@ class VelocityVerlet:
     @ti.func
     def _advance(self, forces: ti.template(), csr: ti.template(), h: ti.template(),
                  dt: ti.template(), i, x_in: ti.template(), v_in: ti.template(),
-                 x_out: ti.template(), v_out: ti.template()):
+                 x_out: ti.template(), v_out: ti.template(), still: ti.template(), keep):
         """Slot i's fused step: f from its row (not stored), v_out = v_in + h f,
-        x_out = wrap(x_in + s) with the step s = dt v_out; returns (x_in, x_out, s).
+        x_out = wrap(x_in + s) with the step s = dt v_out; returns (x_in, x_out, s, touched),
+        touched 1 when f != 0. With ``still`` (the pooled kernel's) the store of v_out is
+        left out when f = 0 and ``keep`` (the particle had f = 0 in the pass before too):
+        then v_out already holds this velocity (see :meth:`force_kick_drift_chunk`).
         Inlined: the callers' two loops (measured and stepped bounds) differ only in what
         they bound, and keep their branch outside the loop."""
         xi = x_in[i]
         f = forces.row_force(i, xi, x_in, v_in, csr)
         v = v_in[i] + h * f
-        v_out[i] = v
+        touched = 1
+        if ti.static(still):
+            touched = ti.select(ti.abs(f).max() > 0, 1, 0)
+            if touched == 1 or keep == 0:
+                v_out[i] = v
+        else:
+            v_out[i] = v
         s = dt * v
         x = self.wrap(xi + s)
         x_out[i] = x
-        return xi, x, s
+        return xi, x, s, touched
 
     @ti.func
     def force_kick_drift_chunk(self, nl: ti.template(), forces: ti.template(),
                                csr: ti.template(), h: ti.template(), dt: ti.template(), c,
                                x_in: ti.template(), v_in: ti.template(), x_out: ti.template(),
-                               v_out: ti.template(), par, stepped):
+                               v_out: ti.template(), par, stepped, still: ti.template() = False,
+                               prev_still=0):
         """:meth:`force_kick_drift_func` for chunk ``c`` alone (one thread), its displacement
         bounds into the list's chunk-bound set ``par``: of the displacements since the build,
         measured against the build positions (``stepped`` 0), or (``stepped`` 1) of this
@@ -143,20 +153,43 @@ class VelocityVerlet:
 
         The force itself is not stored: only the kick uses it, and whoever ends a run of
         fused passes computes the forces of the final positions anyway (``DEMEngine.run``);
-        not writing 24 bytes per particle per pass was 3-4 % at 1e6 particles."""
+        not writing 24 bytes per particle per pass was 3-4 % at 1e6 particles.
+
+        ``still`` (a (2, chunks) u64 field, the pooled kernel's; False elsewhere): bit k of
+        ``still[par, c]`` is set when slot chunk_start[c] + k had a force this pass. With
+        ``prev_still`` 1 the bits of the pass before (``still[1 - par, c]``) are valid, and a
+        slot without a force in either pass skips its velocity store: v_out was written
+        two passes ago (or skipped by the same rule) with the velocity of the pass before,
+        which equals this one, since neither pass changed it (v + h 0 = v). The buffers
+        then hold the same values as with every store made. A launch's first pass has no
+        valid bits (the second buffers' content is unknown), so it stores every slot."""
         lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
         hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
         m2 = ti.cast(0.0, self.state.dtype)
+        c0 = nl.chunk_start[c]
+        # the slots that must store their velocity: those with a force in the pass before,
+        # or all of them when its bits are not valid
+        before = ~ti.cast(0, ti.u64)
+        bits = ti.cast(0, ti.u64)
+        if ti.static(still):
+            if prev_still != 0:
+                before = still[1 - par, c]
         if stepped == 0:
-            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                _xi, x, _s = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out)
+            for i in range(c0, nl.chunk_start[c + 1]):
+                k = ti.cast(i - c0, ti.u64)
+                _xi, x, _s, t = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out,
+                                              still, 1 - ((before >> k) & 1))
+                bits |= ti.cast(t, ti.u64) << k
                 lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
             nl.track_chunk(c, lo, hi, m2, par)
         else:
             # the largest coordinate magnitude: known on periodic axes (positions are wrapped)
             reach = ti.cast(ti.static(self.wrapped_reach), self.state.dtype)
-            for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                xi, x, s = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out)
+            for i in range(c0, nl.chunk_start[c + 1]):
+                k = ti.cast(i - c0, ti.u64)
+                xi, x, s, t = self._advance(forces, csr, h, dt, i, x_in, v_in, x_out, v_out,
+                                            still, 1 - ((before >> k) & 1))
+                bits |= ti.cast(t, ti.u64) << k
                 lo = ti.min(lo, s)
                 hi = ti.max(hi, s)
                 m2 = ti.max(m2, s.dot(s))
@@ -170,6 +203,8 @@ class VelocityVerlet:
             e = pad * (reach + ti.sqrt(m2))
             r = (ti.sqrt(m2) + 2.0 * e) * (1.0 + pad)
             nl.track_chunk(c, lo - e, hi + e, r * r, par)
+        if ti.static(still):
+            still[par, c] = bits
 
     @ti.kernel
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):
