@@ -76,8 +76,13 @@ def test_scaling_tool_interleaved_rounds(cpu64, capsys):
         first, second = row["end_kinetic_per_round"]
         assert first > 0 and second == first
         assert row["ns_per_particle_step"] > 0
-        if Path("/proc/stat").exists():  # the hypervisor's share of the pieces' CPU time
-            assert 0.0 <= row["steal_share"] <= 1.0
+        # the hypervisor's share of the pieces' CPU time (/proc/stat's jiffies, 1/100 s:
+        # pieces this short may see no tick at all)
+        assert 0 <= row["steal_jiffies"] <= row["jiffies"]
+        if row["jiffies"] > 0:
+            assert row["steal_share"] == row["steal_jiffies"] / row["jiffies"]
+        else:
+            assert row["steal_share"] is None
     assert r["spread"] >= 0
 
 

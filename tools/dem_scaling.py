@@ -194,6 +194,8 @@ def _measure_interleaved(args) -> int:
                      "particle_steps_per_s": ps / wall[n], "rebuilds": sum(builds[n]),
                      "rebuilds_per_round": builds[n], "end_kinetic_per_round": kinetic[n],
                      "bytes_per_particle": e.bytes_per_particle(),
+                     "steal_jiffies": stolen[n][0], "jiffies": stolen[n][1],
+                     # None when no clock tick (1/100 s) fell inside the size's pieces
                      "steal_share": stolen[n][0] / stolen[n][1] if stolen[n][1] else None})
     t = [r["ns_per_particle_step"] for r in rows]
     spread = max(t) / min(t) - 1.0
