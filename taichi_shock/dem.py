@@ -59,7 +59,9 @@ class DEMEngine:
         # second position / velocity buffers of run()'s fused passes
         self._xb = ti.Vector.field(3, state.dtype, state.capacity)
         self._vb = ti.Vector.field(3, state.dtype, state.capacity)
-        # the pooled kernel's force bits per chunk and pass parity (skip_still_velocities)
+        # the pooled kernel's force bits per chunk and pass parity (skip_still_velocities):
+        # a bit a slot, so its chunks (run()'s, of the CPU) hold at most 64
+        assert VerletList.RUN_CHUNK <= 64 and self.nlist.chunk <= 64
         self._still = ti.field(ti.u64, (2, self.nlist.max_chunks + 1))
         self.steps = 0
         self.pool_follow = 2
