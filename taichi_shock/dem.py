@@ -372,9 +372,13 @@ class DEMEngine:
                 if 2 * s + 1 < m:
                     two = 1
                 nitems = R * (1 + two)
-                first = 0  # the launch's first pass measures its bounds, later ones step
+                # the launch's first pass measures its bounds, later ones step; and it has
+                # no force bits of a pass before (the second buffers are stale), later ones do
+                first = 0
+                first_still = 0
                 if s > 0:
                     first = stepped_bounds
+                    first_still = skip_still
                 q = ti.atomic_add(self._sync[s * pad], 1)
                 while q < nitems:
                     p = 0
@@ -392,11 +396,10 @@ class DEMEngine:
                                     got = -1
                                 got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
                     stepped = first
-                    prev = skip_still  # the pass before's force bits are valid
+                    prev = first_still
                     if p == 1:
                         stepped = stepped_bounds
-                    elif s == 0:
-                        prev = 0  # a launch's first pass: the second buffers are stale
+                        prev = skip_still
                     for c in range(r * run, ti.min((r + 1) * run, nch)):
                         if p == 0:
                             self.integrator.force_kick_drift_chunk(
