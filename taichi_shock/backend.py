@@ -64,15 +64,22 @@ def resolve_arch(arch: str) -> str:
     return arch
 
 
-def parse_cpus(raw: str, name: str = "TAICHI_SHOCK_CPUS") -> tuple[int, ...]:
-    """CPU numbers from a Linux CPU list (``"0"``, ``"0,2"``, ``"0-3"``, ``"0-1,4"``),
-    sorted; each must be one this process may run on."""
-    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+def cpu_list(raw: str) -> set[int]:
+    """The CPU numbers of a Linux CPU list (``"0"``, ``"0,2"``, ``"0-3"``, ``"0-1,4"``, as
+    in /proc's ``Cpus_allowed_list``); ValueError when it is not one."""
     cpus: set[int] = set()
+    for part in raw.replace(" ", "").split(","):
+        lo, _, hi = part.partition("-")
+        cpus.update(range(int(lo), int(hi or lo) + 1))
+    return cpus
+
+
+def parse_cpus(raw: str, name: str = "TAICHI_SHOCK_CPUS") -> tuple[int, ...]:
+    """CPU numbers from a Linux CPU list (:func:`cpu_list`), sorted; each must be one this
+    process may run on."""
+    allowed = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     try:
-        for part in raw.replace(" ", "").split(","):
-            lo, _, hi = part.partition("-")
-            cpus.update(range(int(lo), int(hi or lo) + 1))
+        cpus = cpu_list(raw)
     except ValueError:
         cpus = set()
     if not cpus:

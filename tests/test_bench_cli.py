@@ -126,15 +126,13 @@ def test_init_taichi_rejects_zero_threads(monkeypatch):
 
 def _thread_cpus() -> dict[int, set[int]]:
     """Each thread of this process and the CPUs it may run on (Linux)."""
+    from taichi_shock.backend import cpu_list
+
     out = {}
     for task in Path("/proc/self/task").iterdir():
         for line in (task / "status").read_text().splitlines():
             if line.startswith("Cpus_allowed_list:"):
-                cpus = set()
-                for part in line.split(":")[1].strip().split(","):
-                    lo, _, hi = part.partition("-")
-                    cpus.update(range(int(lo), int(hi or lo) + 1))
-                out[int(task.name)] = cpus
+                out[int(task.name)] = cpu_list(line.split(":")[1])
     return out
 
 
