@@ -23,6 +23,7 @@ import taichi as ti
 from .contact import ContactForces, HertzContact
 from .integrate import VelocityVerlet
 from .neighbors import Box, NeighborOverflowError, VerletList, group_of
+from .pool import PAD, pool_workers, spin_delay
 
 __all__ = ["Box", "DEMEngine", "NeighborOverflowError"]
 
@@ -47,11 +48,11 @@ class DEMEngine:
         self._valid = False
         self._n_built = -1
         self.substeps = ti.field(ti.i32, ())
-        # the pooled multi-step kernel: counters, one per 64-byte line (_PAD apart); the
+        # the pooled multi-step kernel: counters, one per 64-byte line (PAD apart); the
         # runs of chunks it claims (count, length), each run's dependencies and the order
         # of a sweep's work items
         sweeps = (self.POOL_SUBSTEPS + 1) // 2
-        self._sync = ti.field(ti.i32, (2 * sweeps + 2 + self.POOL_RUNS) * self._PAD)
+        self._sync = ti.field(ti.i32, (2 * sweeps + 2 + self.POOL_RUNS) * PAD)
         self._plan = ti.field(ti.i32, 2)
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
         self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
@@ -215,10 +216,6 @@ class DEMEngine:
             code = -code
         return code
 
-    POOL_BLOCK = 512
-    """Taichi's CPU range-for gives each thread a contiguous range of at least this many
-    iterations (measured; ``loop_config(block_dim)`` is not honoured there): the pooled
-    kernel asks for one such range per thread."""
     POOL_SUBSTEPS = 128
     """Most passes a pooled launch runs (sizes its counters). A launch ends anyway when the
     rebuild criterion fires, every ~100-130 steps on the bench workload, so 128 leaves
@@ -227,27 +224,13 @@ class DEMEngine:
     0.87-0.91 of the time of run() less its rebuilds, at 1e5 1.00
     (``docs/experiments/s12_attr_ab.py``, session 12)."""
     POOL_RUNS = 128  # most runs of chunks per pass (nchunks // 64 chunks a run: < 128)
-    POOL_BACKOFF = 64  # delay-loop iterations between polls of a waiting worker
-    _PAD = 16  # i32 per 64-byte cache line: counters that threads spin on share no line
 
     def _pool_workers(self) -> int:
-        """Loop iterations of :meth:`_fused_steps_pool` on a CPU runtime: one block per
-        thread, or 1 on one thread (a single worker: up to POOL_SUBSTEPS passes a launch
-        instead of the plain kernel's SUBSTEPS: with 32, 6-11 % faster at 1e5-1e4
-        particles); 0 on a GPU (the plain :meth:`_fused_steps`)."""
-        cfg = ti.lang.impl.current_cfg()
-        if cfg.arch not in (ti.x64, ti.arm64):
-            return 0
-        threads = int(cfg.cpu_max_num_threads)
-        return self.POOL_BLOCK * threads if threads >= 2 else 1
-
-    @ti.func
-    def _pool_delay(self, q):
-        """A short busy wait between polls (never true: the result keeps the loop alive)."""
-        acc = ti.cast(q, ti.f64)
-        for _k in range(self.POOL_BACKOFF):
-            acc = acc * 0.5 + 1.0
-        return acc < -1.0
+        """Loop iterations of :meth:`_fused_steps_pool` (:func:`.pool.pool_workers`): one
+        block per thread on a CPU, 1 on one thread (a single worker: up to POOL_SUBSTEPS
+        passes a launch instead of the plain kernel's SUBSTEPS: with 32, 6-11 % faster at
+        1e5-1e4 particles); 0 on a GPU (the plain :meth:`_fused_steps`)."""
+        return pool_workers()
 
     @ti.func
     def _plan_sweeps(self, nch, follow, run_min):
@@ -346,7 +329,7 @@ class DEMEngine:
         (:meth:`VerletList.check_body`)."""
         nl = self.nlist
         st = self.state
-        pad = ti.static(self._PAD)
+        pad = ti.static(PAD)
         RM = ti.static(self.POOL_RUNS)
         S = (m + 1) // 2
         # counters: [s] items of sweep s claimed, [S + s] finished, [2S] the sweep now open
@@ -392,7 +375,7 @@ class DEMEngine:
                             d = (d0 + k + R) % R
                             got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
                             while got <= s:
-                                if self._pool_delay(got):
+                                if spin_delay(got):
                                     got = -1
                                 got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
                     stepped = first
@@ -427,7 +410,7 @@ class DEMEngine:
                     q = ti.atomic_add(self._sync[s * pad], 1)
                 t = ti.atomic_add(self._sync[2 * S * pad], 0)
                 while t == s:
-                    if self._pool_delay(t):
+                    if spin_delay(t):
                         t = -1
                     t = ti.atomic_add(self._sync[2 * S * pad], 0)
                 s = t

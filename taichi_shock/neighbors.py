@@ -69,6 +69,8 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
+from .pool import PAD, pool_workers, spin_delay
+
 
 class NeighborOverflowError(RuntimeError):
     """A neighbour structure could not hold every neighbour and could not grow."""
@@ -186,6 +188,10 @@ class VerletList:
     parallel on a GPU, serially on the CPU; True / False force one (the tests compare the
     two on every arch). A GPU's single thread merging the ~62,500 chunks of 1e6 particles
     would take milliseconds a pass, more than the pass itself."""
+    POOLED_REBUILD = None
+    """How :meth:`rebuild` runs on the CPU: None (auto) and True in pooled tasks
+    (:meth:`_sort_and_build_pool`, :meth:`_rows_pool`), False as the plain kernels (a
+    GPU's, always); the tests compare the two."""
     CHECK_GROUP = 64
     """Chunks per group of the parallel check (groups never straddle a slab)."""
     GPU_CHUNK = 16
@@ -290,6 +296,7 @@ class VerletList:
         self.group_max2 = ti.field(dt, self.max_groups)
         self.last_bound = ti.field(dt, 2)  # (local bound / skin, global bound / (w - rc))
         self.flag = ti.field(ti.i32, ())  # 1: the list may miss a contact, rebuild
+        self._psync = ti.field(ti.i32, (2 * self._END + 1) * PAD)  # the pooled rebuild's
         # compressed rows (CSR): row i is csr[row_start[i] : row_start[i + 1]]
         self.row_start = ti.field(ti.i32, cap + 1)
         self.pblock_sum = ti.field(ti.i32, (cap + self.SCAN_BLOCK - 1) // self.SCAN_BLOCK + 1)
@@ -360,23 +367,39 @@ class VerletList:
         """Sort the state by cell (all its per-particle fields) and rebuild the Verlet list,
         its slabs cut into chunks of ``chunk`` slots (default ``self.chunk``, at least it).
 
-        Three launches: sort (bin, scan, scatter, permute), build, rows + finish."""
+        Three launches on a GPU: sort (bin, scan, scatter, permute), build, rows + finish.
+        Two on the CPU, in three parallel tasks instead of ~20 (each a wake-up of the
+        thread pool, a third of a rebuild's time at 1e4 particles): the sort in one pooled
+        task and the build (:meth:`_sort_and_build_pool`), the rows in one pooled task
+        (:meth:`_rows_pool`). A row that overflows grows the rows and builds them again; a
+        list that overflows the CSR grows it and compresses again."""
         chunk = self.chunk if chunk is None else int(chunk)
         if chunk < self.chunk:
             raise ValueError(f"chunk {chunk} < {self.chunk}, the length the chunk table "
                              "was sized for")
         n = self.state.n
         # the list, the cells and the slabs all assume slots in cell order
-        self.n_active = int(self._sort(n))
-        while True:
+        workers = self._pool_workers()
+        if workers:
+            m, n_act = (int(v) for v in self._sort_and_build_pool(n, self.nbr, self.K,
+                                                                  workers))
+            self.n_active = n_act
+        else:
+            self.n_active = int(self._sort(n))
+            m = -1
+        while m < 0 or m > self.K:
+            if m > self.K:  # a row overflowed: grow the rows, build them again
+                self.grows += 1
+                self._allocate_rows(int(m * 1.25) + 2)
             self._build(n, self.n_active, self.nbr, self.K)
             m = int(self.max_count[None])
-            if m <= self.K:
-                break
-            self.grows += 1
-            self._allocate_rows(int(m * 1.25) + 2)
-        self.nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr, self.csr_capacity,
-                                             chunk))
+        if workers:
+            nnz = int(self._rows_pool(n, self.nbr, self.K, self.csr, self.csr_capacity,
+                                      chunk, workers))
+        else:
+            nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr,
+                                            self.csr_capacity, chunk))
+        self.nnz = nnz
         if self.nnz > self.csr_capacity:
             self._allocate_csr(int(self.nnz * 1.25) + 16)
             self._compress(n, self.nbr, self.K, self.csr, self.csr_capacity)
@@ -475,19 +498,27 @@ class VerletList:
             + ti.select(da < ti.static(-0.5 * L), L, 0.0)
 
     # ------------------------------------------------------------------ kernels
+    # Every stage of a rebuild is a body over one index (a slot, a cell, a block of a scan)
+    # or a serial step. The plain kernels loop over the bodies, a parallel task a loop;
+    # the CPU's pooled rebuild (:meth:`_pool_stages`) claims them in items of one task.
+    @ti.func
+    def _bin_one(self, i):
+        """Slot i's cell (``ncell`` for a hole) into ``cell_of``, counted in ``cell_count``."""
+        c = self.ncell
+        if self.state.active[i] == 1:
+            x, moved = self._wrap_any(self.state.position[i])
+            if moved:  # rare: a position placed off the box
+                self.state.position[i] = x
+            c = self.cell_index(self.cell_coords(x))
+        self.cell_of[i] = c
+        ti.atomic_add(self.cell_count[c], 1)
+
     @ti.func
     def _bin_func(self, n):
         for c in range(self.ncell + 1):
             self.cell_count[c] = 0
         for i in range(n):
-            c = self.ncell
-            if self.state.active[i] == 1:
-                x, moved = self._wrap_any(self.state.position[i])
-                if moved:  # rare: a position placed off the box
-                    self.state.position[i] = x
-                c = self.cell_index(self.cell_coords(x))
-            self.cell_of[i] = c
-            ti.atomic_add(self.cell_count[c], 1)
+            self._bin_one(i)
 
     @ti.func
     def _wrap_any(self, x):
@@ -513,6 +544,39 @@ class VerletList:
         self._exclusive_scan(self.cell_count, self.block_sum, self.cell_start, self.ncell + 1)
 
     @ti.func
+    def _block_total(self, count: ti.template(), block_sum: ti.template(), b, m):
+        """block_sum[b] = the sum of block b of count[:m] (blocks of SCAN_BLOCK)."""
+        B = ti.static(self.SCAN_BLOCK)
+        acc = 0
+        for k in range(b * B, ti.min((b + 1) * B, m)):
+            acc += count[k]
+        block_sum[b] = acc
+
+    @ti.func
+    def _scan_totals(self, block_sum: ti.template(), start: ti.template(), m):
+        """Serial: the block totals into each block's start (exclusive), start[m] = all."""
+        B = ti.static(self.SCAN_BLOCK)
+        acc = 0
+        for b in range((m + B - 1) // B):
+            v = block_sum[b]
+            block_sum[b] = acc
+            acc += v
+        start[m] = acc
+
+    @ti.func
+    def _block_fill(self, count: ti.template(), block_sum: ti.template(),
+                    start: ti.template(), b, m, clear: ti.template()):
+        """start[k] for block b of [0, m) from its block's start; ``clear`` zeroes count[k]
+        once read."""
+        B = ti.static(self.SCAN_BLOCK)
+        acc = block_sum[b]
+        for k in range(b * B, ti.min((b + 1) * B, m)):
+            start[k] = acc
+            acc += count[k]
+            if ti.static(clear):
+                count[k] = 0
+
+    @ti.func
     def _exclusive_scan(self, count: ti.template(), block_sum: ti.template(),
                         start: ti.template(), m):
         """start[k] = sum(count[:k]) for k in [0, m], blocked: parallel block sums, one serial
@@ -520,44 +584,35 @@ class VerletList:
         B = ti.static(self.SCAN_BLOCK)
         nb = (m + B - 1) // B
         for b in range(nb):
-            acc = 0
-            for k in range(b * B, ti.min((b + 1) * B, m)):
-                acc += count[k]
-            block_sum[b] = acc
+            self._block_total(count, block_sum, b, m)
         ti.loop_config(serialize=True)
         for _ in range(1):
-            acc = 0
-            for b in range(nb):
-                v = block_sum[b]
-                block_sum[b] = acc
-                acc += v
-            start[m] = acc
+            self._scan_totals(block_sum, start, m)
         for b in range(nb):
-            acc = block_sum[b]
-            for k in range(b * B, ti.min((b + 1) * B, m)):
-                start[k] = acc
-                acc += count[k]
+            self._block_fill(count, block_sum, start, b, m, False)
 
     @ti.func
-    def _scatter_func(self, n):
-        for c in range(self.ncell + 1):
-            self.cell_count[c] = 0
-        for i in range(n):
-            c = self.cell_of[i]
-            k = ti.atomic_add(self.cell_count[c], 1)
-            self.order[self.cell_start[c] + k] = i
-        # deterministic order inside a cell: by old slot (cells hold a few particles)
-        for c in range(self.ncell):
-            s = self.cell_start[c]
-            e = self.cell_start[c + 1]
-            for a in range(s + 1, e):
-                v = self.order[a]
-                b = a - 1
-                while b >= s and self.order[b] > v:
-                    self.order[b + 1] = self.order[b]
-                    b -= 1
-                self.order[b + 1] = v
-        # holes (inactive slots) in slot order, after the active particles
+    def _scatter_one(self, i):
+        c = self.cell_of[i]
+        k = ti.atomic_add(self.cell_count[c], 1)
+        self.order[self.cell_start[c] + k] = i
+
+    @ti.func
+    def _order_cell(self, c):
+        """Deterministic order inside cell c: by old slot (cells hold a few particles)."""
+        s = self.cell_start[c]
+        e = self.cell_start[c + 1]
+        for a in range(s + 1, e):
+            v = self.order[a]
+            b = a - 1
+            while b >= s and self.order[b] > v:
+                self.order[b + 1] = self.order[b]
+                b -= 1
+            self.order[b + 1] = v
+
+    @ti.func
+    def _order_holes(self, n):
+        """Serial: the holes (inactive slots) in slot order, after the active particles."""
         if self.cell_count[self.ncell] > 0:
             w = self.cell_start[self.ncell]
             for i in range(n):
@@ -566,15 +621,34 @@ class VerletList:
                     w += 1
 
     @ti.func
+    def _scatter_func(self, n):
+        for c in range(self.ncell + 1):
+            self.cell_count[c] = 0
+        for i in range(n):
+            self._scatter_one(i)
+        for c in range(self.ncell):
+            self._order_cell(c)
+        self._order_holes(n)
+
+    @ti.func
+    def _permute_out(self, k):
+        """Every field's slot order[k] into its scratch slot k."""
+        o = self.order[k]
+        for pair in ti.static(self._pairs):
+            pair[1][k] = pair[0][o]
+
+    @ti.func
+    def _permute_in(self, k):
+        for pair in ti.static(self._pairs):
+            pair[0][k] = pair[1][k]
+
+    @ti.func
     def _permute_func(self, n):
         # all fields in one pass each way (two parallel tasks, whatever the field count)
         for k in range(n):
-            o = self.order[k]
-            for pair in ti.static(self._pairs):
-                pair[1][k] = pair[0][o]
+            self._permute_out(k)
         for k in range(n):
-            for pair in ti.static(self._pairs):
-                pair[0][k] = pair[1][k]
+            self._permute_in(k)
 
     @ti.kernel
     def _sort(self, n: ti.i32) -> ti.i32:
@@ -638,58 +712,63 @@ class VerletList:
 
     @ti.kernel
     def _build(self, n: ti.i32, n_act: ti.i32, nbr: ti.template(), K: ti.i32):
-        """Rows of the Verlet list. Slots are in cell order, so the three z-neighbour cells
-        of an (x, y) column are one contiguous slot range (two where z wraps): 9 to 18
+        """Rows of the Verlet list (:meth:`_build_row`)."""
+        self.max_count[None] = 0
+        for i in range(n):
+            self._build_row(i, n_act, nbr, K)
+
+    @ti.func
+    def _build_row(self, i, n_act, nbr: ti.template(), K):
+        """Row i of the Verlet list. Slots are in cell order, so the three z-neighbour
+        cells of an (x, y) column are one contiguous slot range (two where z wraps): 9 to 18
         ranges per particle instead of 27 cells; the order of a row is the same as cell by
         cell (z offsets -1, 0, +1)."""
-        self.max_count[None] = 0
         ny = ti.static(self.nc[1])
         nz = ti.static(self.nc[2])
-        for i in range(n):
-            cnt = 0
-            if i < n_act:
-                xi = self.state.position[i]
-                ci = self.cell_coords(xi)
-                z0 = ci[2] - 1
-                z1 = ci[2] + 1  # inclusive
-                pre = -1  # periodic z: a wrapped cell before [z0, z1] (cell nz - 1)
-                post = -1  # periodic z: a wrapped cell after it (cell 0)
-                if ti.static(self.periodic[2]):
-                    if z0 < 0:
-                        pre = nz - 1
-                        z0 = 0
-                    if z1 >= nz:
-                        post = 0
-                        z1 = nz - 1
-                else:
-                    z0 = ti.max(z0, 0)
-                    z1 = ti.min(z1, nz - 1)
-                for ox in range(-1, 2):
-                    jx = self._wrap_cell(ci[0] + ox, 0)
-                    if jx >= 0:
-                        sx = self._image(ci[0] + ox, 0)
-                        for oy in range(-1, 2):
-                            jy = self._wrap_cell(ci[1] + oy, 1)
-                            if jy >= 0:
-                                sh = ti.Vector([sx, self._image(ci[1] + oy, 1), 0.0])
-                                row = (jx * ny + jy) * nz
-                                if pre >= 0:
-                                    sh[2] = self._image(-1, 2)
-                                    cnt = self._scan_slots(i, xi, self.cell_start[row + pre],
-                                                           self.cell_start[row + pre + 1],
-                                                           nbr, K, cnt, sh)
-                                sh[2] = 0.0
-                                cnt = self._scan_slots(i, xi, self.cell_start[row + z0],
-                                                       self.cell_start[row + z1 + 1],
+        cnt = 0
+        if i < n_act:
+            xi = self.state.position[i]
+            ci = self.cell_coords(xi)
+            z0 = ci[2] - 1
+            z1 = ci[2] + 1  # inclusive
+            pre = -1  # periodic z: a wrapped cell before [z0, z1] (cell nz - 1)
+            post = -1  # periodic z: a wrapped cell after it (cell 0)
+            if ti.static(self.periodic[2]):
+                if z0 < 0:
+                    pre = nz - 1
+                    z0 = 0
+                if z1 >= nz:
+                    post = 0
+                    z1 = nz - 1
+            else:
+                z0 = ti.max(z0, 0)
+                z1 = ti.min(z1, nz - 1)
+            for ox in range(-1, 2):
+                jx = self._wrap_cell(ci[0] + ox, 0)
+                if jx >= 0:
+                    sx = self._image(ci[0] + ox, 0)
+                    for oy in range(-1, 2):
+                        jy = self._wrap_cell(ci[1] + oy, 1)
+                        if jy >= 0:
+                            sh = ti.Vector([sx, self._image(ci[1] + oy, 1), 0.0])
+                            row = (jx * ny + jy) * nz
+                            if pre >= 0:
+                                sh[2] = self._image(-1, 2)
+                                cnt = self._scan_slots(i, xi, self.cell_start[row + pre],
+                                                       self.cell_start[row + pre + 1],
                                                        nbr, K, cnt, sh)
-                                if post >= 0:
-                                    sh[2] = self._image(nz, 2)
-                                    cnt = self._scan_slots(i, xi, self.cell_start[row + post],
-                                                           self.cell_start[row + post + 1],
-                                                           nbr, K, cnt, sh)
-                if cnt > K:  # rare: only overflowing rows touch the shared counter
-                    ti.atomic_max(self.max_count[None], cnt)
-            self.nbr_count[i] = ti.min(cnt, K)
+                            sh[2] = 0.0
+                            cnt = self._scan_slots(i, xi, self.cell_start[row + z0],
+                                                   self.cell_start[row + z1 + 1],
+                                                   nbr, K, cnt, sh)
+                            if post >= 0:
+                                sh[2] = self._image(nz, 2)
+                                cnt = self._scan_slots(i, xi, self.cell_start[row + post],
+                                                       self.cell_start[row + post + 1],
+                                                       nbr, K, cnt, sh)
+            if cnt > K:  # rare: only overflowing rows touch the shared counter
+                ti.atomic_max(self.max_count[None], cnt)
+        self.nbr_count[i] = ti.min(cnt, K)
 
     @ti.func
     def _row_offsets_func(self, n):
@@ -697,12 +776,16 @@ class VerletList:
         self._exclusive_scan(self.nbr_count, self.pblock_sum, self.row_start, n)
 
     @ti.func
+    def _compress_row(self, i, n, nbr: ti.template(), K, csr: ti.template(), cap):
+        if self.row_start[n] <= cap:
+            s = self.row_start[i]
+            for k in range(self.nbr_count[i]):
+                csr[s + k] = nbr[i * (K + 1) + k]
+
+    @ti.func
     def _compress_func(self, n, nbr: ti.template(), K, csr: ti.template(), cap):
         for i in range(n):
-            if self.row_start[n] <= cap:
-                s = self.row_start[i]
-                for k in range(self.nbr_count[i]):
-                    csr[s + k] = nbr[i * (K + 1) + k]
+            self._compress_row(i, n, nbr, K, csr, cap)
 
     @ti.kernel
     def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
@@ -720,38 +803,217 @@ class VerletList:
         return self.row_start[n]
 
     @ti.func
+    def _lay_slabs(self, chunk):
+        """Serial: slabs = contiguous ranges of sorted slots; chunks never straddle a slab;
+        groups of CHECK_GROUP chunks start at the slab's first chunk. The CPU fills the
+        slabs' chunks here too, a GPU in parallel after it (:meth:`_fill_chunk_of`: one GPU
+        thread over the ~62,500 chunks of 1e6 particles takes milliseconds). Resets the
+        slabs' bounds."""
+        per = ti.static(self.slab_cells * self.nc[1] * self.nc[2])
+        G = ti.static(self.CHECK_GROUP)
+        w = 0
+        g = 0
+        for s in range(self.nslab):
+            a = self.cell_start[ti.min(s * per, self.ncell)]
+            b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
+            self.slab_start[s] = a
+            self.slab_chunk0[s] = w
+            self.slab_group0[s] = g
+            m = (b - a + chunk - 1) // chunk  # the slab's chunks
+            if ti.static(not self.parallel_check):
+                for j in range(m):
+                    self._fill_chunk(w + j, s, j, chunk)
+            w += m
+            g += (m + G - 1) // G
+            self._reset_slab(s)
+        self._close_tables(w, g)
+
+    @ti.func
+    def _fill_chunk_of(self, c, chunk):
+        """Chunk c of the laid-out slabs (their parallel fill)."""
+        s = group_of(self.slab_chunk0, 1, self.nslab, self.nslab, c)
+        self._fill_chunk(c, s, c - self.slab_chunk0[s], chunk)
+
+    @ti.func
     def _finish_func(self, n, chunk):
         for i in range(n):
             self.x_ref[i] = self.state.position[i]
-        # slabs = contiguous ranges of sorted slots; chunks never straddle a slab; groups
-        # of CHECK_GROUP chunks start at the slab's first chunk. One thread lays out the
-        # slabs; the CPU fills their chunks in the same loop, a GPU in parallel after it
-        # (one GPU thread over the ~62,500 chunks of 1e6 particles takes milliseconds)
-        per = ti.static(self.slab_cells * self.nc[1] * self.nc[2])
-        G = ti.static(self.CHECK_GROUP)
         ti.loop_config(serialize=True)
         for _ in range(1):
-            w = 0
-            g = 0
-            for s in range(self.nslab):
-                a = self.cell_start[ti.min(s * per, self.ncell)]
-                b = self.cell_start[ti.min((s + 1) * per, self.ncell)]
-                self.slab_start[s] = a
-                self.slab_chunk0[s] = w
-                self.slab_group0[s] = g
-                m = (b - a + chunk - 1) // chunk  # the slab's chunks
-                if ti.static(not self.parallel_check):
-                    for j in range(m):
-                        self._fill_chunk(w + j, s, j, chunk)
-                w += m
-                g += (m + G - 1) // G
-            self._close_tables(w, g)
+            self._lay_slabs(chunk)
         if ti.static(self.parallel_check):
             for c in range(self.nchunks[None]):
-                s = group_of(self.slab_chunk0, 1, self.nslab, self.nslab, c)
-                self._fill_chunk(c, s, c - self.slab_chunk0[s], chunk)
-        for s in range(self.nslab):
-            self._reset_slab(s)
+                self._fill_chunk_of(c, chunk)
+
+    # ------------------------------------------------------------------ pooled rebuild
+    # the stages of the pooled rebuild, in order; a stage opens when every item of the one
+    # before has finished (and its closing step, if any, has run)
+    _ZERO, _BIN, _TOTALS, _FILL, _SCATTER, _CELLS, _PERM_OUT, _PERM_IN, _BUILD, \
+        _ROW_TOTALS, _ROW_FILL, _COMPRESS, _CHUNKS, _END = range(14)  # 0-8 sort, 9-12 rows
+    POOL_ITEM = 256
+    """Slots (or chunks) per work item of the pooled rebuild; cells and scans go by
+    SCAN_BLOCK."""
+
+    def _pool_workers(self) -> int:
+        """Loop iterations of the pooled rebuild (:func:`.pool.pool_workers`); 0: the
+        plain kernels (a GPU, or :attr:`POOLED_REBUILD` False)."""
+        on = self.POOLED_REBUILD
+        return pool_workers() if on is None or on else 0
+
+    @ti.func
+    def _stage_items(self, st: ti.template(), n):
+        """Work items of stage ``st`` (at least one, so that every stage has a last one to
+        finish and open the next)."""
+        B = ti.static(self.SCAN_BLOCK)
+        P = ti.static(self.POOL_ITEM)
+        k = (n + P - 1) // P  # slot stages
+        if ti.static(st in (self._ZERO, self._TOTALS, self._FILL)):
+            k = (self.ncell + 1 + B - 1) // B
+        elif ti.static(st == self._CELLS):
+            k = (self.ncell + B - 1) // B
+        elif ti.static(st in (self._ROW_TOTALS, self._ROW_FILL)):
+            k = (n + B - 1) // B
+        elif ti.static(st == self._CHUNKS):
+            k = (self.nchunks[None] + P - 1) // P
+        return ti.max(k, 1)
+
+    @ti.func
+    def _stage_item(self, st: ti.template(), q, n, nbr: ti.template(), K,
+                    csr: ti.template(), cap, chunk):
+        """Item q of stage st: the bodies of the plain kernels' loops over its range."""
+        B = ti.static(self.SCAN_BLOCK)
+        P = ti.static(self.POOL_ITEM)
+        m = self.ncell + 1
+        lo = q * P
+        hi = ti.min(lo + P, n)
+        if ti.static(st == self._ZERO):
+            for c in range(q * B, ti.min((q + 1) * B, m)):
+                self.cell_count[c] = 0
+        elif ti.static(st == self._BIN):
+            for i in range(lo, hi):
+                self._bin_one(i)
+        elif ti.static(st == self._TOTALS):
+            self._block_total(self.cell_count, self.block_sum, q, m)
+        elif ti.static(st == self._FILL):
+            # the scatter counts again from zero: clear each count once read
+            self._block_fill(self.cell_count, self.block_sum, self.cell_start, q, m, True)
+        elif ti.static(st == self._SCATTER):
+            for i in range(lo, hi):
+                self._scatter_one(i)
+        elif ti.static(st == self._CELLS):
+            for c in range(q * B, ti.min((q + 1) * B, self.ncell)):
+                self._order_cell(c)
+        elif ti.static(st == self._PERM_OUT):
+            for k in range(lo, hi):
+                self._permute_out(k)
+        elif ti.static(st == self._PERM_IN):
+            for k in range(lo, hi):
+                self._permute_in(k)
+        elif ti.static(st == self._BUILD):
+            n_act = self.cell_start[self.ncell]
+            for i in range(lo, hi):
+                self._build_row(i, n_act, nbr, K)
+        elif ti.static(st == self._ROW_TOTALS):
+            self._block_total(self.nbr_count, self.pblock_sum, q, n)
+        elif ti.static(st == self._ROW_FILL):
+            self._block_fill(self.nbr_count, self.pblock_sum, self.row_start, q, n, False)
+        elif ti.static(st == self._COMPRESS):
+            for i in range(lo, hi):
+                self._compress_row(i, n, nbr, K, csr, cap)
+                self.x_ref[i] = self.state.position[i]
+        elif ti.static(st == self._CHUNKS):
+            for c in range(lo, ti.min(lo + P, self.nchunks[None])):
+                self._fill_chunk_of(c, chunk)
+
+    @ti.func
+    def _close_stage(self, st: ti.template(), n, K, chunk):
+        """The serial step after stage st (by the thread that finished its last item);
+        returns the next stage."""
+        nxt = st + 1
+        if ti.static(st == self._TOTALS):
+            self._scan_totals(self.block_sum, self.cell_start, self.ncell + 1)
+        elif ti.static(st == self._CELLS):
+            self._order_holes(n)
+        elif ti.static(st == self._ROW_TOTALS):
+            self._scan_totals(self.pblock_sum, self.row_start, n)
+        elif ti.static(st == self._COMPRESS):
+            self._lay_slabs(chunk)
+            if ti.static(not self.parallel_check):
+                nxt = self._END
+        return nxt
+
+    @ti.func
+    def _pool_stages(self, first: ti.template(), last: ti.template(), n, nbr: ti.template(),
+                     K, csr: ti.template(), cap, chunk, workers):
+        """One parallel task whose workers run stages [first, last): each claims the open
+        stage's items; the one that finishes its last item runs the stage's serial step
+        and opens the next (a worker finds the task done once the open stage is past
+        ``last``: the one after it, or _END after an overflow)."""
+        pad = ti.static(PAD)
+        NS = ti.static(self._END)
+        for _w in range(workers):
+            st = ti.atomic_add(self._psync[0], 0)
+            while st >= first and st < last:
+                nit = 1
+                for s in ti.static(range(first, last)):
+                    if st == s:
+                        nit = self._stage_items(s, n)
+                q = ti.atomic_add(self._psync[(1 + st) * pad], 1)
+                while q < nit:
+                    for s in ti.static(range(first, last)):
+                        if st == s:
+                            self._stage_item(s, q, n, nbr, K, csr, cap, chunk)
+                    if ti.atomic_add(self._psync[(1 + NS + st) * pad], 1) + 1 == nit:
+                        nxt = st + 1
+                        for s in ti.static(range(first, last)):
+                            if st == s:
+                                nxt = self._close_stage(s, n, K, chunk)
+                        ti.atomic_add(self._psync[0], nxt - st)
+                    q = ti.atomic_add(self._psync[(1 + st) * pad], 1)
+                t = ti.atomic_add(self._psync[0], 0)
+                while t == st:
+                    if spin_delay(t):
+                        t = -1
+                    t = ti.atomic_add(self._psync[0], 0)
+                st = t
+
+    @ti.func
+    def _open_stages(self, first: ti.template(), last: ti.template()):
+        """Serial: reset the counters of stages [first, last) and open ``first``."""
+        pad = ti.static(PAD)
+        NS = ti.static(self._END)
+        # counters: [0] the open stage, [1 + st] items of st claimed, [1 + NS + st] finished
+        for s in range(first, last):
+            self._psync[(1 + s) * pad] = 0
+            self._psync[(1 + NS + s) * pad] = 0
+        self._psync[0] = first
+
+    @ti.kernel
+    def _sort_and_build_pool(self, n: ti.i32, nbr: ti.template(), K: ti.i32,
+                             workers: ti.i32) -> ti.types.vector(2, ti.i32):
+        """:meth:`_sort` and :meth:`_build` on the CPU: the sort's eight stages and the
+        build as ONE pooled parallel task (:mod:`taichi_shock.pool`, :meth:`_pool_stages`).
+        Returns (the longest row, the active count). The sort's stages take no CSR, so
+        they pass ``nbr`` in its place; the rows' stages are a kernel of their own, the
+        only one to recompile when the CSR grows (one kernel for all stages also
+        compiled twice as long)."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            self._open_stages(self._ZERO, self._ROW_TOTALS)
+            self.max_count[None] = 0
+        self._pool_stages(self._ZERO, self._ROW_TOTALS, n, nbr, K, nbr, 0, 0, workers)
+        return ti.Vector([self.max_count[None], self.cell_start[self.ncell]])
+
+    @ti.kernel
+    def _rows_pool(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
+                   cap: ti.i32, chunk: ti.i32, workers: ti.i32) -> ti.i32:
+        """:meth:`_rows_and_finish` on the CPU: its stages as ONE pooled parallel task.
+        Returns the number of entries."""
+        ti.loop_config(serialize=True)
+        for _ in range(1):
+            self._open_stages(self._ROW_TOTALS, self._END)
+        self._pool_stages(self._ROW_TOTALS, self._END, n, nbr, K, csr, cap, chunk, workers)
+        return self.row_start[n]
 
     @ti.func
     def _fill_chunk(self, c, s, j, chunk):

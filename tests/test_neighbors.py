@@ -84,6 +84,62 @@ def test_cell_list_periodic_cube_with_holes(arch):
     assert a[: len(keep)].all() and not a[len(keep):].any()  # holes sorted to the end
 
 
+_LIST_TABLES = ("cell_start", "cell_of", "order", "nbr_count", "row_start", "x_ref",
+                "slab_start", "slab_chunk0", "slab_group0", "chunk_start", "chunk_slab",
+                "group_chunk0", "nchunks", "ngroups", "disp_lo", "disp_hi", "disp_max2",
+                "chunk_lo", "chunk_hi", "chunk_max2")
+
+
+@pytest.mark.parametrize("parallel_check", [False, True])
+def test_pooled_rebuild_equals_plain_kernels(arch, monkeypatch, parallel_check):
+    """The CPU's rebuild in one pooled task gives what the plain kernels give, bit for bit:
+    every field of the state, the cell, slab and chunk tables, the rows, the CSR list and
+    the reset bounds. Off-box particles, holes, rows that overflow (the pooled build stops,
+    the host grows them), chunks of 13; the pool's loop with the production iterations,
+    one (one worker does every stage), 3 and 700, so that workers meet on every stage."""
+    from taichi_shock.pool import pool_workers
+
+    if arch != "cpu":
+        pytest.skip("the pooled rebuild is the CPU's")
+    monkeypatch.setattr(VerletList, "PARALLEL_CHECK", parallel_check)
+    box = Box.channel(-5.0, 7.3, 4.4)  # 11 x 4 x 4 cells of 1.1 d
+    lists = []
+    for _ in range(2):
+        state = ParticleState(450)
+        lists.append(VerletList(state, box, cutoff=1.0, skin=0.1, max_neighbors=4,
+                                slab_cells=2))
+    plain, pooled = lists
+    plain._pool_workers = lambda: 0
+    assert pool_workers() > 0
+    rng = np.random.default_rng(3)
+    for mode in (pool_workers(), 1, 3, 700):
+        pooled._pool_workers = lambda mode=mode: mode
+        x = _config(rng, box, 420)
+        v = rng.normal(size=x.shape)
+        active = (rng.uniform(size=len(x)) > 0.1).astype(np.int32)
+        grows = pooled.grows
+        for nl in lists:
+            nl.state.load_numpy({"position": x, "velocity": v, "active": active})
+            nl.rebuild(13)
+        if mode == pool_workers():
+            assert pooled.grows > grows  # 4 slots a row overflowed in the pooled build
+        assert (plain.n_active, plain.nnz, plain.K) == (pooled.n_active, pooled.nnz,
+                                                        pooled.K)
+        a, b = plain.state.to_numpy(only_active=False), pooled.state.to_numpy(
+            only_active=False)
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"{mode}: state.{k}")
+        for name in _LIST_TABLES:
+            np.testing.assert_array_equal(getattr(plain, name).to_numpy(),
+                                          getattr(pooled, name).to_numpy(),
+                                          err_msg=f"{mode}: {name}")
+        np.testing.assert_array_equal(plain.csr.to_numpy()[:plain.nnz],
+                                      pooled.csr.to_numpy()[:pooled.nnz])
+        keep = np.nonzero(active)[0]
+        ref = {(int(keep[i]), int(keep[j])) for i, j in brute_force_pairs(x[keep], box, 1.1)}
+        assert _list_pairs_by_pid(pooled, pooled.state) == ref
+
+
 def test_periodic_axis_needs_three_cells(arch):
     state = ParticleState(4)
     with pytest.raises(ValueError, match="at least 3"):
