@@ -52,7 +52,7 @@ class DEMEngine:
         # runs of chunks it claims (count, length), each run's dependencies and the order
         # of a sweep's work items
         sweeps = (self.POOL_SUBSTEPS + 1) // 2
-        self._sync = ti.field(ti.i32, (2 * sweeps + 2 + self.POOL_RUNS) * PAD)
+        self._sync = ti.field(ti.i32, (2 * sweeps + 3 + self.POOL_RUNS) * PAD)
         self._plan = ti.field(ti.i32, 2)
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
         self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
@@ -175,7 +175,7 @@ class DEMEngine:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
                 code = self._fused_steps(m, self.dt, self.dt, nl.csr, int(self.stepped_bounds))
             done = code if code > 0 else -code
-            if done % 2 == 1:  # the last pass wrote the second buffers
+            if done % 2 == 1 and not workers:  # the last pass wrote the second buffers
                 self.integrator.copy_back(nl.n_active, self._xb, self._vb)
             stale = code < 0
             left -= done
@@ -334,10 +334,10 @@ class DEMEngine:
         S = (m + 1) // 2
         # counters: [s] items of sweep s claimed, [S + s] finished, [2S] the sweep now open
         # (S: none), [2S + 1] passes done when the criterion fired, [2S + 2 + r] sweeps
-        # whose first pass has finished run r
+        # whose first pass has finished run r, [2S + 2 + RM] runs copied back
         ti.loop_config(serialize=True)
         for _k0 in range(1):
-            for k in range(2 * S + 2 + RM):
+            for k in range(2 * S + 3 + RM):
                 self._sync[k * pad] = 0
             nl.flag[None] = 0
             nch = nl.nchunks[None]
@@ -414,6 +414,22 @@ class DEMEngine:
                         t = -1
                     t = ti.atomic_add(self._sync[2 * S * pad], 0)
                 s = t
+            # the passes are done; after an odd number of them the result is in the second
+            # buffers: the workers still here copy it back, run by run (a launch of its
+            # own was one more wake-up of the pool, 2 % of a 1e4 step)
+            nch = nl.nchunks[None]
+            done = m
+            if self._sync[(2 * S + 1) * pad] != 0:
+                done = self._sync[(2 * S + 1) * pad]
+            if done % 2 == 1 and nch > 0:
+                R = self._plan[0]
+                run = self._plan[1]
+                q = ti.atomic_add(self._sync[(2 * S + 2 + RM) * pad], 1)
+                while q < R:
+                    for i in range(nl.chunk_start[q * run],
+                                   nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                        self.integrator.copy_slot(i, self._xb, self._vb)
+                    q = ti.atomic_add(self._sync[(2 * S + 2 + RM) * pad], 1)
         code = m
         if self._sync[(2 * S + 1) * pad] != 0:
             code = -self._sync[(2 * S + 1) * pad]

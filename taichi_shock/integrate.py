@@ -210,5 +210,9 @@ class VelocityVerlet:
     def copy_back(self, n: ti.i32, x_from: ti.template(), v_from: ti.template()):
         """state.position / velocity [0, n) = the second buffers."""
         for i in range(n):
-            self.state.position[i] = x_from[i]
-            self.state.velocity[i] = v_from[i]
+            self.copy_slot(i, x_from, v_from)
+
+    @ti.func
+    def copy_slot(self, i, x_from: ti.template(), v_from: ti.template()):
+        self.state.position[i] = x_from[i]
+        self.state.velocity[i] = v_from[i]

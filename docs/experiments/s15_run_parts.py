@@ -1,0 +1,77 @@
+"""Session 15: where a piece of run() goes at one size, each of its launches timed alone
+(a sync before and after each, so the parts add up to a little more than run() takes): the
+first half-step, the criterion, the pooled launches (those a rebuild ends, those after a
+rebuild, the others), the copy of the second buffers, the rebuilds, the final forces and
+half kick.
+
+    # particles, threads, pieces (of 100 steps):
+    python docs/experiments/s15_run_parts.py 10000 2 200
+"""
+import collections
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
+import taichi as ti  # noqa: E402
+
+from taichi_shock.backend import init_taichi  # noqa: E402
+from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload  # noqa: E402
+
+N, threads, pieces = (int(a) for a in sys.argv[1:4])
+init_taichi("cpu", "f64", threads=threads)
+e = bench_engine(bench_workload(N))
+e.compute_forces()
+e.run(WARMUP_STEPS)
+ti.sync()
+nl = e.nlist
+log = []
+
+
+def timed(obj, name, tag):
+    f = getattr(obj, name)
+
+    def g(*a, **k):
+        ti.sync()
+        t0 = time.perf_counter()
+        r = f(*a, **k)
+        ti.sync()
+        log.append((tag, time.perf_counter() - t0, r if tag == "pool" else None))
+        return r
+    setattr(obj, name, g)
+
+
+timed(e, "_fused_steps_pool", "pool")
+timed(nl, "rebuild", "rebuild")
+timed(e.integrator, "copy_back", "copy")
+timed(e.forces, "compute", "forces")
+timed(e.integrator, "kick", "kick")
+timed(e.integrator, "kick_drift_tracked", "kick_drift")
+timed(nl, "needs_rebuild", "check")
+total = []
+for _ in range(pieces):
+    t0 = time.perf_counter()
+    e.run(100)
+    ti.sync()
+    total.append(time.perf_counter() - t0)
+print(f"N {N} threads {threads}: piece median {np.median(total) * 1e3:.3f} ms, "
+      f"sum {sum(total) * 1e3:.1f} ms")
+parts = collections.defaultdict(list)
+prev = None
+for tag, dt, r in log:
+    key = tag
+    if tag == "pool":
+        key = "pool after a rebuild" if prev == "rebuild" else "pool"
+        key += ", fired" if r < 0 else ""
+        parts[key + ": passes"].append(abs(r))
+    parts[key].append(dt * 1e3)
+    prev = tag
+for k, v in sorted(parts.items()):
+    v = np.array(v)
+    if k.endswith(": passes"):
+        print(f"  {k:30s} n {len(v):5d}  mean {v.mean():.1f}")
+    else:
+        print(f"  {k:30s} n {len(v):5d}  sum {v.sum():8.1f}  median {np.median(v):.3f}  "
+              f"mean {v.mean():.3f} ms")
