@@ -52,7 +52,8 @@ class DEMEngine:
         # runs of chunks it claims (count, length), each run's dependencies and the order
         # of a sweep's work items
         sweeps = (self.POOL_SUBSTEPS + 1) // 2
-        self._sync = ti.field(ti.i32, (2 * sweeps + 3 + self.POOL_RUNS) * PAD)
+        self._sync = ti.field(ti.i32, (2 * sweeps + 7 + self.POOL_RUNS) * PAD)
+        self._finished = ti.field(ti.i32, ())  # 1: the launch did run()'s final forces + kick
         self._plan = ti.field(ti.i32, 2)
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
         self._dep_n = ti.field(ti.i32, self.POOL_RUNS)
@@ -170,7 +171,11 @@ class DEMEngine:
                 code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
                                               self.pool_follow, self.pool_run_min,
                                               int(self.stepped_bounds),
-                                              int(self.skip_still_velocities))
+                                              int(self.skip_still_velocities),
+                                              self.state.n, int(m == left), 0.5 * self.dt)
+                if code == left and int(self._finished[None]):
+                    self.steps += code + 1  # its passes and the final half-step
+                    return
             else:
                 m = self.SUBSTEPS if left >= self.SUBSTEPS else 1
                 code = self._fused_steps(m, self.dt, self.dt, nl.csr, int(self.stepped_bounds))
@@ -231,6 +236,16 @@ class DEMEngine:
         passes a launch instead of the plain kernel's SUBSTEPS: with 32, 6-11 % faster at
         1e5-1e4 particles); 0 on a GPU (the plain :meth:`_fused_steps`)."""
         return pool_workers()
+
+    @ti.func
+    def _wait_count(self, k, target):
+        """Spin until counter ``_sync[k]`` reaches ``target`` (items claimed by running
+        workers: it does)."""
+        got = ti.atomic_add(self._sync[k], 0)
+        while got < target:
+            if spin_delay(got):
+                got = -1
+            got = ti.atomic_add(self._sync[k], 0)
 
     @ti.func
     def _plan_sweeps(self, nch, follow, run_min):
@@ -296,7 +311,8 @@ class DEMEngine:
     @ti.kernel
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
                           csr: ti.template(), workers: ti.i32, follow: ti.i32,
-                          run_min: ti.i32, stepped_bounds: ti.i32, skip_still: ti.i32) -> ti.i32:
+                          run_min: ti.i32, stepped_bounds: ti.i32, skip_still: ti.i32,
+                          n: ti.i32, finish: ti.i32, h_end: ti.template()) -> ti.i32:
         """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
         passes and their rebuild checks run inside a single range-for, so the thread pool
         is woken once per launch instead of once per pass (that wake-up is most of a
@@ -326,7 +342,17 @@ class DEMEngine:
         With ``stepped_bounds`` (:attr:`stepped_bounds`) every pass but the launch's first
         bounds its chunks' steps dt v instead of their displacements since the build, and
         the check adds them to the bounds it kept from the pass before
-        (:meth:`VerletList.check_body`)."""
+        (:meth:`VerletList.check_body`).
+
+        Once the passes are done the workers copy the result back from the second buffers
+        after an odd number of them, and with ``finish`` (the last launch of run()), when
+        the criterion did not fire, they also do run()'s end: the forces on the final
+        positions (the holes' forces zeroed), then the half kick ``v += h_end f``, each as
+        the host's kernels would (:meth:`ContactForces.compute`,
+        :meth:`VelocityVerlet.kick`) and each once the stage before it is done everywhere;
+        ``_finished[None]`` says whether they did. Two launches fewer a run() call: at 1e4
+        particles on 2 threads they were 0.5-0.65 ms of a 100-step call's ~15 ms
+        (``docs/experiments/s15_run_parts.py``)."""
         nl = self.nlist
         st = self.state
         pad = ti.static(PAD)
@@ -334,11 +360,15 @@ class DEMEngine:
         S = (m + 1) // 2
         # counters: [s] items of sweep s claimed, [S + s] finished, [2S] the sweep now open
         # (S: none), [2S + 1] passes done when the criterion fired, [2S + 2 + r] sweeps
-        # whose first pass has finished run r, [2S + 2 + RM] runs copied back
+        # whose first pass has finished run r; run()'s end: [2S + 2 + RM] runs claimed for
+        # the copy back, [2S + 3 + RM] copied, [2S + 4 + RM] claimed for the forces,
+        # [2S + 5 + RM] forces done, [2S + 6 + RM] claimed for the kick
+        E = 2 * S + 2 + RM
         ti.loop_config(serialize=True)
         for _k0 in range(1):
-            for k in range(2 * S + 3 + RM):
+            for k in range(E + 5):
                 self._sync[k * pad] = 0
+            self._finished[None] = 0
             nl.flag[None] = 0
             nch = nl.nchunks[None]
             if nch == 0:
@@ -418,18 +448,46 @@ class DEMEngine:
             # buffers: the workers still here copy it back, run by run (a launch of its
             # own was one more wake-up of the pool, 2 % of a 1e4 step)
             nch = nl.nchunks[None]
+            fired = self._sync[(2 * S + 1) * pad]
             done = m
-            if self._sync[(2 * S + 1) * pad] != 0:
-                done = self._sync[(2 * S + 1) * pad]
-            if done % 2 == 1 and nch > 0:
-                R = self._plan[0]
-                run = self._plan[1]
-                q = ti.atomic_add(self._sync[(2 * S + 2 + RM) * pad], 1)
+            if fired != 0:
+                done = fired
+            R = self._plan[0]
+            run = self._plan[1]
+            copy = done % 2 == 1 and nch > 0
+            if copy:
+                q = ti.atomic_add(self._sync[E * pad], 1)
                 while q < R:
                     for i in range(nl.chunk_start[q * run],
                                    nl.chunk_start[ti.min((q + 1) * run, nch)]):
                         self.integrator.copy_slot(i, self._xb, self._vb)
-                    q = ti.atomic_add(self._sync[(2 * S + 2 + RM) * pad], 1)
+                    ti.atomic_add(self._sync[(E + 1) * pad], 1)
+                    q = ti.atomic_add(self._sync[E * pad], 1)
+            if finish != 0 and fired == 0 and nch > 0:
+                if copy:
+                    self._wait_count((E + 1) * pad, R)
+                # the forces run by run, item R the holes' (zero, as compute() stores)
+                n_act = nl.chunk_start[nch]
+                q = ti.atomic_add(self._sync[(E + 2) * pad], 1)
+                while q <= R:
+                    if q < R:
+                        for i in range(nl.chunk_start[q * run],
+                                       nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                            self.forces.store(i, self.forces.row_force(
+                                i, st.position[i], st.position, st.velocity, csr))
+                    else:
+                        for i in range(n_act, n):
+                            self.forces.store(i, ti.Vector.zero(st.dtype, 3))
+                    ti.atomic_add(self._sync[(E + 3) * pad], 1)
+                    q = ti.atomic_add(self._sync[(E + 2) * pad], 1)
+                self._wait_count((E + 3) * pad, R + 1)
+                q = ti.atomic_add(self._sync[(E + 4) * pad], 1)
+                while q < R:
+                    for i in range(nl.chunk_start[q * run],
+                                   nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                        self.integrator.kick_slot(i, h_end)
+                    q = ti.atomic_add(self._sync[(E + 4) * pad], 1)
+                self._finished[None] = 1
         code = m
         if self._sync[(2 * S + 1) * pad] != 0:
             code = -self._sync[(2 * S + 1) * pad]

@@ -48,8 +48,12 @@ class VelocityVerlet:
     def kick(self, n: ti.i32, h: ti.template()):
         """v += h f on active slots [0, n)."""
         for i in range(n):
-            if self.state.active[i] == 1:
-                self.state.velocity[i] += h * self.state.force[i]
+            self.kick_slot(i, h)
+
+    @ti.func
+    def kick_slot(self, i, h: ti.template()):
+        if self.state.active[i] == 1:
+            self.state.velocity[i] += h * self.state.force[i]
 
     @ti.kernel
     def kick_drift(self, n: ti.i32, h: ti.template(), dt: ti.template()):
