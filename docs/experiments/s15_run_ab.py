@@ -1,58 +1,28 @@
 """Session 15: run() with the plain list rebuild (~20 parallel tasks) against the pooled one
-(VerletList.POOLED_REBUILD: three), pieces of run() taking turns on one engine (the order
-rotated every piece, each block restarted from one state). Each mode is listed twice: the
-repeat is the A/A control. The results are the same bit for bit
+(VerletList.POOLED_REBUILD: three), pieces of run() taking turns on one engine
+(s15_common.pieces_ab). Each mode is listed twice: the repeat is the A/A control. The
+results are the same bit for bit
 (tests/test_neighbors.py::test_pooled_rebuild_equals_plain_kernels); only the time differs.
 
     # particles, threads, steps a piece, pieces a block, blocks:
-    python docs/experiments/s15_run_ab.py 10000 2 100 20 6
+    python docs/experiments/s15_run_ab.py 10000 2 100 20 16
 """
 import sys
-import time
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
-import taichi as ti  # noqa: E402
-
-from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload  # noqa: E402
+from s15_common import pieces_ab, warm_engine
 
 N, threads, P, pieces, blocks = (int(a) for a in sys.argv[1:6])
-init_taichi("cpu", "f64", threads=threads)
-e = bench_engine(bench_workload(N))
-e.compute_forces()
-e.run(WARMUP_STEPS)
-ti.sync()
+e = warm_engine(N, threads)
 nl = e.nlist
-start = e.state.to_numpy(fields=("position", "velocity"))
 pooled = nl._pool_workers()
 modes = {"plain": 0, "pooled": pooled, "plain (A/A)": 0, "pooled (A/A)": pooled}
-names = list(modes)
-tot = {k: 0.0 for k in modes}
-builds = {k: 0 for k in modes}
-for b in range(blocks):
-    e.state.load_numpy(start)
-    e.invalidate()
-    e.compute_forces()
-    ti.sync()
-    blk = {k: 0.0 for k in modes}
-    for p in range(pieces):
-        r = (p + b) % len(names)
-        for k in names[r:] + names[:r]:
-            nl._pool_workers = lambda w=modes[k]: w
-            b0 = e.rebuilds
-            t0 = time.perf_counter()
-            e.run(P)
-            ti.sync()
-            blk[k] += time.perf_counter() - t0
-            builds[k] += e.rebuilds - b0
-    for k in modes:
-        tot[k] += blk[k]
-    print(f"block {b}: " + "  ".join(f"{k} {blk[k] / (pieces * P * N) * 1e9:.2f}"
-                                     for k in modes) + " ns", flush=True)
-ns = {k: tot[k] / (blocks * pieces * P * N) * 1e9 for k in modes}
-print("total: " + "  ".join(f"{k} {ns[k]:.2f} ns ({builds[k]} builds)" for k in modes))
-pair1 = ns["pooled"] / ns["plain"]
-pair2 = ns["pooled (A/A)"] / ns["plain (A/A)"]
-print(f"pooled / plain: {pair1:.3f} and {pair2:.3f} (A/A: plain "
+
+
+def use(w):
+    nl._pool_workers = lambda: w
+
+
+ns = pieces_ab(e, modes, use, P, pieces, blocks)
+print(f"pooled / plain: {ns['pooled'] / ns['plain']:.3f} and "
+      f"{ns['pooled (A/A)'] / ns['plain (A/A)']:.3f} (A/A: plain "
       f"{ns['plain (A/A)'] / ns['plain']:.3f}, pooled {ns['pooled (A/A)'] / ns['pooled']:.3f})")

@@ -10,22 +10,13 @@ half kick.
 import collections
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
-import taichi as ti  # noqa: E402
-
-from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload  # noqa: E402
+import taichi as ti
+from s15_common import warm_engine
 
 N, threads, pieces = (int(a) for a in sys.argv[1:4])
-init_taichi("cpu", "f64", threads=threads)
-e = bench_engine(bench_workload(N))
-e.compute_forces()
-e.run(WARMUP_STEPS)
-ti.sync()
+e = warm_engine(N, threads)
 nl = e.nlist
 log = []
 

@@ -1,0 +1,61 @@
+"""Shared by the session-15 experiments: the bench gas's engine after its warm-up, and the
+A/B of run() in pieces with modes taking turns on one engine."""
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # the repository root
+import taichi as ti  # noqa: E402
+
+from taichi_shock.backend import init_taichi  # noqa: E402
+from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload  # noqa: E402
+
+
+def warm_engine(n: int, threads: int):
+    """Taichi on the CPU in f64, the bench gas of ``n`` particles after run_bench's warm-up."""
+    init_taichi("cpu", "f64", threads=threads)
+    e = bench_engine(bench_workload(n))
+    e.compute_forces()
+    e.run(WARMUP_STEPS)
+    ti.sync()
+    return e
+
+
+def pieces_ab(e, modes: dict, use, steps: int, pieces: int, blocks: int) -> dict:
+    """run(steps) in turns over ``modes`` (name -> value; ``use(value)`` sets one), the
+    order rotated every piece, every block restarted from the engine's state on entry
+    (each mode runs one untimed piece first, so that no timing holds a compilation).
+    Prints each block and the totals; returns ns per particle-step by mode. List a mode
+    twice under two names for an A/A control."""
+    start = e.state.to_numpy(fields=("position", "velocity"))
+    for v in modes.values():  # compile (or load) every mode's kernels outside the timing
+        use(v)
+        e.run(steps)
+    ti.sync()
+    names = list(modes)
+    tot = {k: 0.0 for k in modes}
+    builds = {k: 0 for k in modes}
+    per = pieces * steps * e.state.n
+    for b in range(blocks):
+        e.state.load_numpy(start)
+        e.invalidate()
+        e.compute_forces()
+        ti.sync()
+        blk = {k: 0.0 for k in modes}
+        for p in range(pieces):
+            r = (p + b) % len(names)
+            for k in names[r:] + names[:r]:
+                use(modes[k])
+                b0 = e.rebuilds
+                t0 = time.perf_counter()
+                e.run(steps)
+                ti.sync()
+                blk[k] += time.perf_counter() - t0
+                builds[k] += e.rebuilds - b0
+        for k in modes:
+            tot[k] += blk[k]
+        print(f"block {b}: " + "  ".join(f"{k} {blk[k] / per * 1e9:.2f}" for k in modes)
+              + " ns", flush=True)
+    ns = {k: tot[k] / (blocks * per) * 1e9 for k in modes}
+    print("total: " + "  ".join(f"{k} {ns[k]:.2f} ns ({builds[k]} builds)" for k in modes))
+    return ns
