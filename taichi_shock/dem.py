@@ -155,7 +155,9 @@ class DEMEngine:
         :meth:`_fused_steps`. Both do the same arithmetic per particle, so they give the
         same result bit for bit whenever their criteria fire after the same passes (the
         stepped bounds contain the measured ones and exceed them by ~1e-12 relative on
-        the bench gas: they may fire a pass earlier, never later)."""
+        the bench gas: they may fire a pass earlier, never later). The pooled launch also
+        copies its result back from the second buffers, and the last one does the final
+        forces and half kick when its criterion did not fire; otherwise the host does."""
         if steps <= 0:
             return
         self.first_half()

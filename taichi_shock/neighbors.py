@@ -947,8 +947,8 @@ class VerletList:
                      K, csr: ti.template(), cap, chunk, workers):
         """One parallel task whose workers run stages [first, last): each claims the open
         stage's items; the one that finishes its last item runs the stage's serial step
-        and opens the next (a worker finds the task done once the open stage is past
-        ``last``: the one after it, or _END after an overflow)."""
+        and opens the next. A worker finds the task done once the open stage is ``last``
+        (or _END, which the rows' compression opens when no chunk fill follows it)."""
         pad = ti.static(PAD)
         NS = ti.static(self._END)
         for _w in range(workers):
