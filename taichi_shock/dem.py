@@ -23,7 +23,7 @@ import taichi as ti
 from .contact import ContactForces, HertzContact
 from .integrate import VelocityVerlet
 from .neighbors import Box, NeighborOverflowError, VerletList, group_of
-from .pool import PAD, pool_workers, spin_delay
+from .pool import PAD, pool_workers, wait_at_least
 
 __all__ = ["Box", "DEMEngine", "NeighborOverflowError"]
 
@@ -240,14 +240,10 @@ class DEMEngine:
         return pool_workers()
 
     @ti.func
-    def _wait_count(self, k, target):
-        """Spin until counter ``_sync[k]`` reaches ``target`` (items claimed by running
-        workers: it does)."""
-        got = ti.atomic_add(self._sync[k], 0)
-        while got < target:
-            if spin_delay(got):
-                got = -1
-            got = ti.atomic_add(self._sync[k], 0)
+    def _run_slots(self, q, run, nch):
+        """The sorted slots [a, b) of run q of a pass (runs of ``run`` chunks)."""
+        nl = self.nlist
+        return nl.chunk_start[q * run], nl.chunk_start[ti.min((q + 1) * run, nch)]
 
     @ti.func
     def _plan_sweeps(self, nch, follow, run_min):
@@ -405,11 +401,7 @@ class DEMEngine:
                         d0 = self._dep_lo[r]
                         for k in range(self._dep_n[r]):
                             d = (d0 + k + R) % R
-                            got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
-                            while got <= s:
-                                if spin_delay(got):
-                                    got = -1
-                                got = ti.atomic_add(self._sync[(2 * S + 2 + d) * pad], 0)
+                            wait_at_least(self._sync, (2 * S + 2 + d) * pad, s + 1)
                     stepped = first
                     prev = first_still
                     if p == 1:
@@ -440,12 +432,7 @@ class DEMEngine:
                                 nxt = S
                         ti.atomic_add(self._sync[2 * S * pad], nxt - s)
                     q = ti.atomic_add(self._sync[s * pad], 1)
-                t = ti.atomic_add(self._sync[2 * S * pad], 0)
-                while t == s:
-                    if spin_delay(t):
-                        t = -1
-                    t = ti.atomic_add(self._sync[2 * S * pad], 0)
-                s = t
+                s = wait_at_least(self._sync, 2 * S * pad, s + 1)  # the sweep counter grows
             # the passes are done; after an odd number of them the result is in the second
             # buffers: the workers still here copy it back, run by run (a launch of its
             # own was one more wake-up of the pool, 2 % of a 1e4 step)
@@ -460,21 +447,21 @@ class DEMEngine:
             if copy:
                 q = ti.atomic_add(self._sync[E * pad], 1)
                 while q < R:
-                    for i in range(nl.chunk_start[q * run],
-                                   nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                    a, b = self._run_slots(q, run, nch)
+                    for i in range(a, b):
                         self.integrator.copy_slot(i, self._xb, self._vb)
                     ti.atomic_add(self._sync[(E + 1) * pad], 1)
                     q = ti.atomic_add(self._sync[E * pad], 1)
             if finish != 0 and fired == 0 and nch > 0:
                 if copy:
-                    self._wait_count((E + 1) * pad, R)
+                    wait_at_least(self._sync, (E + 1) * pad, R)
                 # the forces run by run, item R the holes' (zero, as compute() stores)
                 n_act = nl.chunk_start[nch]
                 q = ti.atomic_add(self._sync[(E + 2) * pad], 1)
                 while q <= R:
                     if q < R:
-                        for i in range(nl.chunk_start[q * run],
-                                       nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                        a, b = self._run_slots(q, run, nch)
+                        for i in range(a, b):
                             self.forces.store(i, self.forces.row_force(
                                 i, st.position[i], st.position, st.velocity, csr))
                     else:
@@ -482,11 +469,11 @@ class DEMEngine:
                             self.forces.store(i, ti.Vector.zero(st.dtype, 3))
                     ti.atomic_add(self._sync[(E + 3) * pad], 1)
                     q = ti.atomic_add(self._sync[(E + 2) * pad], 1)
-                self._wait_count((E + 3) * pad, R + 1)
+                wait_at_least(self._sync, (E + 3) * pad, R + 1)
                 q = ti.atomic_add(self._sync[(E + 4) * pad], 1)
                 while q < R:
-                    for i in range(nl.chunk_start[q * run],
-                                   nl.chunk_start[ti.min((q + 1) * run, nch)]):
+                    a, b = self._run_slots(q, run, nch)
+                    for i in range(a, b):
                         self.integrator.kick_slot(i, h_end)
                     q = ti.atomic_add(self._sync[(E + 4) * pad], 1)
                 self._finished[None] = 1

@@ -69,7 +69,7 @@ from dataclasses import dataclass
 import numpy as np
 import taichi as ti
 
-from .pool import PAD, pool_workers, spin_delay
+from .pool import PAD, pool_workers, wait_at_least
 
 
 class NeighborOverflowError(RuntimeError):
@@ -970,12 +970,7 @@ class VerletList:
                                 nxt = self._close_stage(s, n, K, chunk)
                         ti.atomic_add(self._psync[0], nxt - st)
                     q = ti.atomic_add(self._psync[(1 + st) * pad], 1)
-                t = ti.atomic_add(self._psync[0], 0)
-                while t == st:
-                    if spin_delay(t):
-                        t = -1
-                    t = ti.atomic_add(self._psync[0], 0)
-                st = t
+                st = wait_at_least(self._psync, 0, st + 1)  # the open stage only grows
 
     @ti.func
     def _open_stages(self, first: ti.template(), last: ti.template()):

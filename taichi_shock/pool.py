@@ -45,3 +45,15 @@ def spin_delay(q):
     for _k in range(BACKOFF):
         acc = acc * 0.5 + 1.0
     return acc < -1.0
+
+
+@ti.func
+def wait_at_least(counter: ti.template(), k, target):
+    """Spin until ``counter[k]`` (a count that only grows, bumped by running workers) reaches
+    ``target``; returns the value seen."""
+    got = ti.atomic_add(counter[k], 0)
+    while got < target:
+        if spin_delay(got):
+            got = -1
+        got = ti.atomic_add(counter[k], 0)
+    return got
