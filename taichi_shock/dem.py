@@ -52,7 +52,7 @@ class DEMEngine:
         # runs of chunks it claims (count, length), each run's dependencies and the order
         # of a sweep's work items
         sweeps = (self.POOL_SUBSTEPS + 1) // 2
-        self._sync = ti.field(ti.i32, (2 * sweeps + 7 + self.POOL_RUNS) * PAD)
+        self._sync = ti.field(ti.i32, (2 * sweeps + 10 + self.POOL_RUNS) * PAD)
         self._finished = ti.field(ti.i32, ())  # 1: the launch did run()'s final forces + kick
         self._plan = ti.field(ti.i32, 2)
         self._dep_lo = ti.field(ti.i32, self.POOL_RUNS)
@@ -90,6 +90,10 @@ class DEMEngine:
         velocity already (:meth:`VelocityVerlet.force_kick_drift_chunk`). The same values
         bit for bit; most particles of a gas are between contacts, so most passes store
         24 bytes a particle less (and read as many less for ownership)."""
+        self.pooled_start = True
+        """The CPU's first pooled launch of run() does run()'s first half-step and its
+        criterion (when the list is current) instead of two host launches before it; False:
+        the host's (the A/B of ``docs/experiments/s16_start_ab.py``)."""
         self.pool_run_min = 8
         """The fewest chunks (of 64 slots in run()'s lists) a run of the pooled kernel holds:
         small systems' runs of ~2 chunks spent a tenth of a 1e4 pass on their claims and
@@ -156,25 +160,37 @@ class DEMEngine:
         same result bit for bit whenever their criteria fire after the same passes (the
         stepped bounds contain the measured ones and exceed them by ~1e-12 relative on
         the bench gas: they may fire a pass earlier, never later). The pooled launch also
-        copies its result back from the second buffers, and the last one does the final
+        copies its result back from the second buffers; the first one does the first
+        half-step and its criterion when the list is current, the last one the final
         forces and half kick when its criterion did not fire; otherwise the host does."""
         if steps <= 0:
             return
-        self.first_half()
         nl = self.nlist
-        stale = not self._list_current() or nl.needs_rebuild()
+        workers = self._pool_workers()
         left = steps - 1
+        # the pooled launch also does the first half-step and its criterion when the list
+        # can vouch for the drift (two launches fewer a call)
+        start = self.pooled_start and bool(workers) and left > 0 and self._list_current()
+        stale = False
+        if not start:
+            self.first_half()
+            stale = not self._list_current() or nl.needs_rebuild()
         while left > 0:
             if stale:
                 self._rebuild(nl.run_chunk)
-            workers = self._pool_workers()
             if workers:
                 m = min(left, self.POOL_SUBSTEPS)  # a runtime argument: one compiled kernel
                 code = self._fused_steps_pool(m, self.dt, self.dt, nl.csr, workers,
                                               self.pool_follow, self.pool_run_min,
                                               int(self.stepped_bounds),
                                               int(self.skip_still_velocities),
-                                              self.state.n, int(m == left), 0.5 * self.dt)
+                                              self.state.n, int(start), int(m == left),
+                                              0.5 * self.dt)
+                if start and code == 0:  # the criterion fired on the first half-step
+                    start = False
+                    stale = True
+                    continue
+                start = False
                 if code == left and int(self._finished[None]):
                     self.steps += code + 1  # its passes and the final half-step
                     return
@@ -310,7 +326,8 @@ class DEMEngine:
     def _fused_steps_pool(self, m: ti.i32, h: ti.template(), dt: ti.template(),
                           csr: ti.template(), workers: ti.i32, follow: ti.i32,
                           run_min: ti.i32, stepped_bounds: ti.i32, skip_still: ti.i32,
-                          n: ti.i32, finish: ti.i32, h_end: ti.template()) -> ti.i32:
+                          n: ti.i32, start: ti.i32, finish: ti.i32,
+                          h_half: ti.template()) -> ti.i32:
         """:meth:`_fused_steps` as ONE parallel task on the CPU, two passes at a time: the m
         passes and their rebuild checks run inside a single range-for, so the thread pool
         is woken once per launch instead of once per pass (that wake-up is most of a
@@ -342,15 +359,23 @@ class DEMEngine:
         the check adds them to the bounds it kept from the pass before
         (:meth:`VerletList.check_body`).
 
+        With ``start`` (the first launch of run(), the list current) the workers first do
+        run()'s first half-step, run by run, as the host's :meth:`first_half` would
+        (:meth:`VelocityVerlet.kick_drift_chunk`: ``v += h_half f; x += dt v``, the
+        displacement bounds tracked), and the last of them the criterion on it
+        (:meth:`VerletList.check_body`, as :meth:`VerletList.needs_rebuild`); the sweeps
+        open once it passed. When it fires the launch stops there and returns 0: the host
+        rebuilds and launches again without ``start``.
+
         Once the passes are done the workers copy the result back from the second buffers
         after an odd number of them, and with ``finish`` (the last launch of run()), when
         the criterion did not fire, they also do run()'s end: the forces on the final
-        positions (the holes' forces zeroed), then the half kick ``v += h_end f``, each as
+        positions (the holes' forces zeroed), then the half kick ``v += h_half f``, each as
         the host's kernels would (:meth:`ContactForces.compute`,
         :meth:`VelocityVerlet.kick`) and each once the stage before it is done everywhere;
-        ``_finished[None]`` says whether they did. Two launches fewer a run() call: at 1e4
-        particles on 2 threads they were 0.5-0.65 ms of a 100-step call's ~15 ms
-        (``docs/experiments/s15_run_parts.py``)."""
+        ``_finished[None]`` says whether they did. Two launches fewer a run() call at each
+        end: at 1e4 particles on 2 threads the end's were 0.5-0.65 ms of a 100-step call's
+        ~15 ms, the start's 0.3-0.4 ms (``docs/experiments/s15_run_parts.py``)."""
         nl = self.nlist
         st = self.state
         pad = ti.static(PAD)
@@ -360,11 +385,13 @@ class DEMEngine:
         # (S: none), [2S + 1] passes done when the criterion fired, [2S + 2 + r] sweeps
         # whose first pass has finished run r; run()'s end: [2S + 2 + RM] runs claimed for
         # the copy back, [2S + 3 + RM] copied, [2S + 4 + RM] claimed for the forces,
-        # [2S + 5 + RM] forces done, [2S + 6 + RM] claimed for the kick
+        # [2S + 5 + RM] forces done, [2S + 6 + RM] claimed for the kick; run()'s start:
+        # [2S + 7 + RM] runs claimed, [2S + 8 + RM] done, [2S + 9 + RM] its criterion
+        # (0: not yet, 1: passed, 2: fired)
         E = 2 * S + 2 + RM
         ti.loop_config(serialize=True)
         for _k0 in range(1):
-            for k in range(E + 5):
+            for k in range(E + 8):
                 self._sync[k * pad] = 0
             self._finished[None] = 0
             nl.flag[None] = 0
@@ -374,6 +401,23 @@ class DEMEngine:
             else:
                 self._plan_sweeps(nch, follow, run_min)
         for _w in range(workers):
+            if start != 0 and nl.nchunks[None] > 0:  # run()'s first half-step, run by run
+                nch = nl.nchunks[None]
+                R = self._plan[0]
+                run = self._plan[1]
+                q = ti.atomic_add(self._sync[(E + 5) * pad], 1)
+                while q < R:
+                    for c in range(q * run, ti.min((q + 1) * run, nch)):
+                        self.integrator.kick_drift_chunk(nl, h_half, dt, c)
+                    if ti.atomic_add(self._sync[(E + 6) * pad], 1) + 1 == R:
+                        nl.check_body(0, 0, 0)  # the last one: the criterion
+                        verdict = 1
+                        if nl.flag[None] != 0:
+                            ti.atomic_add(self._sync[2 * S * pad], S)  # no sweep opens
+                            verdict = 2
+                        ti.atomic_add(self._sync[(E + 7) * pad], verdict)
+                    q = ti.atomic_add(self._sync[(E + 5) * pad], 1)
+                wait_at_least(self._sync, (E + 7) * pad, 1)
             s = ti.atomic_add(self._sync[2 * S * pad], 0)
             while s < S:
                 nch = nl.nchunks[None]
@@ -441,6 +485,9 @@ class DEMEngine:
             done = m
             if fired != 0:
                 done = fired
+            started = self._sync[(E + 7) * pad] != 2
+            if not started:  # the criterion fired on the first half-step: no pass ran
+                done = 0
             R = self._plan[0]
             run = self._plan[1]
             copy = done % 2 == 1 and nch > 0
@@ -452,7 +499,7 @@ class DEMEngine:
                         self.integrator.copy_slot(i, self._xb, self._vb)
                     ti.atomic_add(self._sync[(E + 1) * pad], 1)
                     q = ti.atomic_add(self._sync[E * pad], 1)
-            if finish != 0 and fired == 0 and nch > 0:
+            if finish != 0 and fired == 0 and started and nch > 0:
                 if copy:
                     wait_at_least(self._sync, (E + 1) * pad, R)
                 # the forces run by run, item R the holes' (zero, as compute() stores)
@@ -474,12 +521,14 @@ class DEMEngine:
                 while q < R:
                     a, b = self._run_slots(q, run, nch)
                     for i in range(a, b):
-                        self.integrator.kick_slot(i, h_end)
+                        self.integrator.kick_slot(i, h_half)
                     q = ti.atomic_add(self._sync[(E + 4) * pad], 1)
                 self._finished[None] = 1
         code = m
         if self._sync[(2 * S + 1) * pad] != 0:
             code = -self._sync[(2 * S + 1) * pad]
+        if self._sync[(E + 7) * pad] == 2:
+            code = 0
         return code
 
     # ------------------------------------------------------------------ internals

@@ -81,17 +81,24 @@ class VelocityVerlet:
             if ti.static(skip_if_flagged):
                 go = nl.flag[None] == 0
             if go:
-                lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
-                hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
-                m2 = ti.cast(0.0, self.state.dtype)
-                for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
-                    if self.state.active[i] == 1:
-                        v = self.state.velocity[i] + h * self.state.force[i]
-                        self.state.velocity[i] = v
-                        x = self.wrap(self.state.position[i] + dt * v)
-                        self.state.position[i] = x
-                        lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
-                nl.track_chunk(c, lo, hi, m2, 0)
+                self.kick_drift_chunk(nl, h, dt, c)
+
+    @ti.func
+    def kick_drift_chunk(self, nl: ti.template(), h: ti.template(), dt: ti.template(), c):
+        """:meth:`kick_drift_tracked_func` for chunk ``c`` alone (one thread): its bounds
+        into the list's chunk-bound set 0 (also the start of ``DEMEngine.run``'s pooled
+        launch)."""
+        lo = ti.Vector([1e30, 1e30, 1e30], dt=self.state.dtype)
+        hi = ti.Vector([-1e30, -1e30, -1e30], dt=self.state.dtype)
+        m2 = ti.cast(0.0, self.state.dtype)
+        for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
+            if self.state.active[i] == 1:
+                v = self.state.velocity[i] + h * self.state.force[i]
+                self.state.velocity[i] = v
+                x = self.wrap(self.state.position[i] + dt * v)
+                self.state.position[i] = x
+                lo, hi, m2 = self._widen(nl, i, x, lo, hi, m2)
+        nl.track_chunk(c, lo, hi, m2, 0)
 
     @ti.kernel
     def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):

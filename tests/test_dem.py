@@ -256,7 +256,9 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
     the second a few runs behind the first: the criterion must have fired after first
     passes (the second is then discarded) and after second ones. Periodic x (the second
     pass's runs whose rows reach across it go last) and open x (the shock runs' channel).
-    One engine for every setting: each engine compiles its own kernels."""
+    Then short run() calls, whose first half-step and criterion the pooled launch does:
+    the criterion must have fired there too (the launch then returns 0 and the host
+    rebuilds). One engine for every setting: each engine compiles its own kernels."""
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=11)
     state = ParticleState(len(x))
     if box == "cube":
@@ -288,12 +290,15 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
         r0 = eng.rebuilds
         monkeypatch.setattr(eng, "_pool_workers", lambda n_it=n_it: n_it)
         eng.run(1000)
+        for i in range(240):  # 2 in 5 steps are a launch's first half-step
+            eng.run(2 + i % 2)
         d = state.to_numpy()
         o = np.argsort(d["pid"])
         out[mode] = (d["position"][o], d["velocity"][o], d["force"][o], eng.rebuilds - r0)
     assert out["plain"][3] >= 3  # the criterion fired inside the multi-step launches
     fired = {-c % 2 for c in codes if c < 0}
     assert fired == {0, 1}, f"fired only after {'first' if 1 in fired else 'second'} passes"
+    assert 0 in codes, "the criterion never fired on a pooled launch's first half-step"
     for mode in out:
         for a, b in zip(out["plain"], out[mode], strict=True):
             np.testing.assert_array_equal(a, b, err_msg=f"pool iterations {mode}")

@@ -17,7 +17,7 @@ kernel = e._fused_steps_pool
 
 
 def host_end(*a):  # the same launch, run()'s end left to the host
-    return kernel(*a[:10], 0, a[11])
+    return kernel(*a[:11], 0, a[12])
 
 
 modes = {"host": host_end, "pool": kernel, "host (A/A)": host_end, "pool (A/A)": kernel}
