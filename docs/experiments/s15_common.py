@@ -59,3 +59,29 @@ def pieces_ab(e, modes: dict, use, steps: int, pieces: int, blocks: int) -> dict
     ns = {k: tot[k] / (blocks * per) * 1e9 for k in modes}
     print("total: " + "  ".join(f"{k} {ns[k]:.2f} ns ({builds[k]} builds)" for k in modes))
     return ns
+
+
+def timed(obj, name: str, tag: str, log: list, sync: bool = True) -> None:
+    """Wrap method ``name`` of ``obj`` so that each call appends (tag, seconds, result) to
+    ``log`` (the result only for the pooled launch, tag "pool": its code); with ``sync`` a
+    ti.sync() before and after each call (on the CPU a launch returns when it is done, so
+    either way the time is the launch's own)."""
+    f = getattr(obj, name)
+
+    def g(*a, **k):
+        if sync:
+            ti.sync()
+        t0 = time.perf_counter()
+        r = f(*a, **k)
+        if sync:
+            ti.sync()
+        log.append((tag, time.perf_counter() - t0, r if tag == "pool" else None))
+        return r
+    setattr(obj, name, g)
+
+
+def print_ab(ns: dict) -> None:
+    """The ratios of an A/B whose modes are host, pool and their A/A repeats."""
+    print(f"in the pool / on the host: {ns['pool'] / ns['host']:.3f} and "
+          f"{ns['pool (A/A)'] / ns['host (A/A)']:.3f} (A/A: host "
+          f"{ns['host (A/A)'] / ns['host']:.3f}, pool {ns['pool (A/A)'] / ns['pool']:.3f})")

@@ -9,7 +9,7 @@ twice: the repeat is the A/A control. The results are the same bit for bit
 """
 import sys
 
-from s15_common import pieces_ab, warm_engine
+from s15_common import pieces_ab, print_ab, warm_engine
 
 N, threads, P, pieces, blocks = (int(a) for a in sys.argv[1:6])
 e = warm_engine(N, threads)
@@ -28,6 +28,4 @@ def use(k):
 
 
 ns = pieces_ab(e, modes, use, P, pieces, blocks)
-print(f"in the pool / on the host: {ns['pool'] / ns['host']:.3f} and "
-      f"{ns['pool (A/A)'] / ns['host (A/A)']:.3f} (A/A: host "
-      f"{ns['host (A/A)'] / ns['host']:.3f}, pool {ns['pool (A/A)'] / ns['pool']:.3f})")
+print_ab(ns)

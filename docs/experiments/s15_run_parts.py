@@ -13,34 +13,19 @@ import time
 
 import numpy as np
 import taichi as ti
-from s15_common import warm_engine
+from s15_common import timed, warm_engine
 
 N, threads, pieces = (int(a) for a in sys.argv[1:4])
 e = warm_engine(N, threads)
 nl = e.nlist
 log = []
-
-
-def timed(obj, name, tag):
-    f = getattr(obj, name)
-
-    def g(*a, **k):
-        ti.sync()
-        t0 = time.perf_counter()
-        r = f(*a, **k)
-        ti.sync()
-        log.append((tag, time.perf_counter() - t0, r if tag == "pool" else None))
-        return r
-    setattr(obj, name, g)
-
-
-timed(e, "_fused_steps_pool", "pool")
-timed(nl, "rebuild", "rebuild")
-timed(e.integrator, "copy_back", "copy")
-timed(e.forces, "compute", "forces")
-timed(e.integrator, "kick", "kick")
-timed(e.integrator, "kick_drift_tracked", "kick_drift")
-timed(nl, "needs_rebuild", "check")
+timed(e, "_fused_steps_pool", "pool", log)
+timed(nl, "rebuild", "rebuild", log)
+timed(e.integrator, "copy_back", "copy", log)
+timed(e.forces, "compute", "forces", log)
+timed(e.integrator, "kick", "kick", log)
+timed(e.integrator, "kick_drift_tracked", "kick_drift", log)
+timed(nl, "needs_rebuild", "check", log)
 total = []
 for _ in range(pieces):
     t0 = time.perf_counter()

@@ -11,29 +11,16 @@ import time
 
 import numpy as np
 import taichi as ti
-from s15_common import warm_engine
+from s15_common import timed, warm_engine
 
 N, threads, pieces = (int(a) for a in sys.argv[1:4])
 e = warm_engine(N, threads)
 nl = e.nlist
 log = []
-
-
-def timed(obj, name, tag):
-    f = getattr(obj, name)
-
-    def g(*a, **k):
-        t0 = time.perf_counter()
-        r = f(*a, **k)
-        log.append((tag, time.perf_counter() - t0, r if tag == "pool" else None))
-        return r
-    setattr(obj, name, g)
-
-
-timed(e, "_fused_steps_pool", "pool")
-timed(nl, "rebuild", "rebuild")
-timed(e.integrator, "kick_drift_tracked", "kick_drift")
-timed(nl, "needs_rebuild", "check")
+timed(e, "_fused_steps_pool", "pool", log, sync=False)
+timed(nl, "rebuild", "rebuild", log, sync=False)
+timed(e.integrator, "kick_drift_tracked", "kick_drift", log, sync=False)
+timed(nl, "needs_rebuild", "check", log, sync=False)
 rows = []
 for _ in range(pieces):
     k0 = len(log)
