@@ -84,6 +84,20 @@ def test_scaling_tool_interleaved_rounds(cpu64, capsys):
         else:
             assert row["steal_share"] is None
     assert r["spread"] >= 0
+    # every piece listed in order: 8 a size and round, the sizes alternating, each round
+    # starting afresh; its builds add up to the rounds'
+    log = r["pieces"]
+    assert len(log) == 2 * 2 * 8
+    for row in r["rows"]:
+        mine = [q for q in log if q["particles"] == row["particles"]]
+        assert len(mine) == 16 and all(q["ns_per_particle_step"] > 0 for q in mine)
+        assert [sum(q["rebuilds"] for q in mine if q["round"] == k)
+                for k in (0, 1)] == row["rebuilds_per_round"]
+    for k in (0, 1):
+        rnd = [q for q in log if q["round"] == k]
+        assert rnd[0]["after"] is None
+        assert [q["after"] for q in rnd[1:]] == [q["particles"] for q in rnd[:-1]]
+        assert {q["particles"] for q in rnd} == {300, 600}
 
 
 @pytest.mark.parametrize("command", [["collide", "--e", "0.7", "--speed", "1"],

@@ -25,6 +25,10 @@ prints, per size, the share of its pieces' CPU time the hypervisor took from thi
 stalls the other thread at the next dependency, which comes within microseconds at 1e4,
 so a run's spread is to be read with it.
 
+With ``--json`` the interleaved measurement also lists every piece in order (``pieces``:
+its size, the size run before it in its round, its ns per particle-step, list builds and
+steal share; ``docs/experiments/s16_tail.py`` reads them).
+
 ``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
 (``tools/keep_awake.py``), which keep idle vCPUs from halting.
 """
@@ -150,6 +154,7 @@ def _measure_interleaved(args) -> int:
     builds = {n: [] for n in sizes}  # per round
     stolen = {n: [0, 0] for n in sizes}  # steal and total jiffies during the size's pieces
     kinetic = {n: [] for n in sizes}  # per round, at its end (m = 1)
+    log = []  # every piece in order: its size, the size before it in its round, ...
     for k in range(args.repeat):
         done = {}
         for n, e in engines.items():
@@ -159,6 +164,7 @@ def _measure_interleaved(args) -> int:
             done[n] = 0
             builds[n].append(0)
         ti.sync()
+        prev = None
         while any(done[n] < steps[n] for n in sizes):
             n = min((m for m in sizes if done[m] < steps[m]), key=lambda m: done[m] / steps[m])
             e = engines[n]
@@ -169,12 +175,19 @@ def _measure_interleaved(args) -> int:
             ti.sync()
             dt = time.perf_counter() - t0
             j1 = proc_stat()
+            steal = None
             if j0 and j1:
                 stolen[n][0] += j1[1] - j0[1]
                 stolen[n][1] += j1[2] - j0[2]
+                if j1[2] > j0[2]:
+                    steal = (j1[1] - j0[1]) / (j1[2] - j0[2])
             wall[n] += dt
             pieces[n].append(dt / (e.state.n * P) * 1e9)
             builds[n][-1] += e.rebuilds - b0
+            log.append({"particles": e.state.n, "round": k, "after": prev,
+                        "ns_per_particle_step": pieces[n][-1], "rebuilds": e.rebuilds - b0,
+                        "steal_share": steal})
+            prev = e.state.n
             done[n] += P
         for n, e in engines.items():  # outside the timing: the round's end state
             v = e.state.to_numpy(fields=("velocity",))["velocity"]
@@ -200,7 +213,7 @@ def _measure_interleaved(args) -> int:
     t = [r["ns_per_particle_step"] for r in rows]
     spread = max(t) / min(t) - 1.0
     if args.json:
-        print(json.dumps({"rows": rows, "spread": spread}))
+        print(json.dumps({"rows": rows, "spread": spread, "pieces": log}))
         return 0
     for r in rows:
         steal = "" if r["steal_share"] is None else f"  steal {100 * r['steal_share']:.1f} %"
