@@ -2,7 +2,10 @@
 (a sync before and after each, so the parts add up to a little more than run() takes): the
 first half-step, the criterion, the pooled launches (those a rebuild ends, those after a
 rebuild, the others), the copy of the second buffers, the rebuilds, the final forces and
-half kick.
+half kick. Since session 16 the first pooled launch does the first half-step and the
+criterion itself when the list is current (``DEMEngine.pooled_start``), and its last one
+the copy, final forces and kick (session 15), so those host launches appear only when the
+list was stale or the last launch's criterion fired.
 
     # particles, threads, pieces (of 100 steps):
     python docs/experiments/s15_run_parts.py 10000 2 200
