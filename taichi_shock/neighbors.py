@@ -316,7 +316,11 @@ class VerletList:
         self._fb = None
         self.nbr = None
         self._allocate_rows(max(1, int(max_neighbors)))
-        self._allocate_csr(4 * cap)
+        # the CSR holds every row at its full length, so only a row's overflow grows it
+        # (with the rows): each new field recompiles every kernel that takes it, run()'s
+        # pooled one among them, for seconds to a minute in the middle of a run (a dense
+        # bed's ~7-12 entries a row used to outgrow a CSR sized for 4)
+        self._allocate_csr(self.K * cap)
         self.n_active = 0
         self.rebuilds = 0
         self.grows = 0
@@ -371,8 +375,9 @@ class VerletList:
         Two on the CPU, in three parallel tasks instead of ~20 (each a wake-up of the
         thread pool, a third of a rebuild's time at 1e4 particles): the sort in one pooled
         task and the build (:meth:`_sort_and_build_pool`), the rows in one pooled task
-        (:meth:`_rows_pool`). A row that overflows grows the rows and builds them again; a
-        list that overflows the CSR grows it and compresses again."""
+        (:meth:`_rows_pool`). A row that overflows grows the rows, and the CSR with them
+        (it holds K entries a slot), and builds them again; a list that still overflowed
+        the CSR would grow it and compress again."""
         chunk = self.chunk if chunk is None else int(chunk)
         if chunk < self.chunk:
             raise ValueError(f"chunk {chunk} < {self.chunk}, the length the chunk table "
@@ -388,9 +393,10 @@ class VerletList:
             self.n_active = int(self._sort(n))
             m = -1
         while m < 0 or m > self.K:
-            if m > self.K:  # a row overflowed: grow the rows, build them again
+            if m > self.K:  # a row overflowed: grow the rows (and the CSR), build again
                 self.grows += 1
                 self._allocate_rows(int(m * 1.25) + 2)
+                self._allocate_csr(self.K * self.capacity)
             self._build(n, self.n_active, self.nbr, self.K)
             m = int(self.max_count[None])
         if workers:

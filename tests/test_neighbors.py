@@ -140,6 +140,28 @@ def test_pooled_rebuild_equals_plain_kernels(arch, monkeypatch, parallel_check):
         assert _list_pairs_by_pid(pooled, pooled.state) == ref
 
 
+def test_dense_bed_keeps_its_csr(arch):
+    """A dense packing (FCC at phi = 0.6, jiggled: ~11 list neighbours a particle) fills
+    its CSR without reallocating it: a new CSR field would recompile every kernel that
+    takes it (run()'s pooled one among them), for seconds to a minute mid-run."""
+    cells = 4
+    a = (4 * np.pi / 6 / 0.6) ** (1 / 3)  # the FCC cell at phi = 0.6: neighbours at 1.077 d
+    base = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
+    g = np.stack(np.meshgrid(*[np.arange(cells)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    x = ((g[:, None, :] + base[None]) * a).reshape(-1, 3)
+    x += np.random.default_rng(3).uniform(-0.02, 0.02, x.shape)
+    box = Box.periodic_cube(cells * a)
+    state = ParticleState(len(x))
+    nl = VerletList(state, box, cutoff=1.0, skin=0.1)
+    csr = nl.csr
+    state.load_numpy({"position": x})
+    nl.rebuild()
+    ref = brute_force_pairs(x, box, 1.1)
+    assert _list_pairs_by_pid(nl, state) == ref
+    assert nl.nnz == 2 * len(ref) > 8 * len(x)  # over twice the 4 a row it once had
+    assert nl.csr is csr and nl.grows == 0
+
+
 def test_periodic_axis_needs_three_cells(arch):
     state = ParticleState(4)
     with pytest.raises(ValueError, match="at least 3"):
