@@ -51,11 +51,31 @@ def test_liggghts_bench_tool_runs(cpu64, capsys):
     import liggghts_bench
 
     assert liggghts_bench.main(["--particles", "300", "--steps", "20", "--warmup", "2",
-                                "--ranks", "1", "--json"]) == 0
+                                "--ranks", "1", "--repeat", "2", "--json"]) == 0
     r = _json_out(capsys)
     assert len(r["rows"]) == 2  # taichi_shock (2 threads), LIGGGHTS 1 rank
-    assert all(row["particle_steps_per_s"] > 0 for row in r["rows"])
-    assert r["rows"][1]["dangerous_builds"] == 0
+    ours, peer = r["rows"]
+    for row in r["rows"]:  # the median and the best of the two rounds
+        rates = row["per_round_particle_steps_per_s"]
+        assert row["rounds"] == 2 and len(rates) == 2 and min(rates) > 0
+        assert row["particle_steps_per_s"] == pytest.approx(sum(rates) / 2)
+        assert row["best_particle_steps_per_s"] == max(rates)
+    assert peer["dangerous_builds"] == 0
+    # the ratio: the median of the rounds' ratios, each round's runs paired
+    paired = [a / b for a, b in zip(ours["per_round_particle_steps_per_s"],
+                                    peer["per_round_particle_steps_per_s"], strict=True)]
+    assert r["ratio_taichi_over"][peer["code"]] == pytest.approx(sum(paired) / 2)
+    # one LIGGGHTS setting on 1 rank: the fastest of its rank count
+    assert r["ratio_over_fastest_setting"] == {
+        "1": {"code": peer["code"], "ratio": pytest.approx(sum(paired) / 2)}}
+
+
+def test_liggghts_bench_tool_rejects_no_rounds(capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import liggghts_bench
+
+    assert liggghts_bench.main(["--repeat", "0"]) == 2
+    assert "--repeat must be >= 1, got 0" in capsys.readouterr().err
 
 
 def test_scaling_tool_interleaved_rounds(cpu64, capsys):

@@ -6,7 +6,15 @@ written here). LIGGGHTS runs ``--warmup`` steps then ``--steps`` timed steps; it
 of the second run is used. taichi_shock's timed loop likewise follows ``--warmup`` steps
 (which also absorb the JIT compilation). Prints one table and the throughput ratios.
 
-    python tools/liggghts_bench.py [--particles 50000] [--steps 1000] [--ranks 1 2] [--json]
+    python tools/liggghts_bench.py [--particles 50000] [--steps 1000] [--ranks 1 2]
+                                   [--repeat R] [--json]
+
+``--repeat R`` runs every code R times, in rounds: each round runs each code once, the order
+rotated from round to round, so that a slow spell of this shared VM falls on all codes alike.
+Each row then gives the median of its rounds' throughputs (and the best), and each ratio is
+the median over the rounds of taichi_shock's throughput over the peer's in the same round.
+For each rank count the ratio to its fastest LIGGGHTS setting (the highest median) is
+printed last (``ratio_over_fastest_setting`` in ``--json``).
 """
 
 import argparse
@@ -120,54 +128,92 @@ def main(argv=None) -> int:
     ap.add_argument("--taichi-threads", type=int, nargs="+", default=[2],
                     help="CPU thread counts for taichi_shock rows (the first one gives the "
                          "ratios)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="rounds of every code, the order rotated (medians; default 1)")
     ap.add_argument("--keep", help="keep the LIGGGHTS files in this folder")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        print(f"liggghts_bench: --repeat must be >= 1, got {args.repeat}", file=sys.stderr)
+        return 2
     binary = shutil.which(os.environ.get("LIGGGHTS", "liggghts"))
     if binary is None:
         print("liggghts_bench: no LIGGGHTS binary on PATH", file=sys.stderr)
         return 1
     w = bench_workload(args.particles, args.phi, seed=args.seed)
-    rows = []
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="liggghts_bench_"))
     tmp.mkdir(parents=True, exist_ok=True)
     write_data(tmp / "bench.data", w)
-    ours = None
-    for th in args.taichi_threads:
-        r = run_bench(steps=args.steps, warmup=args.warmup, arch=args.arch,
-                      precision=args.precision, workload=w, threads=th)
-        ours = ours or r
-        rows.append({"code": f"taichi_shock {r['arch']} {r['precision']} {th} thread(s)",
-                     "wall_s": r["wall_s"], "particle_steps_per_s": r["particle_steps_per_s"],
-                     "rebuilds": r["rebuilds"]})
-    n_ours = len(args.taichi_threads)
-    for r in args.ranks:
-        for newton in args.newton:
-            for tang in args.tangential:
+    jobs = [("taichi", th) for th in args.taichi_threads]
+    jobs += [("liggghts", (r, newton, tang)) for r in args.ranks for newton in args.newton
+             for tang in args.tangential]
+    runs = {job: [] for job in jobs}  # every round's result, in the order of the rounds
+    first = jobs[0]  # taichi_shock on the first thread count: the ratios' numerator
+    try:
+        for k in range(args.repeat):
+            live = [job for job in jobs if job in runs]
+            order = live[k % len(live):] + live[:k % len(live)]
+            for job in order:
+                kind, cfg = job
+                if kind == "taichi":
+                    r = run_bench(steps=args.steps, warmup=args.warmup, arch=args.arch,
+                                  precision=args.precision, workload=w, threads=cfg)
+                    r["code"] = f"taichi_shock {r['arch']} {r['precision']} {cfg} thread(s)"
+                    runs[job].append(r)
+                    continue
                 try:
-                    rows.append(run_liggghts(tmp, r, w, args.steps, args.warmup, newton, tang,
-                                             binary))
-                except RuntimeError as exc:  # e.g. shear history with newton on
+                    runs[job].append(run_liggghts(tmp, cfg[0], w, args.steps, args.warmup,
+                                                  cfg[1], cfg[2], binary))
+                except RuntimeError as exc:  # e.g. shear history with newton on: drop it
                     err = [ln for ln in str(exc).splitlines() if "ERROR" in ln]
-                    print(f"skipped LIGGGHTS {r} ranks newton {newton} tangential {tang}: "
-                          f"{err[0] if err else exc}", file=sys.stderr)
-    if not args.keep:
-        shutil.rmtree(tmp, ignore_errors=True)
-    ratios = {row["code"]: ours["particle_steps_per_s"] / row["particle_steps_per_s"]
-              for row in rows[n_ours:]}
-    out = {"particles": len(w.positions_d), "steps": args.steps, "taichi_shock": ours,
-           "rows": rows, "ratio_taichi_over": ratios}
+                    print(f"skipped LIGGGHTS {cfg[0]} ranks newton {cfg[1]} tangential "
+                          f"{cfg[2]}: {err[0] if err else exc}", file=sys.stderr)
+                    del runs[job]
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+    rows, ratios = [], {}
+    for job, rs in runs.items():
+        rate = [r["particle_steps_per_s"] for r in rs]
+        row = {"code": rs[0]["code"], "wall_s": float(np.median([r["wall_s"] for r in rs])),
+               "particle_steps_per_s": float(np.median(rate)),
+               "best_particle_steps_per_s": max(rate), "rounds": len(rs),
+               "per_round_particle_steps_per_s": rate, "rebuilds": rs[0]["rebuilds"]}
+        if job[0] == "liggghts":
+            row.update(ranks=rs[0]["ranks"], dangerous_builds=rs[0]["dangerous_builds"])
+            ratios[row["code"]] = float(np.median([
+                a["particle_steps_per_s"] / b["particle_steps_per_s"]
+                for a, b in zip(runs[first], rs, strict=True)]))
+        rows.append(row)
+    # for each rank count, the LIGGGHTS setting with the highest median throughput (the
+    # median of its own rounds' ratios: a per-round maximum over settings would pit one
+    # taichi_shock sample against the best of several noisy ones)
+    fastest = {}
+    for nr in args.ranks:
+        peers = [row for row in rows if row.get("ranks") == nr]
+        if peers:
+            top = max(peers, key=lambda row: row["particle_steps_per_s"])
+            fastest[nr] = {"code": top["code"], "ratio": ratios[top["code"]]}
+    ours = runs[first][0]
+    out = {"particles": len(w.positions_d), "steps": args.steps, "rounds": args.repeat,
+           "taichi_shock": ours, "rows": rows, "ratio_taichi_over": ratios,
+           "ratio_over_fastest_setting": fastest}
     if args.json:
         print(json.dumps(out))
         return 0
     print(f"workload: {out['particles']} particles, phi {args.phi}, {args.steps} steps, "
-          f"dt {w.dt_s:g} s, skin {w.skin_d} d, e {w.restitution}")
-    print(f"{'code':<50} {'wall_s':>9} {'particle-steps/s':>17} {'rebuilds':>9}")
+          f"dt {w.dt_s:g} s, skin {w.skin_d} d, e {w.restitution}"
+          + (f"; medians of {args.repeat} rounds" if args.repeat > 1 else ""))
+    print(f"{'code':<50} {'wall_s':>9} {'particle-steps/s':>17} {'best':>11} {'rebuilds':>9}")
     for row in rows:
         print(f"{row['code']:<50} {row['wall_s']:>9.3f} {row['particle_steps_per_s']:>17.4g} "
-              f"{str(row['rebuilds']):>9}")
+              f"{row['best_particle_steps_per_s']:>11.4g} {str(row['rebuilds']):>9}")
     for k, v in ratios.items():
-        print(f"taichi_shock / {k}: {v:.2f}")
+        print(f"taichi_shock / {k}: {v:.2f}"
+              + (" (median of the rounds' ratios)" if args.repeat > 1 else ""))
+    for nr, top in fastest.items():
+        print(f"taichi_shock / the fastest LIGGGHTS setting on {nr} rank(s), "
+              f"{top['code']}: {top['ratio']:.2f}")
     print(f"contacts per particle (taichi_shock, end): {ours['contacts_per_particle']:.4f}")
     return 0
 
