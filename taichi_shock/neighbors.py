@@ -376,8 +376,8 @@ class VerletList:
         thread pool, a third of a rebuild's time at 1e4 particles): the sort in one pooled
         task and the build (:meth:`_sort_and_build_pool`), the rows in one pooled task
         (:meth:`_rows_pool`). A row that overflows grows the rows, and the CSR with them
-        (it holds K entries a slot), and builds them again; a list that still overflowed
-        the CSR would grow it and compress again."""
+        (it holds K entries a slot, so the compressed rows always fit), and builds them
+        again."""
         chunk = self.chunk if chunk is None else int(chunk)
         if chunk < self.chunk:
             raise ValueError(f"chunk {chunk} < {self.chunk}, the length the chunk table "
@@ -406,9 +406,10 @@ class VerletList:
             nnz = int(self._rows_and_finish(n, self.nbr, self.K, self.csr,
                                             self.csr_capacity, chunk))
         self.nnz = nnz
-        if self.nnz > self.csr_capacity:
-            self._allocate_csr(int(self.nnz * 1.25) + 16)
-            self._compress(n, self.nbr, self.K, self.csr, self.csr_capacity)
+        if self.nnz > self.csr_capacity:  # rows hold <= K entries, the CSR K a slot
+            raise NeighborOverflowError(
+                f"{self.nnz} list entries overflowed a CSR of {self.csr_capacity} "
+                f"({self.K} a slot): the rows' compression left it unwritten (a bug)")
         self.rebuilds += 1
 
     def needs_rebuild(self) -> bool:
@@ -792,11 +793,6 @@ class VerletList:
     def _compress_func(self, n, nbr: ti.template(), K, csr: ti.template(), cap):
         for i in range(n):
             self._compress_row(i, n, nbr, K, csr, cap)
-
-    @ti.kernel
-    def _compress(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
-                  cap: ti.i32):
-        self._compress_func(n, nbr, K, csr, cap)
 
     @ti.kernel
     def _rows_and_finish(self, n: ti.i32, nbr: ti.template(), K: ti.i32, csr: ti.template(),
