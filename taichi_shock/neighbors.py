@@ -315,12 +315,7 @@ class VerletList:
         self.K = 0
         self._fb = None
         self.nbr = None
-        self._allocate_rows(max(1, int(max_neighbors)))
-        # the CSR holds every row at its full length, so only a row's overflow grows it
-        # (with the rows): each new field recompiles every kernel that takes it, run()'s
-        # pooled one among them, for seconds to a minute in the middle of a run (a dense
-        # bed's ~7-12 entries a row used to outgrow a CSR sized for 4)
-        self._allocate_csr(self.K * cap)
+        self._allocate_rows(max(1, int(max_neighbors)))  # and the CSR
         self.n_active = 0
         self.rebuilds = 0
         self.grows = 0
@@ -339,6 +334,11 @@ class VerletList:
         self._fb = fb.finalize()
         self.nbr = nbr
         self.K = K
+        # the CSR holds every row at its full length, so only a row's overflow grows it:
+        # each new field recompiles every kernel that takes it, run()'s pooled one among
+        # them, for seconds to a minute in the middle of a run (a dense bed's ~7-12
+        # entries a row used to outgrow a CSR sized for 4)
+        self._allocate_csr(K * self.capacity)
 
     def _allocate_csr(self, size: int) -> None:
         if size >= 2**31:
@@ -396,7 +396,6 @@ class VerletList:
             if m > self.K:  # a row overflowed: grow the rows (and the CSR), build again
                 self.grows += 1
                 self._allocate_rows(int(m * 1.25) + 2)
-                self._allocate_csr(self.K * self.capacity)
             self._build(n, self.n_active, self.nbr, self.K)
             m = int(self.max_count[None])
         if workers:
