@@ -21,6 +21,15 @@ class BackendError(ValueError):
 
 ARCHES = ("auto", "cpu", "cuda")
 PRECISIONS = ("f64", "f32")
+COMPILE_MODES = ("full", "fast")
+"""How Taichi compiles (``TAICHI_SHOCK_COMPILE``): ``full`` (the default) runs Taichi's own
+IR optimisations before LLVM's; ``fast`` leaves them out (``advanced_optimization=False``).
+On the CPU (``docs/experiments/s19_compile_modes.py``), the bench engine's kernels compiled in
+4.8-6.1 s instead of 30-37 s, and ran the bench workload 0.8-1.6x as fast (medians 1.03 at
+1e5 particles, 1.20 at 1e4: the difference is below this VM's noise between processes),
+to the same bits; the kernels of the rest of a step agree to rounding
+(``tests/test_compile_modes.py``). The test suite compiles fast (tests/conftest.py); long
+runs keep full, whose kernels the offline cache keeps after the first run."""
 
 
 def cuda_available() -> bool:
@@ -118,8 +127,21 @@ def _pin(cpus: tuple[int, ...] | None) -> None:
         _affinity_before = None
 
 
+def compile_mode(mode: str | None = None) -> str:
+    """``mode``, else the environment's ``TAICHI_SHOCK_COMPILE``, else ``full``; checked
+    against :data:`COMPILE_MODES`."""
+    env = mode is None
+    if env:
+        mode = os.environ.get("TAICHI_SHOCK_COMPILE") or "full"
+    if mode not in COMPILE_MODES:
+        name = "TAICHI_SHOCK_COMPILE" if env else "compile"
+        raise BackendError(f"{name} must be one of {COMPILE_MODES}, got {mode!r}")
+    return mode
+
+
 def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None = None,
-                debug: bool = False, force: bool = False, cpus=None) -> str:
+                debug: bool = False, force: bool = False, cpus=None,
+                compile: str | None = None) -> str:
     """Initialise Taichi once for (arch, precision); returns the concrete arch.
 
     Calling again with the same settings is a no-op; other settings reset Taichi (every
@@ -135,9 +157,13 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     The pin lasts as long as this runtime: a later init without ``cpus`` restores the
     calling thread's CPUs. Concurrent runs (``taichi-shock sweep``) keep every vCPU busy,
     so there it bought nothing (measured), and their runs are not pinned.
+
+    ``compile`` (or ``TAICHI_SHOCK_COMPILE``): ``full`` or ``fast``, see
+    :data:`COMPILE_MODES`.
     """
     if precision not in PRECISIONS:
         raise BackendError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    mode = compile_mode(compile)
     concrete = resolve_arch(arch)
     if cpus is None and os.environ.get("TAICHI_SHOCK_CPUS"):
         cpus = parse_cpus(os.environ["TAICHI_SHOCK_CPUS"])
@@ -157,7 +183,7 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     if threads is not None and int(threads) < 1:
         raise BackendError(f"threads must be >= 1 (CPU threads), got {threads}")
     key = {"arch": concrete, "precision": precision, "threads": threads, "debug": debug,
-           "cpus": cpus or None}
+           "cpus": cpus or None, "compile": mode}
     if _current == key and not force:
         return concrete
     if _current:
@@ -165,7 +191,8 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
     _pin(cpus or None)
     fp = ti.f64 if precision == "f64" else ti.f32
     kwargs = dict(arch=getattr(ti, concrete), default_fp=fp, default_ip=ti.i32,
-                  debug=debug, log_level=ti.WARN, offline_cache=True)
+                  debug=debug, log_level=ti.WARN, offline_cache=True,
+                  advanced_optimization=mode == "full")
     if threads is not None and concrete == "cpu":
         kwargs["cpu_max_num_threads"] = int(threads)
     if concrete == "cuda":
@@ -195,6 +222,12 @@ def cpu_settings() -> dict[str, object]:
     cpus = _current.get("cpus")
     return {"cpu_threads": int(cfg.cpu_max_num_threads),
             "cpus": list(cpus) if cpus else None}
+
+
+def compile_settings() -> dict[str, object]:
+    """The live runtime's compile mode (:data:`COMPILE_MODES`) for run and bench summaries:
+    timings taken in ``fast`` are not those of ``full``; {} before init."""
+    return {"taichi_compile": _current["compile"]} if _current else {}
 
 
 def runtime_on_cpu() -> bool:

@@ -126,7 +126,7 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
               threads: int | None = None, cpus=None) -> dict:
     """Build the workload, run ``warmup`` untimed then ``steps`` timed steps; a result dict.
     ``threads`` / ``cpus``: as :func:`~taichi_shock.backend.init_taichi`'s."""
-    from .backend import cpu_settings, init_taichi
+    from .backend import compile_settings, cpu_settings, init_taichi
 
     concrete = init_taichi(arch, precision, threads=threads, cpus=cpus)
     import taichi as ti
@@ -150,6 +150,7 @@ def run_bench(n: int = 50_000, phi: float = 0.30, steps: int = 1000, arch: str =
         "precision": precision,
         "threads": threads,
         **cpu_settings(),
+        **compile_settings(),
         "particles": n,
         "phi": w.phi,
         "steps": steps,

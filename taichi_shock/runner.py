@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .backend import cpu_settings
+from .backend import compile_settings, cpu_settings
 from .scene import Scene, SceneError, load_scene
 
 SAMPLE_FIELDS = ("position", "velocity", "phi_v")
@@ -252,6 +252,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "arch": sim.arch,
         "precision": sim.precision,
         **cpu_settings(),
+        **compile_settings(),
         "voronoi_s": timings["voronoi_s"],
         "voronoi_backend": timings["voronoi_backend"],
         "voronoi_calls": timings["voronoi_calls"],

@@ -1,14 +1,22 @@
 """Shared fixtures. Taichi is initialised here (and in entry points) only, never at import.
 
 ``arch`` runs a test on every Taichi arch this machine has (cpu always; cuda with a GPU).
+
+The suite compiles in Taichi's ``fast`` mode (``TAICHI_SHOCK_COMPILE``, set here before any
+runtime starts, so the commands the tests start inherit it): the kernels compile ~6x
+faster, the DEM's give the same bits and the rest agree to rounding
+(``tests/test_compile_modes.py`` checks both each time).
+``TAICHI_SHOCK_COMPILE=full python -m pytest`` runs the suite as users' runs compile.
 """
 
 import os
 import shutil
 
-import pytest
+os.environ.setdefault("TAICHI_SHOCK_COMPILE", "fast")
 
-from taichi_shock.backend import available_arches, init_taichi
+import pytest  # noqa: E402
+
+from taichi_shock.backend import available_arches, init_taichi  # noqa: E402
 
 ARCHES = available_arches()
 

@@ -27,6 +27,7 @@ def test_bench_json(arch, capsys):
     assert r["contacts_per_particle"] >= 0
     assert 0 < r["bytes_per_particle"] < 1024
     assert abs(r["phi"] - 0.30) < 1e-12
+    assert r["taichi_compile"] == "fast"  # the suite's compile mode (tests/conftest.py)
 
 
 def test_collide_json(arch, capsys):

@@ -56,6 +56,7 @@ def test_summary_and_json_line(tiny_run):
                 "voronoi_s"):
         assert key in summary and key in line
     assert summary["steps"] == 120
+    assert summary["taichi_compile"] == "fast"  # the suite's compile mode (tests/conftest.py)
     assert summary["inserted"] - summary["deleted"] == summary["active"] > 0
     t = summary["timings"]
     assert t["wall_s"] >= t["dem_s"] + t["voronoi_s"] > 0  # the breakdown covers the phases
