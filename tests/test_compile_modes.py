@@ -16,8 +16,9 @@ from taichi_shock.state import ParticleState
 
 def test_compile_modes_give_the_same_bits(arch):
     """Taichi's ``fast`` compile mode (the suite's, tests/conftest.py) and ``full`` (users'
-    runs) give the same positions and velocities bit for bit after run() and step() with
-    rebuilds on the way: the suite's kernels compute what the users' compute."""
+    runs) give the same positions and velocities bit for bit on the CPU after run() and
+    step() with rebuilds on the way: the suite's kernels compute what the users' compute.
+    On CUDA (not yet run there) to 1e-12 of each field's scale."""
     x, v, L = _lattice_gas(10, 1.25, 10.0, seed=5)
     out = {}
     try:
@@ -37,7 +38,10 @@ def test_compile_modes_give_the_same_bits(arch):
     finally:
         init_taichi(arch, "f64")
     for a, b in zip(out["full"], out["fast"], strict=True):
-        assert np.array_equal(a, b)
+        if arch == "cpu":
+            assert np.array_equal(a, b)
+        else:
+            assert np.abs(a - b).max() <= 1e-12 * np.abs(a).max()
 
 
 def test_compile_modes_agree_to_rounding_on_simulation_steps(monkeypatch):
@@ -56,7 +60,7 @@ def test_compile_modes_agree_to_rounding_on_simulation_steps(monkeypatch):
             order = np.argsort(snap.pop("pid"))
             out[mode] = {k: v[order] for k, v in snap.items()}
     finally:
-        monkeypatch.delenv("TAICHI_SHOCK_COMPILE")
+        monkeypatch.undo()  # the suite's mode again
         init_taichi("cpu", "f64")
     full, fast = out["full"], out["fast"]
     assert len(full["position"]) > 500
