@@ -21,6 +21,17 @@ def warm_engine(n: int, threads: int):
     return e
 
 
+def pool_launch(e, m: int, start: int = 0, finish: int = 0) -> int:
+    """One launch of run()'s pooled kernel with run()'s own settings: ``m`` passes, with
+    run()'s first half-step (``start``) and its end (``finish``) or without; returns its
+    code (:meth:`DEMEngine.run`)."""
+    nl = e.nlist
+    return e._fused_steps_pool(m, e.dt, e.dt, nl.csr, e._pool_workers(), e.pool_follow,
+                               e.pool_run_min, int(e.stepped_bounds),
+                               int(e.skip_still_velocities), e.state.n, start, finish,
+                               0.5 * e.dt)
+
+
 def pieces_ab(e, modes: dict, use, steps: int, pieces: int, blocks: int) -> dict:
     """run(steps) in turns over ``modes`` (name -> value; ``use(value)`` sets one), the
     order rotated every piece, every block restarted from the engine's state on entry

@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import taichi as ti
-from s15_common import warm_engine
+from s15_common import pool_launch, warm_engine
 
 N, threads, reps = (int(a) for a in sys.argv[1:4])
 e = warm_engine(N, threads)
@@ -27,9 +27,7 @@ for _ in range(reps):
             e._rebuild(nl.run_chunk)
         ti.sync()
         t0 = time.perf_counter()
-        code = e._fused_steps_pool(m, e.dt, e.dt, nl.csr, e._pool_workers(), e.pool_follow,
-                                   e.pool_run_min, int(e.stepped_bounds),
-                                   int(e.skip_still_velocities), e.state.n, 0, 0.5 * e.dt)
+        code = pool_launch(e, m)  # without run()'s start and end, as in session 15
         ti.sync()
         res[m].append((time.perf_counter() - t0) * 1e3)
         assert code == m, code

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import taichi as ti
-from s15_common import warm_engine
+from s15_common import pool_launch, warm_engine
 
 N, T, pairs = (int(a) for a in sys.argv[1:4])
 e = warm_engine(N, T)
@@ -29,14 +29,7 @@ def use(v):
     nl._xdead[None] = v
 
 
-def launch(m, start, finish):
-    return e._fused_steps_pool(m, e.dt, e.dt, nl.csr, e._pool_workers(), e.pool_follow,
-                               e.pool_run_min, int(e.stepped_bounds),
-                               int(e.skip_still_velocities), e.state.n, start, finish,
-                               0.5 * e.dt)
-
-
-cases = {"m0": lambda: launch(0, 0, 0), "m0 start+finish": lambda: launch(0, 1, 1),
+cases = {"m0": lambda: pool_launch(e, 0), "m0 start+finish": lambda: pool_launch(e, 0, 1, 1),
          "run(2)": lambda: e.run(2)}
 for c in cases.values():  # compile and load outside the timing
     for v in (0, 1):
