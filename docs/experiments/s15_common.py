@@ -32,6 +32,16 @@ def pool_launch(e, m: int, start: int = 0, finish: int = 0) -> int:
                                0.5 * e.dt)
 
 
+def worker_piece(e, steps: int, workers: int) -> float:
+    """ns per particle-step of run(steps) with the pooled kernel given ``workers`` loop
+    iterations (one worker or one a thread on the same pool: the same result bit for bit)."""
+    e._pool_workers = lambda: workers
+    t0 = time.perf_counter()
+    e.run(steps)
+    ti.sync()
+    return (time.perf_counter() - t0) / (e.state.n * steps) * 1e9
+
+
 def pieces_ab(e, modes: dict, use, steps: int, pieces: int, blocks: int) -> dict:
     """run(steps) in turns over ``modes`` (name -> value; ``use(value)`` sets one), the
     order rotated every piece, every block restarted from the engine's state on entry

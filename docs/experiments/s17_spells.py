@@ -12,8 +12,7 @@ import sys
 import time
 
 import numpy as np
-import taichi as ti
-from s15_common import warm_engine
+from s15_common import warm_engine, worker_piece
 
 seconds = float(sys.argv[1])
 steps = dict(zip((10_000, 100_000, 1_000_000), (int(a) for a in sys.argv[2:5]), strict=False))
@@ -21,12 +20,7 @@ engines = {n: warm_engine(n, 2) for n, p in steps.items() if p > 0}
 full = engines[100_000]._pool_workers()
 
 
-def piece(e, steps, w):
-    e._pool_workers = lambda: w
-    t0 = time.perf_counter()
-    e.run(steps)
-    ti.sync()
-    return (time.perf_counter() - t0) / (e.state.n * steps) * 1e9
+piece = worker_piece
 
 
 modes = {}

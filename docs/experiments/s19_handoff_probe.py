@@ -31,18 +31,22 @@ def kernels():
     c = ti.field(ti.i32, 4 * PAD)
     stuck = ti.field(ti.i32, ())
 
+    @ti.func
+    def wait_for(k, target):
+        """Spin until ``c[k]`` reaches ``target``, or give up after ~1e8 polls (flagged)."""
+        polls = 0
+        while ti.atomic_add(c[k], 0) < target and polls < 100_000_000:
+            polls += 1
+        if polls >= 100_000_000:
+            stuck[None] = 1
+
     @ti.kernel
     def pingpong(k: ti.i32, workers: ti.i32):
         for w in range(workers):
             if is_worker(w):
                 me = w // 512
                 for i in range(k):
-                    target = 2 * i + me
-                    polls = 0
-                    while ti.atomic_add(c[0], 0) < target and polls < 100_000_000:
-                        polls += 1
-                    if polls >= 100_000_000:
-                        stuck[None] = 1
+                    wait_for(0, 2 * i + me)
                     ti.atomic_add(c[0], 1)
 
     @ti.kernel
@@ -53,11 +57,7 @@ def kernels():
                 if private != 0:
                     slot = (w // 512 + 1) * PAD
                 ti.atomic_add(c[3 * PAD], 1)  # start together
-                polls = 0
-                while ti.atomic_add(c[3 * PAD], 0) < 2 and polls < 100_000_000:
-                    polls += 1
-                if polls >= 100_000_000:
-                    stuck[None] = 1
+                wait_for(3 * PAD, 2)
                 for _i in range(k):
                     ti.atomic_add(c[slot], 1)
 

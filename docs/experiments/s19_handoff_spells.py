@@ -17,8 +17,7 @@ import sys
 import time
 
 import numpy as np
-import taichi as ti
-from s15_common import warm_engine
+from s15_common import warm_engine, worker_piece
 from s19_handoff_probe import handoff_ns
 
 seconds = float(sys.argv[1])
@@ -29,11 +28,7 @@ full = e._pool_workers()
 
 
 def piece(w: int) -> float:
-    e._pool_workers = lambda: w
-    t0 = time.perf_counter()
-    e.run(steps)
-    ti.sync()
-    return (time.perf_counter() - t0) / (e.state.n * steps) * 1e9
+    return worker_piece(e, steps, w)
 
 
 handoff_ns(2000)  # compile

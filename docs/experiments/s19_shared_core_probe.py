@@ -40,31 +40,21 @@ def child(work: str, cpu: int, seconds: float, start_at: float) -> None:
         acc = ti.field(ti.f64, 8)
 
         @ti.kernel
-        def fma(k: ti.i32):
+        def chains(k: ti.i32, width: ti.template()):
             ti.loop_config(serialize=True)
             for _ in range(1):
                 b = acc[1]  # read at run time: the loops cannot be folded
-                a = ti.Vector([0.1 + 0.001 * c for c in range(CHAINS)], ti.f64)
+                a = ti.Vector([0.1 + 0.001 * c for c in range(width)], ti.f64)
                 for _i in range(k):
                     a = a * a * 0.5 + b
                 acc[0] = a.sum()
 
-        @ti.kernel
-        def chain(k: ti.i32):
-            ti.loop_config(serialize=True)
-            for _ in range(1):
-                b = acc[1]
-                a = 0.1
-                for _i in range(k):
-                    a = a * a * 0.5 + b
-                acc[0] = a
-
         acc[1] = 0.3  # x -> x^2 / 2 + 0.3 stays in (0, 1)
-        kern = fma if work == "fma" else chain
+        width = CHAINS if work == "fma" else 1
         k = 2_000_000
 
         def unit():
-            kern(k)
+            chains(k, width)
             acc[0]  # sync
     else:
         from taichi_shock.bench import bench_engine, bench_workload
