@@ -21,14 +21,14 @@ COMMANDS: list[tuple[str, str]] = [
     ("validate", "taichi_shock.cli"),
     ("shock", "taichi_shock.cli"),
     ("scene-doc", "taichi_shock.cli"),
-    ("run", "taichi_shock.runner"),
-    ("collide", "taichi_shock.collide"),
-    ("bench", "taichi_shock.bench"),
-    ("particle", "taichi_shock.forces.single_particle"),
+    ("run", "taichi_shock.running.runner"),
+    ("collide", "taichi_shock.benchmarks.collide"),
+    ("bench", "taichi_shock.benchmarks.bench"),
+    ("particle", "taichi_shock.physics.forces.single_particle"),
     ("threegamma", "taichi_shock.analysis.three_gamma"),
     ("analyze", "taichi_shock.analysis.run_analysis"),
     ("render", "taichi_shock.io.images"),
-    ("sweep", "taichi_shock.sweep"),
+    ("sweep", "taichi_shock.running.sweep"),
 ]
 
 
@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Soft-sphere DEM of a planar shock through a granular bed "
         "(Stewart, Balachandar & McGrath 2018).",
     )
-    from . import __version__
+    from taichi_shock import __version__
 
     parser.add_argument("--version", action="version", version=f"taichi-shock {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=ArgumentParser)
@@ -98,7 +98,7 @@ def _register_own(sub) -> None:
 
 
 def cmd_validate(args) -> int:
-    from .scene import SceneError, load_scene
+    from taichi_shock.running.scene import SceneError, load_scene
 
     try:
         scene = load_scene(args.scene)
@@ -111,7 +111,7 @@ def cmd_validate(args) -> int:
 
 
 def cmd_shock(args) -> int:
-    from .shock import MultiphaseShock, ShockError
+    from taichi_shock.physics.shock import MultiphaseShock, ShockError
 
     try:
         s = MultiphaseShock.solve(args.phi0, args.delta, args.rho_ratio, args.gamma, args.mach)
@@ -140,7 +140,7 @@ def cmd_shock(args) -> int:
 
 
 def cmd_scene_doc(args) -> int:
-    from .scene import schema_markdown
+    from taichi_shock.running.scene import schema_markdown
 
     print(schema_markdown())
     return 0
@@ -152,7 +152,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
-    from .backend import BackendError
+    from taichi_shock.engine.backend import BackendError
 
     try:
         return int(args.func(args) or 0)

@@ -16,7 +16,7 @@ os.environ.setdefault("TAICHI_SHOCK_COMPILE", "fast")
 
 import pytest  # noqa: E402
 
-from taichi_shock.backend import available_arches, init_taichi  # noqa: E402
+from taichi_shock.engine.backend import available_arches, init_taichi  # noqa: E402
 
 ARCHES = available_arches()
 

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from taichi_shock.cli import main
-from taichi_shock.voronoi import HostVoronoi
+from taichi_shock.domain.voronoi.host import HostVoronoi
 
 X_IN, X_OUT, WIDTH = -20.0, 30.0, 10.0
 T_TRUE = 0.01

@@ -21,7 +21,7 @@ from taichi_shock.analysis.temperature import (
     smooth_mean_profile,
     temperature_peak,
 )
-from taichi_shock.voronoi import HostVoronoi
+from taichi_shock.domain.voronoi.host import HostVoronoi
 
 
 def test_slabs_edges_index_and_partial_last_slab():

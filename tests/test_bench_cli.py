@@ -150,7 +150,7 @@ def test_bench_rejects_bad_options(argv, message, capsys):
 
 
 def test_init_taichi_rejects_zero_threads(monkeypatch):
-    from taichi_shock.backend import init_taichi
+    from taichi_shock.engine.backend import init_taichi
 
     with pytest.raises(ValueError, match="threads must be >= 1"):
         init_taichi("cpu", "f64", threads=0)
@@ -161,7 +161,7 @@ def test_init_taichi_rejects_zero_threads(monkeypatch):
 
 def _thread_cpus() -> dict[int, set[int]]:
     """Each thread of this process and the CPUs it may run on (Linux)."""
-    from taichi_shock.backend import cpu_list
+    from taichi_shock.engine.backend import cpu_list
 
     out = {}
     for task in Path("/proc/self/task").iterdir():
@@ -179,7 +179,7 @@ def test_init_taichi_pins_its_thread_pool_and_restores(monkeypatch):
     variable's name and the CPUs allowed."""
     import taichi as ti
 
-    from taichi_shock.backend import BackendError, cpu_settings, init_taichi
+    from taichi_shock.engine.backend import BackendError, cpu_settings, init_taichi
 
     before = os.sched_getaffinity(0)
     last = max(before)

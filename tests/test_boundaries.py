@@ -15,15 +15,14 @@ import pytest
 from scipy import stats
 from scipy.spatial import cKDTree
 
-from taichi_shock.backend import init_taichi
-from taichi_shock.boundaries import (
+from taichi_shock.domain.boundaries import (
     ForceFreeStream,
     InflowInserter,
     LedgerError,
     OutflowRemover,
     ParticleLedger,
 )
-from taichi_shock.insertion import (
+from taichi_shock.domain.hard_spheres import (
     MC_BACKENDS,
     SPHERE_VOLUME,
     bin_average,
@@ -36,8 +35,9 @@ from taichi_shock.insertion import (
     rdf_from_counts,
     slab_pair_counts,
 )
-from taichi_shock.scene import MAX_INFLOW_PHI0, SceneError, default_scene
-from taichi_shock.state import ParticleState
+from taichi_shock.engine.backend import init_taichi
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.running.scene import MAX_INFLOW_PHI0, SceneError, default_scene
 
 X_IN, X_OUT = -20.0, 40.0  # the default scene's domain (60 d long)
 WIDTH = 30.0  # the paper's cross-section (the default scene's 8 d gives 14x fewer particles
@@ -390,7 +390,7 @@ def test_force_free_simulation_keeps_ledger_and_phi0():
     One flow-through time: the ledger holds at every step (Simulation checks it each step),
     no contact ever fires (velocities stay exactly u0 e_x: no overlaps in the engine either),
     and the domain holds phi0."""
-    from taichi_shock.simulation import Simulation
+    from taichi_shock.running.simulation import Simulation
 
     scene = default_scene().with_overrides({
         "forces.quasi_steady": False, "forces.pressure_gradient": False,

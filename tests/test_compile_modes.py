@@ -6,12 +6,13 @@ import numpy as np
 import pytest
 from test_dem import DT, _lattice_gas
 
-from taichi_shock.backend import init_taichi
-from taichi_shock.bench import table1_contact
-from taichi_shock.dem import Box, DEMEngine
-from taichi_shock.scene import default_scene
-from taichi_shock.simulation import Simulation
-from taichi_shock.state import ParticleState
+from taichi_shock.benchmarks.bench import table1_contact
+from taichi_shock.engine.backend import init_taichi
+from taichi_shock.engine.dem import DEMEngine
+from taichi_shock.engine.geometry import Box
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.running.scene import default_scene
+from taichi_shock.running.simulation import Simulation
 
 
 def test_compile_modes_give_the_same_bits(arch):
@@ -71,7 +72,7 @@ def test_compile_modes_agree_to_rounding_on_simulation_steps(monkeypatch):
 
 
 def test_a_bad_compile_mode_is_named_with_the_allowed_ones(monkeypatch):
-    from taichi_shock.backend import BackendError, compile_mode
+    from taichi_shock.engine.backend import BackendError, compile_mode
 
     with pytest.raises(BackendError, match=r"compile must be one of \('full', 'fast'\), got 'o3'"):
         init_taichi("cpu", "f64", compile="o3")

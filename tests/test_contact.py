@@ -7,11 +7,12 @@ import numpy as np
 import pytest
 from conftest import requires_liggghts
 
-from taichi_shock.bench import table1_contact
-from taichi_shock.collide import DEFAULT_DT_S, Collider
-from taichi_shock.contact import HertzContact, evaluate_normal_force, hertz_elastic_energy
-from taichi_shock.dem import Box, DEMEngine
-from taichi_shock.state import ParticleState
+from taichi_shock.benchmarks.bench import table1_contact
+from taichi_shock.benchmarks.collide import DEFAULT_DT_S, Collider
+from taichi_shock.engine.dem import DEMEngine
+from taichi_shock.engine.geometry import Box
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.physics.contact import HertzContact, evaluate_normal_force, hertz_elastic_energy
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "liggghts_collide.json").read_text())
 

@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_shock.backend import init_taichi
-from taichi_shock.bench import TIME_UNIT_S, table1_contact
-from taichi_shock.contact import HertzContact
-from taichi_shock.dem import Box, DEMEngine
-from taichi_shock.neighbors import brute_force_pairs, minimum_image
-from taichi_shock.state import ParticleState
+from taichi_shock.benchmarks.bench import TIME_UNIT_S, table1_contact
+from taichi_shock.engine.backend import init_taichi
+from taichi_shock.engine.dem import DEMEngine
+from taichi_shock.engine.geometry import Box, brute_force_pairs, minimum_image
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.physics.contact import HertzContact
 
 DT = 1e-8 / TIME_UNIT_S  # 1e-8 s in bench units (d, m_p, 1 m/s)
 
@@ -315,7 +315,7 @@ def test_stepped_bounds_contain_measured_displacements(arch, monkeypatch, box, k
     close to the measured one (same start, every pass measured). The CPU's pooled kernel
     (one launch), and the GPU's plain kernel with its parallel check (launches of
     SUBSTEPS passes)."""
-    from taichi_shock.neighbors import VerletList
+    from taichi_shock.engine.neighbors import VerletList
 
     if kernel == "pooled" and arch != "cpu":
         pytest.skip("the pooled kernel is the CPU's")
@@ -365,7 +365,7 @@ def test_parallel_check_equals_serial_check(arch, monkeypatch):
     several on every arch (4 particles a chunk here, 16 on a GPU). run()'s plain kernel
     calls the same check (test_step_parts_equal_step_and_run compares the two paths on
     every arch, so on a GPU with this check)."""
-    from taichi_shock.neighbors import VerletList
+    from taichi_shock.engine.neighbors import VerletList
 
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=5)
     engines = {}

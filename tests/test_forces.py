@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_shock.forces import GasConstants, GasForces
-from taichi_shock.forces.gas import surface_fraction_np
-from taichi_shock.forces.inviscid_unsteady import (
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.physics.forces import GasConstants, GasForces
+from taichi_shock.physics.forces.gas import surface_fraction_np
+from taichi_shock.physics.forces.inviscid_unsteady import (
     InviscidUnsteadyForce,
     advance_history_np,
     convolution_quadrature,
@@ -18,8 +19,8 @@ from taichi_shock.forces.inviscid_unsteady import (
     kernel_step_factors,
     shock_source_increment_np,
 )
-from taichi_shock.forces.pressure_gradient import pressure_gradient_force_np
-from taichi_shock.forces.quasi_steady import (
+from taichi_shock.physics.forces.pressure_gradient import pressure_gradient_force_np
+from taichi_shock.physics.forces.quasi_steady import (
     PHI_CAP,
     RE_SWITCH,
     RE_SWITCH_JUMP,
@@ -29,9 +30,8 @@ from taichi_shock.forces.quasi_steady import (
     quasi_steady_force_np,
     quasi_steady_textbook_np,
 )
-from taichi_shock.forces.single_particle import case_parameters
-from taichi_shock.scene import ForcesConfig
-from taichi_shock.state import ParticleState
+from taichi_shock.physics.forces.single_particle import case_parameters
+from taichi_shock.running.scene import ForcesConfig
 
 
 @pytest.fixture(scope="module")
@@ -334,7 +334,7 @@ def test_prime_starts_history_without_a_kick(arch, params):
 
 def test_gas_forces_in_single_precision(params, gas):
     """An f32 state (numerics.precision = 'f32') gets the same forces to f32 accuracy."""
-    from taichi_shock.backend import init_taichi
+    from taichi_shock.engine.backend import init_taichi
 
     init_taichi("cpu", "f32")
     try:

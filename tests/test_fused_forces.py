@@ -5,11 +5,11 @@ one loop per force (``single_pass=False``), equal to rounding with the default s
 import numpy as np
 import pytest
 
-from taichi_shock.backend import init_taichi
-from taichi_shock.forces import GasForces
-from taichi_shock.forces.single_particle import case_parameters
-from taichi_shock.scene import ForcesConfig
-from taichi_shock.state import ParticleState
+from taichi_shock.engine.backend import init_taichi
+from taichi_shock.engine.state import ParticleState
+from taichi_shock.physics.forces import GasForces
+from taichi_shock.physics.forces.single_particle import case_parameters
+from taichi_shock.running.scene import ForcesConfig
 
 FIELDS = ("force", "velocity", "iu_history", "iu_psi", "f_qs", "f_pg", "f_iu")
 

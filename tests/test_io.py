@@ -15,8 +15,8 @@ import pytest
 from taichi_shock.io.fields import phi_xz_field
 from taichi_shock.io.hdf5 import HDF5Writer, RunFileError, read_run, read_snapshot
 from taichi_shock.io.vtk import PVDSeries, VTKWriter, read_pvd, write_vtk_snapshot
-from taichi_shock.scene import default_scene, loads_scene
-from taichi_shock.units import nondimensionalize
+from taichi_shock.physics.units import nondimensionalize
+from taichi_shock.running.scene import default_scene, loads_scene
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +27,7 @@ def scene_params():
 
 def _state_arrays(seed=0, n=200, holes=(3, 17), force_components=False):
     """A ParticleState filled with random particles (two holes), copied to NumPy."""
-    from taichi_shock.state import ParticleState
+    from taichi_shock.engine.state import ParticleState
 
     rng = np.random.default_rng(seed)
     st = ParticleState(n + 10, force_components=force_components)
@@ -146,8 +146,8 @@ def test_truncate_after_for_resume(tmp_path, scene_params):
 WRITER = textwrap.dedent("""
     import sys
     import numpy as np
-    from taichi_shock.scene import default_scene
-    from taichi_shock.units import nondimensionalize
+    from taichi_shock.running.scene import default_scene
+    from taichi_shock.physics.units import nondimensionalize
     from taichi_shock.io.hdf5 import HDF5Writer
 
     def sample(step):

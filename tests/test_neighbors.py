@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from taichi_shock.dem import Box
-from taichi_shock.neighbors import VerletList, brute_force_pairs
-from taichi_shock.state import ParticleState
+from taichi_shock.engine.geometry import Box, brute_force_pairs
+from taichi_shock.engine.neighbors import VerletList
+from taichi_shock.engine.state import ParticleState
 
 
 def _config(rng, box: Box, n: int) -> np.ndarray:
@@ -97,7 +97,7 @@ def test_pooled_rebuild_equals_plain_kernels(arch, monkeypatch, parallel_check):
     the reset bounds. Off-box particles, holes, rows that overflow (the pooled build stops,
     the host grows them), chunks of 13; the pool's loop with the production iterations,
     one (one worker does every stage), 3 and 700, so that workers meet on every stage."""
-    from taichi_shock.pool import pool_workers
+    from taichi_shock.engine.schedule import pool_workers
 
     if arch != "cpu":
         pytest.skip("the pooled rebuild is the CPU's")
@@ -232,7 +232,7 @@ def test_neighbour_search_work_is_linear_in_n(cpu64):
     around its own, from the list's cell table) are the same per unit of cell volume
     within 2 %, and so are its list entries. An all-pairs search, or cells that grew with
     the box, would fail this."""
-    from taichi_shock.bench import bench_engine, bench_workload
+    from taichi_shock.benchmarks.bench import bench_engine, bench_workload
 
     rows = []
     for n in (2000, 16000, 128000):

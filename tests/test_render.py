@@ -98,8 +98,8 @@ def test_image_writer_names_and_truncation(tmp_path):
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
-    from taichi_shock.scene import default_scene
-    from taichi_shock.units import nondimensionalize
+    from taichi_shock.physics.units import nondimensionalize
+    from taichi_shock.running.scene import default_scene
 
     d = tmp_path_factory.mktemp("run")
     scene = default_scene()

@@ -117,9 +117,9 @@ def test_fresh_run_that_cannot_start_leaves_its_folder_empty(tmp_path, monkeypat
     """A bad backend setting, or an interrupt while the run is set up, leaves the folder as
     it was (empty), so the next `run` into it needs no --overwrite."""
     import taichi_shock as ts
-    from taichi_shock.backend import BackendError
-    from taichi_shock.runner import run_scene
-    from taichi_shock.simulation import Simulation
+    from taichi_shock.engine.backend import BackendError
+    from taichi_shock.running.runner import run_scene
+    from taichi_shock.running.simulation import Simulation
 
     (tmp_path / "tiny.toml").write_text(TINY)
     scene = ts.load_scene(tmp_path / "tiny.toml")

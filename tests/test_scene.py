@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from taichi_shock import cli
-from taichi_shock.scene import (
+from taichi_shock.running.scene import (
     SCHEMA,
     Scene,
     SceneError,
@@ -115,7 +115,7 @@ def test_docs_scenes_md_is_generated_from_schema():
 
 
 def test_units_applied_once():
-    from taichi_shock.units import nondimensionalize
+    from taichi_shock.physics.units import nondimensionalize
 
     nd = nondimensionalize(Scene())
     assert nd.gas.u0 == 1.0 and nd.rho_p == 100.0

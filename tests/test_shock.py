@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from taichi_shock.shock import MultiphaseShock, ShockError
+from taichi_shock.physics.shock import MultiphaseShock, ShockError
 
 # case: (phi0, delta) -> printed digits of Table III (physics-notes: case 1 phie is 0.5648,
 # the paper's 0.5658 is a misprint since 0.1 / 0.1771 = 0.5647).

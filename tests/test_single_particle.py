@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from taichi_shock.cli import main
-from taichi_shock.forces.quasi_steady import stokes_relaxation_time
-from taichi_shock.forces.single_particle import (
+from taichi_shock.physics.forces.quasi_steady import stokes_relaxation_time
+from taichi_shock.physics.forces.single_particle import (
     HISTORY_COLUMNS,
     SingleParticle,
     case_parameters,

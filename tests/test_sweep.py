@@ -5,8 +5,8 @@ import json
 
 from test_run_cli import TINY
 
-from taichi_shock.backend import cuda_available
-from taichi_shock.sweep import plan_run, sweep
+from taichi_shock.engine.backend import cuda_available
+from taichi_shock.running.sweep import plan_run, sweep
 
 
 def test_sweep_runs_skips_and_reports(tmp_path, monkeypatch):
@@ -38,7 +38,7 @@ def test_sweep_runs_skips_and_reports(tmp_path, monkeypatch):
 def test_sweep_resumes_an_interrupted_run_from_its_checkpoints(tmp_path):
     from test_resume import CHECKPOINT_EVERY, SCENE, _kill_after_checkpoint
 
-    from taichi_shock.scene import load_scene
+    from taichi_shock.running.scene import load_scene
 
     scene = tmp_path / "k.toml"
     scene.write_text(SCENE)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from geometry import box_volume, uniform
 
-from taichi_shock.voronoi import (
+from taichi_shock.domain.voronoi.host import (
     PARTICLE_VOLUME,
     HostVoronoi,
     VoronoiVolumeFraction,

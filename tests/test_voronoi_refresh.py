@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from taichi_shock.state import ParticleState
-from taichi_shock.voronoi import HostVoronoi, VoronoiVolumeFraction
-from taichi_shock.voronoi_taichi import TaichiVoronoi
+from taichi_shock.domain.voronoi.host import HostVoronoi, VoronoiVolumeFraction
+from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
+from taichi_shock.engine.state import ParticleState
 
 X_IN, X_OUT, W = 0.0, 40.0, 8.0
 
@@ -216,8 +216,8 @@ def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
     the state's fields, against NumPy over host copies: equal bit for bit. Holes, particles
     never refreshed (VCHECK_UNSET), entries, exits and displacements across the periodic
     y and z boundaries are all present."""
-    from taichi_shock.state import VCHECK_UNSET
-    from taichi_shock.voronoi import _slab_moments
+    from taichi_shock.domain.voronoi.host import _slab_moments
+    from taichi_shock.engine.state import VCHECK_UNSET
 
     rng = np.random.default_rng(11)
     n, nslab, slab = 3000, 20, 2.0

@@ -10,8 +10,8 @@ import pytest
 from geometry import box_volume, uniform
 from scipy.spatial import ConvexHull, Voronoi, cKDTree
 
-from taichi_shock.voronoi import HostVoronoi, make_backend
-from taichi_shock.voronoi_taichi import (
+from taichi_shock.domain.voronoi.host import HostVoronoi, make_backend
+from taichi_shock.domain.voronoi.taichi_cells import (
     OK,
     TaichiVoronoi,
     auto_backend,
@@ -204,7 +204,7 @@ def test_self_check_and_auto_backend(arch):
 
 def test_f32_scene_precision_still_gives_f64_volumes():
     """Taichi initialised with default_fp = f32 (scene precision): volumes are still f64."""
-    from taichi_shock.backend import init_taichi
+    from taichi_shock.engine.backend import init_taichi
 
     init_taichi("cpu", "f32")
     try:

@@ -1,6 +1,6 @@
 """The warm-up criterion: sampling starts once the particle count stops drifting."""
 
-from taichi_shock.warmup import StationarityMonitor
+from taichi_shock.running.warmup import StationarityMonitor
 
 
 def test_waits_for_a_plateau_then_samples():

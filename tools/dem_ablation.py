@@ -15,7 +15,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.bench import TIME_UNIT_S, bench_workload, table1_contact  # noqa: E402
+from taichi_shock.benchmarks.bench import TIME_UNIT_S, bench_workload, table1_contact  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -26,14 +26,15 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=None)
     ap.add_argument("--arch", default="cpu")
     args = ap.parse_args(argv)
-    from taichi_shock.backend import init_taichi
+    from taichi_shock.engine.backend import init_taichi
 
     init_taichi(args.arch, "f64", threads=args.threads)
     import numpy as np
     import taichi as ti
 
-    from taichi_shock.dem import Box, DEMEngine
-    from taichi_shock.state import ParticleState
+    from taichi_shock.engine.dem import DEMEngine
+    from taichi_shock.engine.geometry import Box
+    from taichi_shock.engine.state import ParticleState
 
     w = bench_workload(args.particles)
     n = len(w.positions_d)

@@ -22,8 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import bench_engine, bench_workload  # noqa: E402
+from taichi_shock.benchmarks.bench import bench_engine, bench_workload  # noqa: E402
+from taichi_shock.engine.backend import init_taichi  # noqa: E402
 
 
 def main(argv=None) -> int:

@@ -16,7 +16,7 @@ faces (the default), on two engines.
 (``DEMEngine.pool_follow = 0``) against a few runs behind it (the default), on one
 engine.
 
-The bench workload (``taichi_shock.bench.bench_workload``) is loaded; each repeat runs
+The bench workload (``taichi_shock.benchmarks.bench.bench_workload``) is loaded; each repeat runs
 ``--steps`` steps of each variant from the same start. Prints ns per particle-step (wall
 and process CPU), the list rebuilds, and whether the two end states are equal bit for bit.
 """
@@ -30,8 +30,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.backend import init_taichi  # noqa: E402
-from taichi_shock.bench import bench_engine, bench_workload  # noqa: E402
+from taichi_shock.benchmarks.bench import bench_engine, bench_workload  # noqa: E402
+from taichi_shock.engine.backend import init_taichi  # noqa: E402
 
 
 def _no_pool() -> int:

@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from keep_awake import keep_awake  # noqa: E402
 from proc_stat import proc_stat  # noqa: E402
 
-from taichi_shock.bench import bench_workload, run_bench  # noqa: E402
+from taichi_shock.benchmarks.bench import bench_workload, run_bench  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -134,8 +134,8 @@ def _measure_interleaved(args) -> int:
     pieces' total wall time over all rounds; the median of its pieces is printed beside it."""
     import taichi as ti
 
-    from taichi_shock.backend import init_taichi
-    from taichi_shock.bench import WARMUP_STEPS, bench_engine
+    from taichi_shock.benchmarks.bench import WARMUP_STEPS, bench_engine
+    from taichi_shock.engine.backend import init_taichi
 
     init_taichi(args.arch, args.precision, threads=args.threads)
     sizes = list(args.sizes)

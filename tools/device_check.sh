@@ -23,7 +23,7 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
     --target /tmp/site .whl/*.whl || exit 1
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$OUT/gpu.txt"
-python3 -c "from taichi_shock.backend import available_arches; print(available_arches())" \
+python3 -c "from taichi_shock.engine.backend import available_arches; print(available_arches())" \
     | tee -a "$OUT/gpu.txt"
 
 # 1. tests: the arch-parametrised ones on cuda (the CPU runs are CI's job)

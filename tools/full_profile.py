@@ -27,9 +27,9 @@ def simulation_at(run_dir: Path, checkpoint: int | None = None, overrides=(), **
     """A Simulation of ``run_dir``'s scene (with ``--set``-style overrides) loaded from the
     checkpoint of step ``checkpoint`` (default: the latest); returns (sim, step)."""
     from taichi_shock.io.checkpoint import list_checkpoints, read_checkpoint
-    from taichi_shock.runner import parse_overrides
-    from taichi_shock.scene import load_scene
-    from taichi_shock.simulation import Simulation
+    from taichi_shock.running.runner import parse_overrides
+    from taichi_shock.running.scene import load_scene
+    from taichi_shock.running.simulation import Simulation
 
     scene = load_scene(run_dir / "scene.toml")
     if overrides:
@@ -56,7 +56,7 @@ def main(argv=None) -> int:
 
     import taichi as ti
 
-    from taichi_shock.triggers import Periodic
+    from taichi_shock.running.triggers import Periodic
 
     if a.kernels:  # Simulation initialises Taichi; ask it for the kernel profiler
         init = ti.init

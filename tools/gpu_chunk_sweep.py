@@ -39,9 +39,9 @@ def main(argv=None) -> int:
     import numpy as np
     import taichi as ti
 
-    from taichi_shock.backend import init_taichi
-    from taichi_shock.bench import WARMUP_STEPS, bench_engine, bench_workload
-    from taichi_shock.neighbors import VerletList
+    from taichi_shock.benchmarks.bench import WARMUP_STEPS, bench_engine, bench_workload
+    from taichi_shock.engine.backend import init_taichi
+    from taichi_shock.engine.neighbors import VerletList
 
     arch = init_taichi(a.arch, "f64")
     workload = bench_workload(a.particles)

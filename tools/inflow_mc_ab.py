@@ -26,8 +26,8 @@ def stream(backend: str, width: float, phi0: float, batch: float, sweeps: int, b
            seed: int) -> dict:
     import numpy as np
 
-    from taichi_shock.boundaries import InflowInserter
-    from taichi_shock.insertion import minimum_pair_distance
+    from taichi_shock.domain.boundaries import InflowInserter
+    from taichi_shock.domain.hard_spheres import minimum_pair_distance
 
     ins = InflowInserter(x_in=-50.0, width=width, phi0=phi0, u0=1.0, batch_width=batch,
                          mc_sweeps=sweeps, rng=seed, mc_backend=backend)
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     a = ap.parse_args(argv)
 
-    from taichi_shock.backend import init_taichi
+    from taichi_shock.engine.backend import init_taichi
 
     init_taichi("cpu", "f64", threads=a.threads)
     stream("taichi", a.width, a.phi0, a.batch, 2, 1, 0)  # compile

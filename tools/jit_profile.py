@@ -34,11 +34,11 @@ CHILD = r'''
 import sys, time
 import numpy as np
 sys.path.insert(0, {root!r})
-from taichi_shock.backend import init_taichi
+from taichi_shock.engine.backend import init_taichi
 init_taichi("cpu", "f64", 1)
 ready = {ready!r}
 if {workload!r} == "voronoi":
-    from taichi_shock.voronoi_taichi import TaichiVoronoi
+    from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
     sys.path.insert(0, {tools!r})
     import voronoi_bench as vb
     cache = "/tmp/shock_final.npy"
@@ -53,7 +53,7 @@ if {workload!r} == "voronoi":
     while time.time() < t_end:
         tv.volumes(pts, vb.BOUNDS, vb.PERIODIC)
 else:
-    from taichi_shock.bench import bench_engine, bench_workload
+    from taichi_shock.benchmarks.bench import bench_engine, bench_workload
     engine = bench_engine(bench_workload({particles}))
     engine.compute_forces()
     engine.run(50)

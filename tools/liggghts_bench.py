@@ -31,7 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.bench import (  # noqa: E402
+from taichi_shock.benchmarks.bench import (  # noqa: E402
     DENSITY,
     DIAMETER_M,
     POISSON,

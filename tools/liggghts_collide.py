@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The `taichi-shock collide` collision in LIGGGHTS 3.8 (tools/liggghts_collide.in).
 
-Same start (taichi_shock.collide.initial_pair), same dt, same definitions: e_eff from the
+Same start (taichi_shock.benchmarks.collide.initial_pair), same dt, same definitions: e_eff from the
 velocities after separation, contact time = steps ending with an overlap x dt, largest
 overlap at the end of a step. LIGGGHTS' screen output is lost on abort: the log is parsed.
 
@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.bench import DIAMETER_M  # noqa: E402
-from taichi_shock.collide import DEFAULT_DT_S, hertz_time, initial_pair  # noqa: E402
+from taichi_shock.benchmarks.bench import DIAMETER_M  # noqa: E402
+from taichi_shock.benchmarks.collide import DEFAULT_DT_S, hertz_time, initial_pair  # noqa: E402
 
 TEMPLATE = Path(__file__).resolve().parent / "liggghts_collide.in"
 TABLE_E = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)

@@ -31,8 +31,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 def _engine(a):
     if a.bench:
-        from taichi_shock.backend import init_taichi
-        from taichi_shock.bench import bench_engine, bench_workload
+        from taichi_shock.benchmarks.bench import bench_engine, bench_workload
+        from taichi_shock.engine.backend import init_taichi
 
         init_taichi("cpu", "f64", threads=a.threads)
         eng = bench_engine(bench_workload(a.bench))
@@ -66,7 +66,7 @@ def main(argv=None) -> int:
     if a.ab:
         import numpy as np
 
-        from taichi_shock.neighbors import VerletList
+        from taichi_shock.engine.neighbors import VerletList
 
         nl = eng.nlist
         ref = VerletList(state, nl.box, cutoff=nl.cutoff, skin=nl.skin, max_neighbors=nl.K,

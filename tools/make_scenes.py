@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from taichi_shock.scene import load_scene
+from taichi_shock.running.scene import load_scene
 
 ROOT = Path(__file__).resolve().parents[1] / "scenes"
 

@@ -27,7 +27,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from taichi_shock.scene import load_scene
+from taichi_shock.running.scene import load_scene
 
 PROFILES = (("phi", "<phi>"), ("vx", "<v_x> / a0"), ("T", "T / a0^2"),
             ("phi_v_var", "var(phi_v)"))

@@ -20,7 +20,7 @@ import json
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from taichi_shock.shock import MultiphaseShock
+from taichi_shock.physics.shock import MultiphaseShock
 
 CASES = {1: (0.10, 1.0), 2: (0.05, 1.0), 3: (0.10, 0.0)}
 PHI_MAX = 0.63  # random close packing caps continuity's phi

@@ -25,7 +25,7 @@ import taichi.lang.kernel_impl as ki  # noqa: E402
 
 import taichi_shock  # noqa: E402
 from taichi_shock import default_scene  # noqa: E402
-from taichi_shock.simulation import Simulation  # noqa: E402
+from taichi_shock.running.simulation import Simulation  # noqa: E402
 
 assert Path(taichi_shock.__file__).resolve().is_relative_to(tree), taichi_shock.__file__
 

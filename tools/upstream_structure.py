@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from taichi_shock.insertion import (  # noqa: E402
+from taichi_shock.domain.hard_spheres import (  # noqa: E402
     SPHERE_VOLUME,
     bin_average,
     carnahan_starling_contact,
@@ -48,10 +48,10 @@ SLAB = 5.0
 
 
 def from_stream(args) -> dict:
-    from taichi_shock.backend import init_taichi
-    from taichi_shock.boundaries import ForceFreeStream, InflowInserter, OutflowRemover
-    from taichi_shock.scene import load_scene
-    from taichi_shock.state import ParticleState
+    from taichi_shock.domain.boundaries import ForceFreeStream, InflowInserter, OutflowRemover
+    from taichi_shock.engine.backend import init_taichi
+    from taichi_shock.engine.state import ParticleState
+    from taichi_shock.running.scene import load_scene
 
     scene = load_scene(args.scene)
     phi0 = args.phi0 if args.phi0 is not None else scene.gas.phi0
@@ -164,8 +164,8 @@ def structure(data: dict) -> dict:
 
 def bench(args) -> int:
     """Cost of insertion alone: the initial fill of the scene's domain, then batches."""
-    from taichi_shock.boundaries import InflowInserter
-    from taichi_shock.scene import load_scene
+    from taichi_shock.domain.boundaries import InflowInserter
+    from taichi_shock.running.scene import load_scene
 
     scene = load_scene(args.scene)
     phi0 = args.phi0 if args.phi0 is not None else scene.gas.phi0

@@ -145,9 +145,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-    from taichi_shock.backend import init_taichi
-    from taichi_shock.voronoi import HostVoronoi
-    from taichi_shock.voronoi_taichi import TaichiVoronoi
+    from taichi_shock.domain.voronoi.host import HostVoronoi
+    from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
+    from taichi_shock.engine.backend import init_taichi
 
     arch = init_taichi(args.arch, "f64", threads=args.threads)
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "arch": arch,

@@ -24,7 +24,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import voronoi_bench as vb  # noqa: E402
 
-from taichi_shock.backend import init_taichi  # noqa: E402
+from taichi_shock.engine.backend import init_taichi  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -44,8 +44,8 @@ def main(argv=None) -> int:
         if a.cache:
             np.save(a.cache, p)
     init_taichi("cpu", "f64", threads=a.threads)
-    from taichi_shock.voronoi import HostVoronoi
-    from taichi_shock.voronoi_taichi import TaichiVoronoi
+    from taichi_shock.domain.voronoi.host import HostVoronoi
+    from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
 
     ref = HostVoronoi().volumes(p, vb.BOUNDS, vb.PERIODIC)
     kws = [eval(f"dict({o})") for o in a.options]  # noqa: S307 - a benchmark's own argv

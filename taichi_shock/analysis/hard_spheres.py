@@ -409,7 +409,7 @@ def fcc_lattice(cells: int, phi: float) -> tuple[np.ndarray, float]:
 
 def voronoi_volumes(positions: np.ndarray, box: float) -> np.ndarray:
     """Voronoi cell volumes (d^3) in the periodic cube, through the engine's Voro++ binding."""
-    from ..voronoi import HostVoronoi
+    from taichi_shock.domain.voronoi.host import HostVoronoi
 
     b = (0.0, float(box))
     return HostVoronoi().volumes(_wrap(np.asarray(positions, float), box), (b, b, b),

@@ -124,7 +124,7 @@ def write_figures(stats: dict, out_dir: Path) -> list[Path]:
 
 def wave_model_figure(phi: float, amplitudes, path: Path, weighting: str = "particles") -> Path:
     """Fig. 13: the 3Gamma of V/V_p averaged over one wavelength, for each amplitude."""
-    from .three_gamma import FCC_VOLUME, load_table, wave_average_pdf
+    from taichi_shock.analysis.three_gamma import FCC_VOLUME, load_table, wave_average_pdf
 
     plt = _plt()
     table = load_table()

@@ -22,8 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io.hdf5 import read_samples_group
-from .averages import (
+from taichi_shock.analysis.averages import (
     PARTICLE_VOLUME,
     SLAB_WIDTH,
     Slabs,
@@ -35,8 +34,15 @@ from .averages import (
     slab_counts,
     voronoi_statistics,
 )
-from .temperature import granular_temperature, temperature_peak
-from .three_gamma import FCC_VOLUME, PhiOutOfRange, ThreeGammaTable, ks_distance, load_table
+from taichi_shock.analysis.temperature import granular_temperature, temperature_peak
+from taichi_shock.analysis.three_gamma import (
+    FCC_VOLUME,
+    PhiOutOfRange,
+    ThreeGammaTable,
+    ks_distance,
+    load_table,
+)
+from taichi_shock.io.hdf5 import read_samples_group
 
 
 class RunFileError(ValueError):
@@ -232,7 +238,7 @@ def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw
     stats = compute_statistics(s, **kw)
     write_statistics(path, stats)
     if plots:
-        from .plots import write_figures
+        from taichi_shock.analysis.plots import write_figures
 
         stats["figures"] = write_figures(stats, Path(out_dir) if out_dir else run_dir)
     return stats

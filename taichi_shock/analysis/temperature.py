@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import BSpline, make_lsq_spline
 
-from .averages import Slabs, _ratio
+from taichi_shock.analysis.averages import Slabs, _ratio
 
 KNOT_SPACING = 1.0
 """Default spacing of the spline's interior knots, in d. Behind the shock <v_x> falls by

@@ -385,7 +385,7 @@ def cmd_threegamma(args) -> int:
         if args.wave:
             d["wave"] = [wave_summary(args.phi, a, table, args.weighting) for a in args.wave]
             if args.plot:
-                from .plots import wave_model_figure
+                from taichi_shock.analysis.plots import wave_model_figure
 
                 wave_model_figure(args.phi, args.wave, args.plot, args.weighting)
     except PhiOutOfRange as exc:

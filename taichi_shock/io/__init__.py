@@ -44,8 +44,8 @@ def truncate_outputs(run_dir: str | os.PathLike, step: int) -> None:
     """On resume from a checkpoint at ``step``: drop VTK series entries (and their files) and
     PNG slices written after ``step``, so the outputs match the run file after
     :meth:`HDF5Writer.truncate_after`. Missing folders are fine."""
-    from .images import ImageWriter
-    from .vtk import PVDSeries
+    from taichi_shock.io.images import ImageWriter
+    from taichi_shock.io.vtk import PVDSeries
 
     run_dir = Path(run_dir)
     for pvd in (run_dir / "vtk").glob("*.pvd"):

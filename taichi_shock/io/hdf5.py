@@ -1,7 +1,7 @@
 """The run file ``RUN_DIR/run.h5``: writer (observer) and a Taichi-free reader.
 
 Layout: ``docs/output.md`` (the contract of docs/architecture.md, extended). Everything is in
-engine units (:mod:`taichi_shock.units`).
+engine units (:mod:`taichi_shock.physics.units`).
 
 Crash safety (SIGKILL, an exception, a node going away while the OS survives)
 -----------------------------------------------------------------------------
@@ -107,8 +107,8 @@ class HDF5Writer:
     """Writes one run file. Construct once per run; every write method flushes.
 
     ``path``: the run directory (``run.h5`` is created inside) or a ``.h5`` path.
-    ``scene``: a :class:`~taichi_shock.scene.Scene`; ``params``: its
-    :class:`~taichi_shock.units.NondimParameters` (used for ``/domain``, ``/units``,
+    ``scene``: a :class:`~taichi_shock.running.scene.Scene`; ``params``: its
+    :class:`~taichi_shock.physics.units.NondimParameters` (used for ``/domain``, ``/units``,
     ``/shock``, ``/params`` and to keep samples inside [x_in, x_out]).
     ``resume``: open an existing file (and keep what it holds); otherwise a new file
     replaces any old one.

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from .fields import domain_dict, phi_xz_field
+from taichi_shock.io.fields import domain_dict, phi_xz_field
 
 DEFAULT_SIZE = (1600, 400)
 DEFAULT_DPI = 100
@@ -147,7 +147,7 @@ def register(subparsers) -> None:
 
 
 def cmd_render(args) -> int:
-    from .hdf5 import (
+    from taichi_shock.io.hdf5 import (
         RunFileError,
         domain_of,
         list_snapshots,

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .fields import PhiField, phi_xz_field
+from taichi_shock.io.fields import PhiField, phi_xz_field
 
 POINT_ARRAYS = ("phi_v", "velocity", "f_qs", "f_pg", "f_iu", "f_contact")
 

@@ -1,0 +1,124 @@
+"""The contact-force pass: the Hertz law summed over each particle's Verlet row."""
+
+import numpy as np
+import taichi as ti
+
+from taichi_shock.physics.contact import HertzContact, pair_contact_force
+
+
+@ti.data_oriented
+class ContactForces:
+    """The pair-force kernel: maps :func:`pair_contact_force` over a full Verlet list.
+
+    Each particle sums the forces from its own row (no atomics) and *assigns* the sum to
+    ``state.force`` (so the force is zeroed and the contact part added in one pass), and to
+    ``state.f_contact`` when the state keeps force components. Masses are 1 (engine units),
+    so the force is the acceleration. Rows of slots at least r_c inside every periodic face
+    skip the minimum image (:meth:`VerletList.image_free`, the same forces bit for bit).
+    """
+
+    def __init__(self, state, nlist, contact: HertzContact, contact_distance: float = 1.0,
+                 track_overlap: bool = False):
+        self.state = state
+        self.nl = nlist
+        self.rc = float(contact_distance)
+        self.coefficients = ti.field(state.dtype, 2)  # (kn, gn): runtime, no recompiling
+        self.set_contact(contact)
+        self.track_overlap = bool(track_overlap)
+        self.max_overlap_seen = ti.field(state.dtype, ())
+        self.stats = ti.field(state.dtype, 2)  # (max overlap, contacts) from overlap_stats
+
+    def set_contact(self, contact: HertzContact) -> None:
+        """Use another contact's coefficients (same kernels)."""
+        self.contact = contact
+        np_dtype = np.float64 if self.state.dtype == ti.f64 else np.float32
+        self.coefficients.from_numpy(np.array([contact.kn_coefficient,
+                                               contact.gn_coefficient], dtype=np_dtype))
+
+    @ti.func
+    def row_force(self, i, xi, pos: ti.template(), vel: ti.template(), csr: ti.template()):
+        """Contact force on active slot ``i`` at ``xi`` from its list row, neighbours read
+        from ``pos`` / ``vel`` (the state's fields or the engine's second buffers)."""
+        f = ti.Vector.zero(self.state.dtype, 3)
+        dmax = ti.cast(0.0, self.state.dtype)
+        if self.nl.image_free(xi, ti.static(self.rc)):  # most rows: no image per neighbour
+            f, dmax = self._row_sum(i, xi, pos, vel, csr, False)
+        else:
+            f, dmax = self._row_sum(i, xi, pos, vel, csr, True)
+        if ti.static(self.track_overlap):
+            if dmax > 0:
+                ti.atomic_max(self.max_overlap_seen[None], dmax)
+        return f
+
+    @ti.func
+    def _row_sum(self, i, xi, pos: ti.template(), vel: ti.template(), csr: ti.template(),
+                 image: ti.template()):
+        """Sum of row i's pair forces and its largest overlap (when tracked); ``image``:
+        the minimum image per neighbour (rows near a periodic face, see
+        :meth:`VerletList.image_free`)."""
+        kn = self.coefficients[0]
+        gn = self.coefficients[1]
+        f = ti.Vector.zero(self.state.dtype, 3)
+        dmax = ti.cast(0.0, self.state.dtype)
+        for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+            j = csr[k]
+            rij = xi - pos[j]
+            if ti.static(image):
+                rij = self.nl.min_image(rij)
+            if rij.dot(rij) < ti.static(self.rc * self.rc):  # v only on contact
+                fij, delta = pair_contact_force(rij, vel[i] - vel[j], ti.static(self.rc),
+                                                kn, gn)
+                f += fij
+                if ti.static(self.track_overlap):
+                    dmax = ti.max(dmax, delta)
+        return f, dmax
+
+    @ti.func
+    def store(self, i, f):
+        """state.force[i] = f (and state.f_contact[i] when the state keeps components)."""
+        self.state.force[i] = f
+        if ti.static(self.state.force_components):
+            self.state.f_contact[i] = f
+
+    @ti.func
+    def compute_func(self, n, n_act, csr: ti.template(), skip_if_flagged: ti.template()):
+        """The pair-force loop; with ``skip_if_flagged`` it does nothing when the neighbour
+        list raised its rebuild flag (the fused step then rebuilds and calls again)."""
+        for i in range(n):
+            go = True
+            if ti.static(skip_if_flagged):
+                go = self.nl.flag[None] == 0
+            if go:
+                f = ti.Vector.zero(self.state.dtype, 3)
+                if i < n_act:
+                    f = self.row_force(i, self.state.position[i], self.state.position,
+                                       self.state.velocity, csr)
+                self.store(i, f)
+
+    @ti.kernel
+    def compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()):
+        self.compute_func(n, n_act, csr, False)
+
+    @ti.kernel
+    def check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
+        """Rebuild criterion, then the forces unless it fired; returns the flag."""
+        self.nl.flag[None] = 0
+        self.nl.check_func(0, 0)
+        self.compute_func(n, n_act, csr, True)
+        return self.nl.flag[None]
+
+    @ti.kernel
+    def overlap_stats(self, n_act: ti.i32, csr: ti.template()):
+        """stats[0] = largest overlap now, stats[1] = number of touching pairs (i < j)."""
+        self.stats[0] = 0.0
+        self.stats[1] = 0.0
+        for i in range(n_act):
+            xi = self.state.position[i]
+            for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+                j = csr[k]
+                if j > i:
+                    d = self.nl.min_image(xi - self.state.position[j])
+                    delta = self.rc - d.norm()
+                    if delta > 0:
+                        ti.atomic_max(self.stats[0], delta)
+                        ti.atomic_add(self.stats[1], 1.0)

@@ -1,0 +1,114 @@
+"""All enabled gas forces in ONE kernel launch per step (what :meth:`GasForces.apply` runs).
+
+Two forms of the same launch, both calling the per-particle ``@ti.func`` bodies of the
+per-force kernels (``add_quasi_steady``, ``add_pressure_gradient``, ``add_inviscid_unsteady``,
+in that order, so ``force`` ends up as ``((f_contact + f_qs) + f_pg) + f_iu``):
+
+- **single pass** (the default): one loop over the particles doing the three
+  laws for each. The pass is bound by memory traffic, and the three loops below stream
+  position, velocity and force three times. Under Taichi's fast math the compiler may share
+  and reassociate subexpressions across the laws, so this equals the separate kernels to
+  rounding (1-ulp differences), not bitwise; tests/test_fused_forces.py checks both forms.
+- **one loop per law** (``single_pass=False``): each loop is its own offloaded
+  task, compiled as in its own kernel, so the result is bitwise that of the three separate
+  launches.
+
+Disabled forces are compiled out (``ti.static``). Either way the kernel also counts the active
+slots of ``[0, n)`` and returns that count: the simulation's ledger check uses it instead of a
+separate counting launch (the count is still made from the ``active`` flags, at every step).
+"""
+
+import taichi as ti
+
+from taichi_shock.physics.forces.gas import GasConstants
+from taichi_shock.physics.forces.inviscid_unsteady import (
+    PREFACTOR,
+    add_inviscid_unsteady,
+    kernel_step_factors,
+)
+from taichi_shock.physics.forces.pressure_gradient import add_pressure_gradient
+from taichi_shock.physics.forces.quasi_steady import UNSET_PHI_MODES, add_quasi_steady
+
+
+@ti.data_oriented
+class FusedGasForces:
+    """One launch: f_qs, f_pg, f_iu (those enabled) added to ``state.force``, components
+    written when ``state.force_components``, iu history advanced by one step of ``dt``."""
+
+    def __init__(self, gas: GasConstants, dt: float, *, quasi_steady: bool = True,
+                 pressure_gradient: bool = True, inviscid_unsteady: bool = True,
+                 unset_phi_v: str = "continuity"):
+        if unset_phi_v not in UNSET_PHI_MODES:
+            raise ValueError(f"unset_phi_v must be one of {UNSET_PHI_MODES}, got {unset_phi_v!r}")
+        self.gas = gas
+        self.dt = float(dt)
+        self.enabled = (bool(quasi_steady), bool(pressure_gradient), bool(inviscid_unsteady))
+        self._mode = UNSET_PHI_MODES.index(unset_phi_v)
+        self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
+
+    def apply(self, state, single_pass: bool = True) -> int:
+        """Add the enabled forces; returns the number of active slots in [0, state.n).
+        ``single_pass``: the three laws in one loop over the particles (default); False:
+        one loop per law, bitwise the per-force kernels."""
+        if state.n == 0:
+            return 0
+        g = self.gas
+        er, ei, cr, ci = self.factors
+        qs, pg, iu = self.enabled
+        return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
+                               g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
+                               er, ei, cr, ci, qs, pg, iu, self._mode, bool(single_pass)))
+
+    @ti.kernel
+    def _apply(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
+               rho1: float, p0: float, p1: float, rho_p: float, nu_g: float, phi0: float,
+               pref: float, inv_dt: float, er: float, ei: float, cr: float, ci: float,
+               qs: ti.template(), pg: ti.template(), iu: ti.template(),
+               mode: ti.template(), single: ti.template()) -> ti.i32:
+        count = 0  # active slots, counted in the first loop (no extra task)
+        if ti.static(single):
+            # One pass: each particle's state is read once for the three laws (the loops
+            # below stream position, velocity and force three times; the pass is bound by
+            # memory traffic). Same laws, same order of the additions to ``force``; the
+            # compiler may share subexpressions across them (fast math), so the result
+            # equals the per-force kernels to rounding, not bitwise.
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    if ti.static(qs):
+                        add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0,
+                                         mode)
+                    if ti.static(pg):
+                        add_pressure_gradient(state, i, p0, p1, rho_p)
+                    if ti.static(iu):
+                        add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er,
+                                              ei, cr, ci)
+        # Otherwise one top-level loop per force: each is its own offloaded task (compiled on
+        # its own, exactly as the per-force kernel's loop), all in one launch: bitwise the
+        # separate kernels (seen with the single pass: 1-ulp differences in f_pg, f_iu and
+        # the iu history).
+        if ti.static(not single and qs):  # the loop of QuasiSteadyDrag._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
+        if ti.static(not single and pg):  # the loop of PressureGradientForce._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not qs):
+                        count += 1
+                    add_pressure_gradient(state, i, p0, p1, rho_p)
+        if ti.static(not single and iu):  # the loop of InviscidUnsteadyForce._add
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not (qs or pg)):
+                        count += 1
+                    add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei,
+                                          cr, ci)
+        if ti.static(not single and not (qs or pg or iu)):
+            for i in range(n):
+                count += state.active[i]
+        return count
+
+
+__all__ = ["FusedGasForces"]
