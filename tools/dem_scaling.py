@@ -21,20 +21,22 @@ machine, where a best round per size favours the sizes whose rounds are short. E
 still starts every size from the same state (the same dynamics as without it); a piece
 costs about one extra pass of run()'s start and end, the same at every size. It also
 prints, per size, the share of its pieces' CPU time the hypervisor took from this VM
-(``steal``, Linux's /proc/stat, ``tools/proc_stat.py``): on 2 threads a vCPU taken away
+(``steal``, Linux's /proc/stat): on 2 threads a vCPU taken away
 stalls the other thread at the next dependency, which comes within microseconds at 1e4,
 so a run's spread is to be read with it.
 
 With ``--json`` the interleaved measurement also lists every piece in order (``pieces``:
 its size, the size run before it in its round, its ns per particle-step, list builds and
-steal share; ``docs/experiments/s16_tail.py`` reads them).
+steal share), for a look at the spread piece by piece.
 
 ``--keep-awake K`` is a diagnostic: K idle-priority spinners for the whole measurement
-(``tools/keep_awake.py``), which keep idle vCPUs from halting.
+at Linux's SCHED_IDLE priority, which keep idle vCPUs from halting.
 """
 
 import argparse
 import json
+import multiprocessing
+import os
 import sys
 import time
 from pathlib import Path
@@ -43,10 +45,35 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from keep_awake import keep_awake  # noqa: E402
-from proc_stat import proc_stat  # noqa: E402
-
 from taichi_shock.benchmarks.bench import bench_workload, run_bench  # noqa: E402
+
+
+def proc_stat():
+    """(busy, steal, total) jiffies of the whole machine from Linux's /proc/stat, or None off
+    Linux. Two readings' difference tells how much of the interval the hypervisor took from
+    this VM's vCPUs ("steal"). Jiffies are 1/100 s: sum many intervals."""
+    try:
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return None
+    user, nice, system, idle, iowait, irq, softirq, steal = v
+    return user + nice + system + irq + softirq, steal, sum(v)
+
+
+def _spin() -> None:  # pragma: no cover - runs in a child process
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    while True:
+        pass
+
+
+def keep_awake(k: int) -> list:
+    """Start k spinning processes at Linux's SCHED_IDLE priority: they get a core only when
+    nothing else wants it, but keep idle vCPUs from halting. Stop them with terminate()."""
+    procs = [multiprocessing.Process(target=_spin, daemon=True) for _ in range(k)]
+    for p in procs:
+        p.start()
+    return procs
 
 
 def main(argv=None) -> int:

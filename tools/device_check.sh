@@ -1,21 +1,30 @@
 #!/bin/bash
-# The GPU checks, as one short script for a session that is lent a device machine.
+# The GPU checks as one short script, for a machine with a CUDA GPU and no network.
 #
-# Here, once (the wheels the device image lacks; .whl is git-ignored, ~61 MB with the points):
+# Usage: bash tools/device_check.sh [--help]
+#   Run from the repository root. Results land in $OUT (default /tmp/device_out): gpu.txt,
+#   tests.log, bench_*.json, chunk_sweep.txt, voronoi.txt and summary.txt.
+#
+# Steps, each with its own timeout (530 s in all):
+#   1. the tests parametrised on arch, with arch = cuda (pyvista and dask are not assumed on
+#      the GPU machine, so the VTK-output and sweep tests are left out);
+#   2. `taichi-shock bench --arch cuda` at 5e4 and 1e6 particles;
+#   3. tools/gpu_chunk_sweep.py (the GPU's chunk length, VerletList.GPU_CHUNK);
+#   4. tools/voronoi_bench.py, the Taichi backend on CUDA against the host backend.
+#
+# Before, on a machine with network access (the wheels the GPU machine lacks, into .whl/,
+# which is git-ignored; ~61 MB with the points):
 #   echo /.whl/ >> "$(git rev-parse --git-path info/exclude)"
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
 #       --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
 #       --platform manylinux_2_17_x86_64 -d .whl taichi==1.7.4 dill pyvoro2==0.8.0
 #   python tools/voronoi_bench.py --config shock --cache .whl/shock_points.npy --repeat 1 \
-#       --no-public    # the shock-like points (3.6 MB), so the device need not spend ~50 s
-#                      # generating them
-# Then through the device tool: run(command="bash tools/device_check.sh", carry=[".whl"],
-#   timeout_s=560): the steps' own timeouts add up to 530 s (a device call may last 600 s,
-#   and a task has 15 minutes of device time in all, the machine's start included).
-#   Everything lands in $OUT: gpu.txt, tests.log, bench_*.json, chunk_sweep.txt, voronoi.txt,
-#   summary.txt.
-#   pyvista and dask are not on the device image, so the tests that need them (VTK output,
-#   sweeps) are left out; the rest runs on every arch, cuda too.
+#       --no-public    # the shock-like points (3.6 MB), so the GPU machine need not spend
+#                      # ~50 s generating them
+# Then copy the working tree with .whl/ to the GPU machine and run this script there.
+case "${1:-}" in
+    -h|--help) sed -n '2,/^[^#]/p' "$0" | sed '$d' | sed 's/^# \{0,1\}//'; exit 0 ;;
+esac
 set -u -o pipefail
 OUT=${OUT:-/tmp/device_out}
 mkdir -p "$OUT"

@@ -2,13 +2,15 @@
 """Write the paper's scene files into scenes/: cases 1-3 x e in {0.4, ..., 1.0}, full size
 (paper section II A) and a reduced variant of each that finishes on 2 CPU cores in minutes.
 
-    python tools/make_scenes.py            # rewrites scenes/*.toml
+    python tools/make_scenes.py                 # rewrites scenes/*.toml
+    python tools/make_scenes.py --out DIR       # writes them into DIR instead
 
 Every file is validated after it is written.
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from taichi_shock.running.scene import load_scene
@@ -66,19 +68,24 @@ checkpoint_interval = {20000 if not reduced else 5000}
 """
 
 
-def main() -> None:
-    ROOT.mkdir(exist_ok=True)
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", type=Path, default=ROOT,
+                    help="folder to write the scenes into (default: the repository's scenes/)")
+    root = ap.parse_args(argv).out
+    root.mkdir(parents=True, exist_ok=True)
     written = []
     for case in CASES:
         for e in RESTITUTIONS:
             for reduced in (False, True):
                 size = "reduced" if reduced else "full"
-                path = ROOT / f"case{case}_{size}_e{e:.1f}.toml"
+                path = root / f"case{case}_{size}_e{e:.1f}.toml"
                 path.write_text(scene_text(case, e, reduced))
                 load_scene(path)
                 written.append(path.name)
-    print(f"wrote and validated {len(written)} scenes in {ROOT}")
+    print(f"wrote and validated {len(written)} scenes in {root}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""How often to refresh the Voronoi volume fractions (issue 9 item 4).
+"""How often to refresh the Voronoi volume fractions: runs at several intervals N, compared.
 
     python tools/refresh_study.py run  --base scenes/case1_reduced_e0.7.toml \
         --intervals 10 30 100 300 1000 --out runs/nstudy      # the runs (a Dask sweep)
