@@ -41,10 +41,7 @@ def main(argv=None) -> int:
 
     from taichi_shock.benchmarks.bench import WARMUP_STEPS, bench_engine, bench_workload
     from taichi_shock.engine.backend import init_taichi
-    try:
-        from taichi_shock.engine.verlet import VerletList
-    except ImportError:  # before the neighbour module's split into cells.py and verlet.py
-        from taichi_shock.engine.neighbors import VerletList
+    from taichi_shock.engine.verlet import VerletList
 
     arch = init_taichi(a.arch, "f64")
     workload = bench_workload(a.particles)

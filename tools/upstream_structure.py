@@ -9,7 +9,7 @@ Two sources:
   [x_in, x_out], exactly step 2 of Simulation.step), for a scene's geometry and phi0::
 
       python tools/upstream_structure.py --out upstream.png                  # default scene
-      python tools/upstream_structure.py --scene scenes/case2_e0.7.toml --width 30 \
+      python tools/upstream_structure.py --scene scenes/case2_full_e0.7.toml --width 30 \
           --length 600 --out case2_upstream.png
 
 * ``--run RUN_DIR/run.h5``: the statistics samples of a real run (docs/architecture.md layout),
@@ -48,7 +48,9 @@ SLAB = 5.0
 
 
 def from_stream(args) -> dict:
-    from taichi_shock.domain.boundaries import ForceFreeStream, InflowInserter, OutflowRemover
+    from taichi_shock.domain.free_stream import ForceFreeStream
+    from taichi_shock.domain.inflow import InflowInserter
+    from taichi_shock.domain.outflow import OutflowRemover
     from taichi_shock.engine.backend import init_taichi
     from taichi_shock.engine.state import ParticleState
     from taichi_shock.running.scene import load_scene
@@ -164,7 +166,7 @@ def structure(data: dict) -> dict:
 
 def bench(args) -> int:
     """Cost of insertion alone: the initial fill of the scene's domain, then batches."""
-    from taichi_shock.domain.boundaries import InflowInserter
+    from taichi_shock.domain.inflow import InflowInserter
     from taichi_shock.running.scene import load_scene
 
     scene = load_scene(args.scene)
