@@ -209,7 +209,7 @@ def summary_markdown(data: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=3000, help="spheres in the box (3000, as shipped)")
     ap.add_argument("--phis", type=float, nargs="+", default=DEFAULT_PHIS)
     ap.add_argument("--samples", type=int, default=24, help="samples per phi (24)")
