@@ -1,4 +1,4 @@
-"""Gas-force laws (physics-notes section 3): kernels against their NumPy twins and independent
+"""Gas-force laws (docs/model.md): kernels against their NumPy twins and independent
 references (Stokes drag, scipy quadrature of the convolution, closed-form impulses)."""
 
 import math

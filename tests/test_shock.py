@@ -1,4 +1,4 @@
-"""Multiphase shock relations against the paper's Table III (physics-notes section 2)."""
+"""Multiphase shock relations against the paper's Table III (docs/model.md)."""
 
 import json
 import subprocess
@@ -8,7 +8,7 @@ import pytest
 
 from taichi_shock.physics.shock import MultiphaseShock, ShockError
 
-# case: (phi0, delta) -> printed digits of Table III (physics-notes: case 1 phie is 0.5648,
+# case: (phi0, delta) -> printed digits of Table III (docs/model.md: case 1 phie is 0.5648,
 # the paper's 0.5658 is a misprint since 0.1 / 0.1771 = 0.5647).
 TABLE_III = {
     1: ((0.10, 1.0), dict(Ms=3.662, ue_u0=0.1771, phie=0.5648, rhoe_rho0=11.68, pe_p0=13.56,
@@ -43,7 +43,7 @@ def test_consistency_relations():
     g = s.gas_states()
     assert g.p0 == pytest.approx(1 / 1.4)
     assert g.u1 == pytest.approx(0.1771, abs=1e-4)
-    # u1 in SI for case 1: 60.76 m/s (physics-notes section 1)
+    # u1 in SI for case 1: 60.76 m/s (docs/model.md)
     assert g.u1 * 343.11 == pytest.approx(60.76, abs=0.02)
 
 

@@ -1,5 +1,5 @@
 """One isolated particle through the shock (``taichi-shock particle``): impulses against the
-closed forms of physics-notes section 3, relaxation to the post-shock gas, the CLI contract."""
+closed forms of docs/model.md, relaxation to the post-shock gas, the CLI contract."""
 
 import dataclasses
 import json

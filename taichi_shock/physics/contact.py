@@ -1,6 +1,6 @@
 """Frictionless Hertz spring-dashpot normal contact (LIGGGHTS ``gran model hertz``).
 
-physics-notes section 4, identical spheres:
+Identical spheres (docs/contact.md):
 
     Y* = Y / (2 (1 - nu^2)),  R* = R/2,  m* = m/2,  beta = ln e / sqrt(ln^2 e + pi^2)
     k_n = (4/3) Y* sqrt(R* delta),  gamma_n = -2 sqrt(5/6) beta sqrt(2 Y* sqrt(R* delta) m*)
@@ -135,7 +135,7 @@ def normal_force_law(elastic: str = "hertz", damping: str = "hertz"):
 
 
 hertz_normal_force = normal_force_law("hertz", "hertz")
-"""f = (k_n delta - gamma_n v_n): physics-notes section 4, as a ti.func."""
+"""f = (k_n delta - gamma_n v_n): the law above, as a ti.func."""
 
 
 @ti.func

@@ -1,4 +1,4 @@
-"""Multiphase shock relations (paper section II B, corrected as physics-notes section 2).
+"""Multiphase shock relations (paper section II B, with the corrections of docs/model.md).
 
 Pure functions of the pre-shock state. Every quantity here is a ratio, so it is the
 same in SI and in the engine's non-dimensional units; :meth:`MultiphaseShock.gas_states`

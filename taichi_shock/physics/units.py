@@ -1,10 +1,11 @@
-"""Non-dimensional scalings (physics-notes section 1), applied once when a scene is loaded.
+"""Non-dimensional scalings (docs/model.md, units), applied once when a scene is loaded.
 
 Engine units: length d (particle diameter), velocity a0 (pre-shock gas sound speed),
 time d/a0, mass m_p (so every particle has mass 1), gas density rho0, pressure rho0 a0^2,
 force m_p a0^2 / d. The gas-force laws (eqs 18-20) give force in m_p a0^2/d directly
 from gas quantities in rho0 units, which is why mass m_p and density rho0 can both be units.
-Everything the kernels see is built here, from a validated :class:`~taichi_shock.running.scene.Scene`.
+Everything the kernels see is built here, from a validated
+:class:`~taichi_shock.running.scene.Scene`.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Gas-particle forces of the point-particle model (paper section II D, physics-notes section 3).
+"""Gas-particle forces of the point-particle model (paper section II D; docs/model.md).
 
 One module per force, each a scalar law in plain arithmetic (``@ti.func``), its NumPy twin and a
 kernel class that maps it over a :class:`~taichi_shock.engine.state.ParticleState`:

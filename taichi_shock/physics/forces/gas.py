@@ -1,7 +1,7 @@
 """The undisturbed gas seen by one particle: shock surface fraction and surface averages.
 
 Shock-attached frame, shock plane at x = x_s = 0, pre-shock gas (0) upstream (x < 0), post-shock
-gas (1) downstream, both flowing along +x (physics-notes section 3). Engine units
+gas (1) downstream, both flowing along +x (docs/model.md). Engine units
 (:mod:`taichi_shock.physics.units`): length d, velocity a0, density rho0, pressure rho0 a0^2.
 
 - ``psi = clamp(x - x_s + 1/2, 0, 1)``: the fraction of the particle's SURFACE downstream of the

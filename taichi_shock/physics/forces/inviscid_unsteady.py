@@ -1,4 +1,4 @@
-"""Inviscid-unsteady (added-mass) force (paper eqs 15, 16, 20, A1; physics-notes section 3).
+"""Inviscid-unsteady (added-mass) force (paper eqs 15, 16, 20, A1; docs/model.md).
 
 With S = the surface average of rho (u - v).n n_x, c = 1 - 2 psi, A = rho1 (u1 - v_x) and
 B = rho0 (u0 - v_x), the shock moving over the particle changes S at the rate

@@ -1,4 +1,4 @@
-"""Pressure-gradient (undisturbed-flow) force (paper eqs 10, 19; physics-notes section 3).
+"""Pressure-gradient (undisturbed-flow) force (paper eqs 10, 19; docs/model.md).
 
     f_pg = -(6 / rho_p) psi (1 - psi) (p1 - p0) e_x
 

@@ -1,4 +1,4 @@
-"""Quasi-steady drag (paper eqs 11-13, 18; physics-notes section 3).
+"""Quasi-steady drag (paper eqs 11-13, 18; docs/model.md).
 
     Re   = |w| / nu_g                                     (d = 1)
     Phi  = (1 + 0.15 Re^0.687) (1 - phi)^-3.7   Re < 1000  (Rowe)

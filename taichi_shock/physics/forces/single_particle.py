@@ -2,9 +2,9 @@
 
 ``taichi-shock particle [--case 1|2|3] [--frozen] [--json] [--out DIR] [--duration T]``
 
-The particle lives in a :class:`~taichi_shock.engine.state.ParticleState` of capacity 1 and is pushed by
-the engine's own :class:`~taichi_shock.physics.forces.GasForces` kernels, stepped in the engine's order
-(docs/architecture.md): half kick + drift, force = 0 (no contacts), ``GasForces.apply()``,
+The particle lives in a :class:`~taichi_shock.engine.state.ParticleState` of capacity 1
+and is pushed by the engine's own :class:`~taichi_shock.physics.forces.GasForces` kernels,
+stepped in the engine's order (docs/architecture.md): half kick + drift, force = 0 (no contacts), ``GasForces.apply()``,
 half kick.
 It starts at x = -1 (its front one radius before the shock, so the shock reaches it at
 t = 0.5 / u0) with v = u0; with ``frozen`` it is held at v = u0 (x = x0 + u0 t) and the forces
@@ -90,7 +90,7 @@ class ForceHistory:
                 "impulse_qs": self.impulse("f_qs"), "impulse_total": self.impulse("f_total")}
 
     def closed_forms(self) -> dict[str, float]:
-        """Impulses of a particle frozen at v = u0 (physics-notes section 3)."""
+        """Impulses of a particle frozen at v = u0 (docs/model.md)."""
         from taichi_shock.physics.forces.gas import GasConstants
         from taichi_shock.physics.forces.inviscid_unsteady import inviscid_unsteady_impulse
         from taichi_shock.physics.forces.pressure_gradient import pressure_gradient_impulse
