@@ -4,8 +4,8 @@
 
 The particle lives in a :class:`~taichi_shock.engine.state.ParticleState` of capacity 1
 and is pushed by the engine's own :class:`~taichi_shock.physics.forces.GasForces` kernels,
-stepped in the engine's order (docs/architecture.md): half kick + drift, force = 0 (no contacts), ``GasForces.apply()``,
-half kick.
+stepped in the engine's order (docs/architecture.md): half kick + drift, force = 0 (no
+contacts), ``GasForces.apply()``, half kick.
 It starts at x = -1 (its front one radius before the shock, so the shock reaches it at
 t = 0.5 / u0) with v = u0; with ``frozen`` it is held at v = u0 (x = x0 + u0 t) and the forces
 are recorded, not applied. ``phi_v = 0`` means isolated here (``unset_phi_v = "isolated"``).
