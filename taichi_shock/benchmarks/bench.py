@@ -186,6 +186,13 @@ def register(subparsers) -> None:
     p.add_argument("--cpus", metavar="LIST", help="pin to these CPUs, one thread each (e.g. "
                    "0 or 0-1; Linux)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    g = p.add_argument_group("the shock run's step (instead of the DEM workload)")
+    g.add_argument("--scene", metavar="SCENE", help="time Simulation.step() of this scene "
+                   "file by phase (--steps timed steps after --warmup)")
+    g.add_argument("--checkpoint", metavar="FILE", help="with --scene: start from this "
+                   "checkpoint of a run of the scene (a formed bed)")
+    g.add_argument("--form-steps", type=int, default=0, metavar="K", help="with --scene and "
+                   "no --checkpoint: steps run before the warm-up (0)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -227,6 +234,8 @@ def _bench_arg_errors(args: argparse.Namespace) -> list[str]:
 def cmd_bench(args: argparse.Namespace) -> int:
     from taichi_shock.engine.backend import parse_cpus
 
+    if args.scene is not None or args.checkpoint is not None:
+        return cmd_bench_scene(args)
     bad = _bench_arg_errors(args)
     if bad:
         for message in bad:
@@ -250,4 +259,45 @@ def cmd_bench(args: argparse.Namespace) -> int:
     print(f"  rebuilds               {r['rebuilds']}")
     print(f"  bytes_per_particle     {r['bytes_per_particle']:.0f}")
     print(f"  wall_s                 {r['wall_s']:.3f}")
+    return 0
+
+
+def cmd_bench_scene(args: argparse.Namespace) -> int:
+    """``bench --scene``: the shock step by phase (:mod:`taichi_shock.benchmarks.shock_bench`)."""
+    from pathlib import Path
+
+    from taichi_shock.benchmarks.shock_bench import bench_scene, format_result
+    from taichi_shock.running.scene import SceneError, load_scene
+
+    bad = []
+    if args.scene is None:
+        bad.append("--checkpoint needs --scene (the scene the checkpoint's run was made of)")
+    if args.checkpoint is not None and not Path(args.checkpoint).is_file():
+        bad.append(f"--checkpoint: no such file: {args.checkpoint}")
+    if args.steps < 1:
+        bad.append(f"--steps must be >= 1, got {args.steps}")
+    if args.warmup < 0 or args.form_steps < 0:
+        bad.append("--warmup and --form-steps must be >= 0")
+    if args.threads is not None and args.threads < 1:
+        bad.append(f"--threads must be >= 1, got {args.threads}")
+    scene = None
+    if not bad:
+        try:
+            scene = load_scene(args.scene)
+        except SceneError as exc:
+            bad.append(str(exc))
+    if bad:
+        for message in bad:
+            print(f"taichi-shock bench: {message}", file=sys.stderr)
+        return 2
+    try:
+        r = bench_scene(scene, args.checkpoint, steps=args.steps, warmup=args.warmup,
+                        form_steps=args.form_steps,
+                        arch=None if args.arch == "auto" else args.arch,
+                        threads=args.threads, precision=args.precision)
+    except (RuntimeError, ValueError, OSError) as exc:
+        print(f"taichi-shock bench: {exc}", file=sys.stderr)
+        return 1
+    r.pop("state")
+    print(json.dumps(r) if args.json else format_result(r))
     return 0

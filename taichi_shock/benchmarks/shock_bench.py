@@ -1,0 +1,107 @@
+"""``taichi-shock bench --scene``: the shock run's own step timed by phase on a formed bed.
+
+The DEM workload of ``taichi-shock bench`` takes the engine's fused multi-step path; a shock
+run steps through the whole :meth:`Simulation.step` (boundaries, list check, contact and gas
+forces, Voronoi refreshes every N steps). This benchmark times that step as users run it:
+
+- the bed: a checkpoint of a run (``--checkpoint RUN/checkpoints/ckpt_*.tsck``: a formed bed,
+  relaxed behind the shock), or else the scene's initial fill advanced ``form_steps`` steps
+  (not formed: the relaxation zone has not built up; said in the result);
+- ``warmup`` untimed steps (kernel compilation, first list build), then ``steps`` timed
+  steps; the phase timers synchronise the device on CUDA (``profile``) so that each phase's
+  seconds are its own.
+
+The result gives ms per step and ns per particle-step for every phase, and the DEM phase's
+particle-steps per second (what ``tools/liggghts_run_bench.py`` sets beside LIGGGHTS 3.8 on
+the same particles).
+"""
+
+import time
+from pathlib import Path
+
+from taichi_shock.running.scene import Scene
+
+PHASES = ("dem", "gas", "boundaries", "voronoi", "observers")
+
+
+def load_bed(sim, checkpoint: str | Path | None, form_steps: int) -> str:
+    """Put a bed into ``sim``: the checkpoint's, or the initial fill advanced ``form_steps``
+    steps. Returns a description of the bed."""
+    if checkpoint is not None:
+        from taichi_shock.io.checkpoint import read_checkpoint
+
+        arrays, meta = read_checkpoint(checkpoint)
+        sim.load_state_dict(arrays, meta)
+        return f"checkpoint {Path(checkpoint).name} (step {sim.step_count})"
+    sim.initialise()
+    sim.run(form_steps)
+    return f"initial fill + {form_steps} steps (not formed: pass --checkpoint for a formed bed)"
+
+
+def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int = 200,
+                warmup: int = 20, form_steps: int = 0, arch: str | None = None,
+                threads: int | None = None, precision: str | None = None) -> dict:
+    """Time ``steps`` shock steps of ``scene`` after ``warmup`` untimed ones; a result dict
+    (see the module docstring)."""
+    from taichi_shock.engine.backend import compile_settings, cpu_settings
+    from taichi_shock.running.simulation import PhaseTimer, Simulation
+
+    sim = Simulation(scene, arch=arch, threads=threads, precision=precision, health=True)
+    bed = load_bed(sim, checkpoint, form_steps)
+    sim.run(warmup)
+    import taichi as ti
+
+    sim.timer = PhaseTimer(sync=ti.sync if sim.arch == "cuda" else None)
+    ps0, builds0, s0 = sim.particle_steps, sim.dem.rebuilds, sim.step_count
+    if sim.arch == "cuda":
+        ti.sync()
+    t0 = time.perf_counter()
+    sim.run(steps)
+    if sim.arch == "cuda":
+        ti.sync()
+    wall = time.perf_counter() - t0
+    ps = sim.particle_steps - ps0
+    n_steps = sim.step_count - s0
+    phases = {}
+    for ph in PHASES:
+        s = sim.timer.seconds.get(ph, 0.0)
+        phases[ph] = {"s": s, "ms_per_step": 1e3 * s / n_steps,
+                      "ns_per_particle_step": 1e9 * s / max(1, ps), "share": s / wall}
+    other = wall - sum(v["s"] for v in phases.values())
+    phases["other"] = {"s": other, "ms_per_step": 1e3 * other / n_steps,
+                       "ns_per_particle_step": 1e9 * other / max(1, ps), "share": other / wall}
+    dem_s = phases["dem"]["s"]
+    return {
+        "scene": scene.name,
+        "bed": bed,
+        "arch": sim.arch,
+        "precision": sim.precision,
+        **cpu_settings(),
+        **compile_settings(),
+        "particles_mean": ps / n_steps,
+        "steps": n_steps,
+        "wall_s": wall,
+        "ms_per_step": 1e3 * wall / n_steps,
+        "ns_per_particle_step": 1e9 * wall / max(1, ps),
+        "particle_steps_per_s": ps / wall,
+        "dem_particle_steps_per_s": ps / dem_s if dem_s > 0 else float("nan"),
+        "list_builds": sim.dem.rebuilds - builds0,
+        "voronoi_backend": getattr(sim.voronoi.backend, "name", "?"),
+        "phases": phases,
+        "dt": sim.params.dt,
+        "state": sim,
+    }
+
+
+def format_result(r: dict) -> str:
+    lines = [f"bench --scene {r['scene']}: {r['particles_mean']:.0f} particles, {r['steps']} "
+             f"steps, arch {r['arch']} {r['precision']}, bed: {r['bed']}",
+             f"  {r['ms_per_step']:.3f} ms/step, {r['ns_per_particle_step']:.1f} ns per "
+             f"particle-step, {r['particle_steps_per_s']:.3g} particle-steps/s",
+             f"  DEM phase alone: {r['dem_particle_steps_per_s']:.3g} particle-steps/s, "
+             f"{r['list_builds']} list builds; Voronoi backend {r['voronoi_backend']}",
+             "  phase        ms/step   ns/particle-step   share"]
+    for ph, v in r["phases"].items():
+        lines.append(f"  {ph:<11} {v['ms_per_step']:>8.3f} {v['ns_per_particle_step']:>12.2f}"
+                     f"      {100 * v['share']:5.1f} %")
+    return "\n".join(lines)
