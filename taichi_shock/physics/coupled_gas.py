@@ -115,6 +115,13 @@ jump, u = u0 + 0.5 (u_out - u0), is found by linear interpolation; gas and store
 then shifted together by that distance (linear interpolation on the slab grid, inflow values
 upstream, the last slab's values downstream), holding that point at x = 0. For M_g0 > 1 the
 frozen shock fixes the position at x = 0 and nothing is shifted.
+
+At M_g0 = 1 the anchor does real work: with the 1D two-fluid particle model
+(:func:`relaxing_particle_fluxes`, tau = 10) each particle response moves the wave about 2 d
+upstream, and the anchor moves it back; the SHAPE converges (r < 1e-3 with omega = 0.3) while
+the shift per update stays at about -1.9 d. A gas slightly faster than the particles is driven
+toward the branch point (particle drag acts on it like wall friction on a subsonic Fanno flow),
+so small precursors ahead of the wave (u up to ~1.03 u0 in one slab) appear in that model.
 """
 
 from __future__ import annotations
@@ -534,7 +541,6 @@ class GasProfile:
         up = self._inflow_value(which)
         out = np.interp(xq, xn, yn, left=up, right=yn[-1])
         if self.shock_x is None:
-            # upstream of the first centre: blend from the inflow plane value
             return out
         return np.where(xq < self.shock_x, up, out)
 
