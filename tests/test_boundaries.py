@@ -1,5 +1,5 @@
 """Open boundaries: inflow insertion (equilibrium hard-sphere fluid at phi0), outflow deletion,
-particle ledger (issue 4).
+particle ledger.
 
 The long checks stream inserted material through a force-free domain (pure advection at u0,
 boundaries exactly as in Simulation.step) and compare with the equilibrium hard-sphere fluid:
@@ -15,13 +15,7 @@ import pytest
 from scipy import stats
 from scipy.spatial import cKDTree
 
-from taichi_shock.domain.boundaries import (
-    ForceFreeStream,
-    InflowInserter,
-    LedgerError,
-    OutflowRemover,
-    ParticleLedger,
-)
+from taichi_shock.domain.free_stream import ForceFreeStream
 from taichi_shock.domain.hard_spheres import (
     MC_BACKENDS,
     SPHERE_VOLUME,
@@ -35,6 +29,9 @@ from taichi_shock.domain.hard_spheres import (
     rdf_from_counts,
     slab_pair_counts,
 )
+from taichi_shock.domain.inflow import InflowInserter
+from taichi_shock.domain.ledger import LedgerError, ParticleLedger
+from taichi_shock.domain.outflow import OutflowRemover
 from taichi_shock.engine.backend import init_taichi
 from taichi_shock.engine.state import ParticleState
 from taichi_shock.running.scene import MAX_INFLOW_PHI0, SceneError, default_scene

@@ -12,8 +12,9 @@ import time
 import numpy as np
 import pytest
 
-for _mod in ("taichi_shock.running.simulation", "taichi_shock.running.runner", "taichi_shock.domain.boundaries",
-             "taichi_shock.engine.dem", "taichi_shock.physics.forces"):
+for _mod in ("taichi_shock.running.simulation", "taichi_shock.running.runner",
+             "taichi_shock.domain.inflow", "taichi_shock.engine.dem",
+             "taichi_shock.physics.forces"):
     pytest.importorskip(_mod, reason=f"{_mod} is not there yet")
 
 from taichi_shock.io.checkpoint import list_checkpoints  # noqa: E402

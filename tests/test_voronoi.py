@@ -1,4 +1,4 @@
-"""Host Voronoi backend (Voro++ via pyvoro2) and the phi_v observer (issue 5, item 2).
+"""Host Voronoi backend (Voro++ via pyvoro2) and the phi_v observer.
 
 Independent references: the domain volume, a lattice's exact cell volume, and a plain
 (non-periodic) tessellation of the system replicated in y and z.
@@ -8,13 +8,10 @@ import numpy as np
 import pytest
 from geometry import box_volume, uniform
 
-from taichi_shock.domain.voronoi.host import (
-    PARTICLE_VOLUME,
-    HostVoronoi,
-    VoronoiVolumeFraction,
-    make_backend,
-    wrap_into,
-)
+from taichi_shock.domain.voronoi.backends import make_backend, wrap_into
+from taichi_shock.domain.voronoi.host import HostVoronoi
+from taichi_shock.domain.voronoi.refresh import VoronoiVolumeFraction
+from taichi_shock.engine.geometry import SPHERE_VOLUME as PARTICLE_VOLUME
 
 BOUNDS = ((-8.0, 8.0), (-3.0, 3.0), (-2.5, 2.5))
 PERIODIC = (False, True, True)

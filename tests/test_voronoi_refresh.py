@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from taichi_shock.domain.voronoi.host import HostVoronoi, VoronoiVolumeFraction
+from taichi_shock.domain.voronoi.host import HostVoronoi
+from taichi_shock.domain.voronoi.refresh import VoronoiVolumeFraction
 from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
 from taichi_shock.engine.state import ParticleState
 
@@ -216,7 +217,7 @@ def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
     the state's fields, against NumPy over host copies: equal bit for bit. Holes, particles
     never refreshed (VCHECK_UNSET), entries, exits and displacements across the periodic
     y and z boundaries are all present."""
-    from taichi_shock.domain.voronoi.host import _slab_moments
+    from taichi_shock.domain.voronoi.refresh import _slab_moments
     from taichi_shock.engine.state import VCHECK_UNSET
 
     rng = np.random.default_rng(11)

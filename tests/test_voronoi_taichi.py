@@ -1,4 +1,4 @@
-"""Taichi Voronoi backend (issue 9) against the host backend (Voro++), on every arch.
+"""Taichi Voronoi backend against the host backend (Voro++), on every arch.
 
 Every particle's volume must equal the host's to 1e-10 relative (both in f64); the volumes
 must sum to the domain volume; overflowing or non-converged cells must be recomputed (retry,
@@ -10,7 +10,8 @@ import pytest
 from geometry import box_volume, uniform
 from scipy.spatial import ConvexHull, Voronoi, cKDTree
 
-from taichi_shock.domain.voronoi.host import HostVoronoi, make_backend
+from taichi_shock.domain.voronoi.backends import make_backend
+from taichi_shock.domain.voronoi.host import HostVoronoi
 from taichi_shock.domain.voronoi.taichi_cells import (
     OK,
     TaichiVoronoi,

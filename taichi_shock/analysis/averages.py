@@ -20,7 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-PARTICLE_VOLUME = math.pi / 6.0
+from taichi_shock.engine.geometry import SPHERE_VOLUME as PARTICLE_VOLUME
+
 SLAB_WIDTH = 5.0
 """The paper's slab width, in particle diameters."""
 

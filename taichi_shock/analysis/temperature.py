@@ -1,4 +1,4 @@
-"""Granular temperature (paper section III C, eqs 31-32 as corrected in physics-notes 5).
+"""Granular temperature (paper section III C, eqs 31-32 as corrected in docs/model.md section 8).
 
     T_j(x) = < (v_j - <v_j>(x_i))^2 >       ensemble average over the particles of a slab
     T      = (T_1 + T_2 + T_3) / 3

@@ -1,4 +1,4 @@
-"""The 3Gamma distribution of Voronoi free volumes (paper eqs 34-39, physics-notes section 6).
+"""The 3Gamma distribution of Voronoi free volumes (paper eqs 34-39, docs/model.md section 7).
 
 Free volume: V_f = V - V_p 3 sqrt(2)/pi, the Voronoi volume in excess of the FCC cell. Here
 free volumes are measured in units of the particle volume V_p, x = V_f / V_p, so that

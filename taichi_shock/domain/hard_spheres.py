@@ -1,4 +1,9 @@
-"""Equilibrium hard-sphere material for the inflow boundary (host side, NumPy/SciPy).
+"""Equilibrium hard-sphere fluids: the one Monte Carlo chain (NumPy or Taichi) and its checks.
+
+Two users: the inflow boundary samples its upstream material slab by slab (below), and the
+analysis makes the periodic-cube fluids of the 3Gamma reference
+(:mod:`taichi_shock.analysis.hard_spheres`); both run :func:`mc_sweeps` on a :class:`Slab`
+(a cube is a slab periodic along x, :meth:`Slab.cube`).
 
 The upstream bed is generated slab by slab ("batches") by sequential conditional sampling of
 the hard-sphere fluid, which is a Markov random field of range d: given the particles whose
@@ -30,20 +35,27 @@ displacements (adaptive step) with uniform jumps to a random place in the partic
 the jumps relax the near-contact deficit of random sequential addition (g(d+) = 1.11 instead
 of 1.30 at phi = 0.1) within ~10 sweeps.
 
-Also here: the equilibrium references used to validate the inserted structure
+Also here: the equilibrium references used to validate the generated structure
 (:func:`percus_yevick_rdf`, :func:`carnahan_starling_contact`, :func:`cs_structure_factor_zero`).
-Lengths in particle diameters d; importing this module does not import Taichi.
+Lengths in particle diameters d; importing this module does not import Taichi (the Taichi
+form of the chain, :mod:`taichi_shock.domain.hard_spheres_taichi`, is imported on use).
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-SPHERE_VOLUME = math.pi / 6.0
-"""Volume of a unit-diameter sphere (d = 1)."""
+from taichi_shock.engine.geometry import SPHERE_VOLUME, Box, minimum_image, wrap_interval
+
+__all__ = ["SPHERE_VOLUME", "MIN_DISTANCE", "MC_BACKENDS", "Slab", "SweepStats",
+           "carnahan_starling_contact", "cs_structure_factor_zero", "percus_yevick_contact",
+           "percus_yevick_rdf", "random_sequential_addition", "mc_sweeps", "mirror_image",
+           "sample_slab", "minimum_pair_distance", "slab_pair_counts", "rdf_from_counts",
+           "bin_average", "contact_value_fit"]
 
 MIN_DISTANCE = 1.0 + 1e-9
 """Centre distance every generated pair keeps (a hair above d, so rounding never overlaps)."""
@@ -145,35 +157,47 @@ def percus_yevick_rdf(r, phi: float, k_max: float = 200.0, dk: float = 0.03) -> 
 # sampling: placement and Monte Carlo in a slab
 
 
-def _wrap_yz(p: np.ndarray, width: float) -> np.ndarray:
-    """Wrap y, z into [-W/2, W/2) in place and return p."""
-    half = 0.5 * width
-    for c in (1, 2):
-        v = np.mod(p[:, c] + half, width)
-        v[v >= width] = 0.0
-        p[:, c] = v - half
-    return p
+class Slab:
+    """Geometry of one sampling problem: free particles' x in [x_lo, x_hi) (or x periodic
+    over it), y and z periodic over [yz_lo, yz_lo + width) (default: centred on 0).
 
+    The chain works in internal coordinates (:meth:`to_tree_coords`): y, z in [0, W), and x
+    in [0, L) when periodic, else as given."""
 
-class _Slab:
-    """Geometry of one sampling problem: free particles' x in [x_lo, x_hi), y, z periodic."""
-
-    def __init__(self, x_lo: float, x_hi: float, width: float, x_periodic: bool):
+    def __init__(self, x_lo: float, x_hi: float, width: float, x_periodic: bool,
+                 yz_lo: float | None = None):
         self.x_lo, self.x_hi, self.width, self.x_periodic = float(x_lo), float(x_hi), float(
             width), bool(x_periodic)
         self.length = self.x_hi - self.x_lo
+        self.yz_lo = -0.5 * self.width if yz_lo is None else float(yz_lo)
+
+    @classmethod
+    def cube(cls, length: float) -> Slab:
+        """The periodic cube [0, L)^3."""
+        return cls(0.0, length, length, x_periodic=True, yz_lo=0.0)
+
+    @property
+    def box(self) -> Box:
+        """The internal coordinates' box (for the minimum image; x open unless periodic)."""
+        return Box((self.x_lo, 0.0, 0.0), (self.x_hi, self.width, self.width),
+                   (self.x_periodic, True, True))
 
     def to_tree_coords(self, p: np.ndarray) -> np.ndarray:
         """Coordinates for :meth:`tree` queries: y, z in [0, W); x in [0, L) if periodic."""
         q = np.array(p, dtype=float).reshape(-1, 3)
         if self.x_periodic:
-            q[:, 0] = np.mod(q[:, 0] - self.x_lo, self.length)
-            q[q[:, 0] >= self.length, 0] = 0.0
+            q[:, 0] = wrap_interval(q[:, 0] - self.x_lo, 0.0, self.length)
         for c in (1, 2):
-            v = np.mod(q[:, c] + 0.5 * self.width, self.width)
-            v[v >= self.width] = 0.0
-            q[:, c] = v
+            q[:, c] = wrap_interval(q[:, c] - self.yz_lo, 0.0, self.width)
         return q
+
+    def from_tree_coords(self, q: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_tree_coords` (x back from [0, L) when periodic)."""
+        out = np.array(q, dtype=float)
+        if self.x_periodic:
+            out[:, 0] += self.x_lo
+        out[:, 1:] += self.yz_lo
+        return out
 
     def tree(self, p: np.ndarray) -> cKDTree:
         """Periodic kd-tree of p (boxsize 0 = open along x unless the slab is periodic)."""
@@ -181,7 +205,19 @@ class _Slab:
         return cKDTree(self.to_tree_coords(p), boxsize=[box_x, self.width, self.width])
 
 
-def random_sequential_addition(n: int, slab: _Slab, obstacles: np.ndarray,
+@dataclass
+class SweepStats:
+    """Trial moves attempted and accepted (the plain, small-step sweeps of :func:`mc_sweeps`)."""
+
+    attempted: int = 0
+    accepted: int = 0
+
+    @property
+    def acceptance(self) -> float:
+        return self.accepted / self.attempted if self.attempted else 0.0
+
+
+def random_sequential_addition(n: int, slab: Slab, obstacles: np.ndarray,
                                rng: np.random.Generator, max_rounds: int = 2000) -> np.ndarray:
     """n non-overlapping spheres with centres uniform in the slab, avoiding ``obstacles``.
 
@@ -198,7 +234,7 @@ def random_sequential_addition(n: int, slab: _Slab, obstacles: np.ndarray,
         m = int(min(max(32, 2.0 * need / max(accept_rate, 1e-3)), 200000))
         cand = np.empty((m, 3))
         cand[:, 0] = rng.uniform(slab.x_lo, slab.x_hi, m)
-        cand[:, 1:] = rng.uniform(-0.5 * slab.width, 0.5 * slab.width, (m, 2))
+        cand[:, 1:] = rng.uniform(slab.yz_lo, slab.yz_lo + slab.width, (m, 2))
         others = np.concatenate([obstacles, placed])
         if len(others):
             d, _ = slab.tree(others).query(slab.to_tree_coords(cand), k=1,
@@ -225,7 +261,7 @@ def _cells(length: float) -> tuple[int, float]:
     return n, length / n
 
 
-def _mc_grid(slab: _Slab) -> tuple[int, float, int, float]:
+def _mc_grid(slab: Slab) -> tuple[int, float, int, float]:
     """The Monte Carlo cell grid of a slab: (nx, sx, ny, sy), counts and widths along x and
     along y = z. Periodic in x: cells across the slab; else cells of width _CELL_MIN over the
     slab and 1 d plus a cell beyond each face (the fixed layers), room for the random shift."""
@@ -238,10 +274,11 @@ def _mc_grid(slab: _Slab) -> tuple[int, float, int, float]:
     return nx, sx, ny, sy
 
 
-def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
+def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: Slab, sweeps: int,
               rng: np.random.Generator, step: float = 0.3,
               adapt: bool = True, target: float = 0.4,
-              jumps: bool = True, backend: str = "numpy") -> tuple[np.ndarray, float, float]:
+              jumps: bool = True, backend: str = "numpy",
+              tally: SweepStats | None = None) -> tuple[np.ndarray, float, float]:
     """Metropolis hard-sphere Monte Carlo of ``free`` with ``fixed`` held still (checkerboard).
 
     Free particles stay in the slab (x in [x_lo, x_hi), or x periodic). Returns (positions,
@@ -256,8 +293,9 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
 
     ``backend``: ``"numpy"`` (this function, any arch) or ``"taichi"``: the same chain with a
     random sequential visiting order instead of the checkerboard, as one serial Taichi kernel
-    on an initialised CPU runtime (:mod:`taichi_shock.domain.hard_spheres_taichi`, ~16x faster at the
-    inflow's sizes). Both draw every random number from ``rng``.
+    on an initialised CPU runtime (:mod:`taichi_shock.domain.hard_spheres_taichi`, ~16x
+    faster at the inflow's sizes). Both draw every random number from ``rng``. ``tally``:
+    the plain sweeps' trial moves are added to it.
     """
     if backend not in MC_BACKENDS:
         raise ValueError(f"mc backend must be one of {MC_BACKENDS}, got {backend!r}")
@@ -274,12 +312,16 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
     if backend == "taichi":
         from taichi_shock.domain.hard_spheres_taichi import mc_sweeps_taichi
 
-        q, step, acc = mc_sweeps_taichi(q, n_free, slab, _mc_grid(slab), int(sweeps), rng,
-                                        step, adapt, target, jumps, MIN_DISTANCE)
-        return _from_internal(q[:n_free], slab), step, acc
+        q, step, acc, counts = mc_sweeps_taichi(q, n_free, slab, _mc_grid(slab), int(sweeps),
+                                                rng, step, adapt, target, jumps, MIN_DISTANCE)
+        if tally is not None:
+            tally.attempted += counts[0]
+            tally.accepted += counts[1]
+        return slab.from_tree_coords(q[:n_free]), step, acc
     w = slab.width
     nx, sx, ny, sy = _mc_grid(slab)
     ncell = nx * ny * ny
+    box = slab.box
     cid = np.arange(ncell)
     colour_of = ((cid // (ny * ny)) % 2) * 4 + (((cid // ny) % ny) % 2) * 2 + (cid % ny) % 2
     offsets = np.array([(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)])
@@ -337,8 +379,7 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
             ok = ((nlx >= 0) & (nlx < sx) & (nly >= 0) & (nly < sy) & (nlz >= 0) & (nlz < sy))
             new = q[idx] + disp
             if slab.x_periodic:
-                new[:, 0] = np.mod(new[:, 0], slab.length)
-                new[new[:, 0] >= slab.length, 0] = 0.0
+                new[:, 0] = wrap_interval(new[:, 0], 0.0, slab.length)
             else:
                 ok &= (new[:, 0] >= slab.x_lo) & (new[:, 0] < slab.x_hi)
             tried += idx.size
@@ -346,9 +387,7 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
                 continue
             idx, new, disp = idx[ok], new[ok], disp[ok]
             for c in (1, 2):
-                v = np.mod(new[:, c], w)
-                v[v >= w] = 0.0
-                new[:, c] = v
+                new[:, c] = wrap_interval(new[:, c], 0.0, w)
             nbx = ix[idx][:, None] + offsets[None, :, 0]
             nby = np.mod(iy[idx][:, None] + offsets[None, :, 1], ny)
             nbz = np.mod(iz[idx][:, None] + offsets[None, :, 2], ny)
@@ -358,10 +397,7 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
                 nb = np.where((nbx >= 0) & (nbx < nx), (nbx * ny + nby) * ny + nbz, ncell)
             members = table[nb].reshape(idx.size, -1)
             valid = (members >= 0) & (members != idx[:, None])
-            dd = q[members] - new[:, None, :]
-            dd[:, :, 1:] -= w * np.round(dd[:, :, 1:] / w)
-            if slab.x_periodic:
-                dd[:, :, 0] -= slab.length * np.round(dd[:, :, 0] / slab.length)
+            dd = minimum_image(q[members] - new[:, None, :], box)
             r2 = np.einsum("ijk,ijk->ij", dd, dd)
             good = ~np.any(valid & (r2 < MIN_DISTANCE**2), axis=1)
             idx, new, disp = idx[good], new[good], disp[good]
@@ -372,22 +408,16 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: _Slab, sweeps: int,
             accepted += idx.size
         if jump:
             continue
+        if tally is not None:
+            tally.attempted += tried
+            tally.accepted += accepted
         acc = accepted / max(tried, 1)
         if adapt:
             if acc > target + 0.05:
                 step = min(step * 1.15, 0.5 * min(sx, sy))
             elif acc < target - 0.05:
                 step = max(step / 1.15, 0.02)
-    return _from_internal(q[:n_free], slab), step, acc
-
-
-def _from_internal(q: np.ndarray, slab: _Slab) -> np.ndarray:
-    """Inverse of :meth:`_Slab.to_tree_coords` (x back from [0, L) when periodic)."""
-    out = np.array(q, dtype=float)
-    if slab.x_periodic:
-        out[:, 0] += slab.x_lo
-    out[:, 1:] -= 0.5 * slab.width
-    return out
+    return slab.from_tree_coords(q[:n_free]), step, acc
 
 
 def mirror_image(layer: np.ndarray, x_hi: float, x_lo: float, width: float,
@@ -398,7 +428,9 @@ def mirror_image(layer: np.ndarray, x_hi: float, x_lo: float, width: float,
     img[:, 0] = x_lo - (img[:, 0] - x_hi)
     img[:, 1] += rng.uniform(0, width)
     img[:, 2] += rng.uniform(0, width)
-    return _wrap_yz(img, width)
+    for c in (1, 2):
+        img[:, c] = wrap_interval(img[:, c], -0.5 * width, 0.5 * width)
+    return img
 
 
 def sample_slab(n: int, x_lo: float, x_hi: float, width: float, fixed_layer: np.ndarray | None,
@@ -421,7 +453,7 @@ def sample_slab(n: int, x_lo: float, x_hi: float, width: float, fixed_layer: np.
         periodic = len(layer) == 0
     if periodic and x_hi - x_lo < 2 * _CELL_MIN:
         raise ValueError(f"a periodic slab must be at least {2 * _CELL_MIN:.3f} d long")
-    slab = _Slab(x_lo, x_hi, width, x_periodic=periodic)
+    slab = Slab(x_lo, x_hi, width, x_periodic=periodic)
     fixed = np.zeros((0, 3)) if periodic else np.concatenate(
         [layer, mirror_image(layer, x_hi, x_lo, width, rng)])
     fixed = np.concatenate([fixed, extra])
@@ -436,7 +468,7 @@ def minimum_pair_distance(positions: np.ndarray, width: float) -> float:
     if len(p) < 2:
         return math.inf
     lo, hi = p[:, 0].min(), p[:, 0].max()
-    slab = _Slab(lo, hi + 1.0, width, x_periodic=False)
+    slab = Slab(lo, hi + 1.0, width, x_periodic=False)
     tree = slab.tree(p)
     d, _ = tree.query(slab.to_tree_coords(p), k=2)
     return float(d[:, 1].min())
@@ -462,15 +494,14 @@ def slab_pair_counts(positions: np.ndarray, width: float, x_lo: float, x_hi: flo
         raise ValueError(f"r_max = {r_max} exceeds half the width {0.5 * width}")
     rho = len(p) / ((x_hi - x_lo) * width**2)
     ref = (p[:, 0] >= x_lo + r_max) & (p[:, 0] < x_hi - r_max)
-    slab = _Slab(x_lo, x_hi, width, x_periodic=False)
+    slab = Slab(x_lo, x_hi, width, x_periodic=False)
     tree = slab.tree(p)
     q = slab.to_tree_coords(p)
     pairs = tree.query_pairs(r_max, output_type="ndarray")
     if len(pairs) == 0:
         z = np.zeros(len(edges) - 1)
         return (z, z.copy()), int(ref.sum()), rho
-    d = q[pairs[:, 0]] - q[pairs[:, 1]]
-    d[:, 1:] -= width * np.round(d[:, 1:] / width)
+    d = minimum_image(q[pairs[:, 0]] - q[pairs[:, 1]], slab.box)
     r = np.sqrt((d * d).sum(axis=1))
     # each pair counts once for each end that is a reference particle
     wgt = ref[pairs[:, 0]].astype(float) + ref[pairs[:, 1]].astype(float)

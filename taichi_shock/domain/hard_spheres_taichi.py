@@ -1,10 +1,11 @@
-"""The inflow's hard-sphere Monte Carlo as one Taichi kernel (CPU): same chain, ~16x faster.
+"""The hard-sphere Monte Carlo chain as one serial Taichi kernel (CPU): same chain, ~16x faster.
 
-:func:`taichi_shock.domain.hard_spheres.mc_sweeps` runs the Metropolis sweeps of a batch in NumPy, one
-checkerboard colour at a time. On the CPU backend this module runs the same sweeps as one
-serial Taichi kernel, which at the inflow's sizes (a few hundred to a few thousand particles,
-tens of sweeps) is 16x faster than NumPy: the inflow of a full-size case 1 run cost ~1.2 ms
-per step in NumPy, 0.08 ms with the kernel (docs/performance.md).
+:func:`taichi_shock.domain.hard_spheres.mc_sweeps` runs the Metropolis sweeps of a batch in
+NumPy, one checkerboard colour at a time (``backend="numpy"``), or here (``"taichi"``): on
+the CPU backend the same sweeps as one serial Taichi kernel, which at the inflow's sizes (a
+few hundred to a few thousand particles, tens of sweeps) is 16x faster than NumPy: the
+inflow of a full-size case 1 run cost ~1.2 ms per step in NumPy, 0.08 ms with the kernel
+(docs/performance.md).
 
 The chain is the NumPy one with a sequential update order in place of the checkerboard:
 every sweep shifts the cell grid at random, lays every particle (free and fixed) into a
@@ -19,8 +20,8 @@ plain sweeps as in NumPy.
 Every random number is drawn on the host from the caller's ``numpy.random.Generator`` (the
 visiting orders, the proposals, the grid shifts), so the result depends only on that
 generator's state: a checkpointed run resumes bit for bit. Serial code on a GPU would be
-slow, so :class:`~taichi_shock.running.simulation.Simulation` uses this kernel on the CPU only and
-NumPy elsewhere.
+slow, so :class:`~taichi_shock.running.simulation.Simulation` uses this kernel on the CPU
+only and NumPy elsewhere.
 """
 
 import numpy as np
@@ -64,7 +65,8 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
             out: ti.types.ndarray(dtype=F64, ndim=1)):
     """All sweeps in one serial pass. fp: sx, sy, L (periodic x length, or slab length),
     x_lo, x_hi, W, x origin (non-periodic), step, step_cap, min_d2, target; ip: nx, ny,
-    x_periodic, sweeps, jumps, adapt. out: step, acceptance of the last plain sweep."""
+    x_periodic, sweeps, jumps, adapt. out: step, acceptance of the last plain sweep, and the
+    trial moves tried and accepted over all plain sweeps."""
     ti.loop_config(serialize=True)
     for _ in range(1):
         sx, sy, length = fp[0], fp[1], fp[2]
@@ -74,6 +76,8 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
         ncell = nx * ny * ny
         n_all = q.shape[0]
         acc = ti.cast(-1.0, F64)
+        tried_all = 0
+        accepted_all = 0
         for s in range(n_sweeps):
             jump = jumps == 1 and s % 2 == 1
             ox, oy, oz = shift[s, 0], shift[s, 1], shift[s, 2]
@@ -149,6 +153,8 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
                     q[i, 2] = pz
                     accepted += 1
             if not jump:
+                tried_all += tried
+                accepted_all += accepted
                 acc = ti.cast(accepted, F64) / ti.max(tried, 1)
                 if adapt == 1:
                     if acc > target + 0.05:
@@ -157,14 +163,17 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
                         step = ti.max(step / 1.15, 0.02)
         out[0] = step
         out[1] = acc
+        out[2] = ti.cast(tried_all, F64)
+        out[3] = ti.cast(accepted_all, F64)
 
 
 def mc_sweeps_taichi(q: np.ndarray, n_free: int, slab, grid: tuple, sweeps: int,
                      rng: np.random.Generator, step: float, adapt: bool, target: float,
-                     jumps: bool, min_distance: float) -> tuple[np.ndarray, float, float]:
-    """The sweeps of :func:`taichi_shock.domain.hard_spheres.mc_sweeps` on ``q`` (internal coordinates,
-    free particles first) over its cell ``grid`` (nx, sx, ny, sy); returns (q, step,
-    acceptance of the last plain sweep)."""
+                     jumps: bool, min_distance: float
+                     ) -> tuple[np.ndarray, float, float, tuple[int, int]]:
+    """The sweeps of :func:`taichi_shock.domain.hard_spheres.mc_sweeps` on ``q`` (internal
+    coordinates, free particles first) over its cell ``grid`` (nx, sx, ny, sy); returns (q,
+    step, acceptance of the last plain sweep, (tried, accepted) over the plain sweeps)."""
     nx, sx, ny, sy = grid
     w = slab.width
     x0 = 0.0 if slab.x_periodic else slab.x_lo - 1.0 - sx
@@ -178,8 +187,8 @@ def mc_sweeps_taichi(q: np.ndarray, n_free: int, slab, grid: tuple, sweeps: int,
                    1 if adapt else 0], dtype=np.int32)
     head = np.empty(nx * ny * ny, dtype=np.int32)
     nxt = np.empty(max(n_all, 1), dtype=np.int32)
-    out = np.zeros(2, dtype=np.float64)
+    out = np.zeros(4, dtype=np.float64)
     q = np.ascontiguousarray(q, dtype=np.float64)
     _sweeps(q, int(n_free), order, u, shift, fp, ip, head, nxt, out)
     acc = float(out[1]) if out[1] >= 0 else float("nan")
-    return q, float(out[0]), acc
+    return q, float(out[0]), acc, (int(out[2]), int(out[3]))

@@ -5,9 +5,13 @@ their kernels and compute the same thing; everything on the host (Voronoi, inser
 analysis, tests) uses these.
 """
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+
+SPHERE_VOLUME = math.pi / 6.0
+"""Volume of a unit-diameter sphere (d = 1): a particle's volume in engine units."""
 
 
 @dataclass(frozen=True)
@@ -54,6 +58,14 @@ def wrap(positions: np.ndarray, box: Box) -> np.ndarray:
             lo, length = box.lower[a], box.lengths[a]
             p[..., a] = lo + np.mod(p[..., a] - lo, length)
     return p
+
+
+def wrap_interval(values, lower: float, upper: float) -> np.ndarray:
+    """Values (any shape) of one periodic axis mapped into ``[lower, upper)`` (a new f64
+    array): ``lower + mod(values - lower, upper - lower)``, where mod's rare round-up onto
+    ``upper`` itself is put back to ``lower``."""
+    v = lower + np.mod(np.asarray(values, dtype=np.float64) - lower, upper - lower)
+    return np.where(v >= upper, lower, v)
 
 
 def minimum_image(d: np.ndarray, box: Box) -> np.ndarray:

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from taichi_shock.engine.geometry import wrap_interval
+
 
 @dataclass
 class PhiField:
@@ -64,7 +66,7 @@ def phi_xz_field(position: np.ndarray, phi_v: np.ndarray, domain: Any,
     phi = np.asarray(phi_v, dtype=np.float64).reshape(-1)
     inside = (pos[:, 0] >= x0) & (pos[:, 0] <= x1)
     x = pos[inside, 0]
-    z = np.mod(pos[inside, 2] + w / 2, w) - w / 2
+    z = wrap_interval(pos[inside, 2], -w / 2, w / 2)
     ix = np.clip(((x - x0) / (x1 - x0) * nx).astype(np.int64), 0, nx - 1)
     iz = np.clip(((z + w / 2) / w * nz).astype(np.int64), 0, nz - 1)
     flat = iz * nx + ix

@@ -27,8 +27,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from taichi_shock.domain.voronoi.host import PARTICLE_VOLUME, VoronoiVolumeFraction, make_backend
+from taichi_shock.domain.voronoi.backends import make_backend
+from taichi_shock.domain.voronoi.refresh import VoronoiVolumeFraction
 from taichi_shock.engine.backend import dtype_of, init_taichi
+from taichi_shock.engine.geometry import SPHERE_VOLUME as PARTICLE_VOLUME
 from taichi_shock.physics.units import NondimParameters, nondimensionalize
 from taichi_shock.running.scene import Scene
 from taichi_shock.running.triggers import Periodic, Trigger
@@ -82,7 +84,9 @@ class Simulation:
                  threads: int | None = None, capacity: int | None = None, cpus=None):
         import taichi as ti
 
-        from taichi_shock.domain.boundaries import InflowInserter, OutflowRemover, ParticleLedger
+        from taichi_shock.domain.inflow import InflowInserter
+        from taichi_shock.domain.ledger import ParticleLedger
+        from taichi_shock.domain.outflow import OutflowRemover
         from taichi_shock.engine.dem import DEMEngine
         from taichi_shock.engine.geometry import Box
         from taichi_shock.engine.state import ParticleState

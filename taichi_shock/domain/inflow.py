@@ -1,23 +1,20 @@
-"""Open boundaries of the shock-attached domain: inflow insertion, outflow deletion, ledger.
+"""The inflow boundary: keeps an equilibrium hard-sphere fluid at phi0 streaming in at u0.
 
-Geometry (engine units, d = 1): inflow plane ``x_in = -upstream_d``, outflow plane
-``x_out = +downstream_d``, y and z periodic in [-W/2, W/2). Upstream of the shock every
-particle moves rigidly at ``u0 e_x`` and none interacts, so the upstream structure is exactly
-what the inserter makes.
+Geometry (engine units, d = 1): inflow plane ``x_in = -upstream_d``, y and z periodic in
+[-W/2, W/2). Upstream of the shock every particle moves rigidly at ``u0 e_x`` and none
+interacts, so the upstream structure is exactly what the inserter makes.
 
-* :class:`InflowInserter` keeps the material at the inflow plane an equilibrium hard-sphere
-  fluid at phi0. Generated material extends upstream of ``x_in`` into a buffer; its upstream
-  edge, the *frontier*, streams at u0 with the particles. Whenever the frontier passes
-  ``x_in - margin`` the next batch (``batch_width`` long) is generated upstream of it, sampled
-  conditioned on the particles within d of the frontier (read from the state), see
-  :mod:`taichi_shock.domain.hard_spheres`. Particles therefore exist in ``[x_in - margin - batch_width,
-  x_in)`` too (the buffer); only those in ``[x_in, x_out]`` belong to the statistics.
-* :class:`OutflowRemover` marks particles past ``x_out`` inactive (one kernel launch over the
-  slots per step); the caller compacts and invalidates neighbour lists.
-* :class:`ParticleLedger` counts inserted and deleted particles and checks, at every step,
-  that inserted - deleted equals the active particles in the state.
+:class:`InflowInserter` keeps the material at the inflow plane an equilibrium hard-sphere
+fluid at phi0. Generated material extends upstream of ``x_in`` into a buffer; its upstream
+edge, the *frontier*, streams at u0 with the particles. Whenever the frontier passes
+``x_in - margin`` the next batch (``batch_width`` long) is generated upstream of it, sampled
+conditioned on the particles within d of the frontier (read from the state by
+:func:`gather_slab`), see :mod:`taichi_shock.domain.hard_spheres`. Particles therefore exist
+in ``[x_in - margin - batch_width, x_in)`` too (the buffer); only those in ``[x_in, x_out]``
+belong to the statistics.
 
-Per step, after the drift (docs/boundaries.md)::
+Per step, after the drift (docs/boundaries.md; the outflow and the ledger are
+:mod:`taichi_shock.domain.outflow` and :mod:`taichi_shock.domain.ledger`)::
 
     removed = outflow.apply(state)                 # marks x > x_out inactive, returns count
     pos, vel = inflow.advance(dt, state)           # reads only the slab at the frontier
@@ -35,17 +32,13 @@ import taichi as ti
 
 from taichi_shock.domain.hard_spheres import (
     MC_BACKENDS,
-    SPHERE_VOLUME,
     cs_structure_factor_zero,
     sample_slab,
 )
+from taichi_shock.engine.geometry import SPHERE_VOLUME
 from taichi_shock.running.scene import MAX_INFLOW_PHI0
 
-__all__ = ["InflowInserter", "OutflowRemover", "ParticleLedger", "LedgerError", "ForceFreeStream"]
-
-
-# ---------------------------------------------------------------------------------------------
-# kernels over state slots
+__all__ = ["InflowInserter", "gather_slab"]
 
 
 @ti.kernel
@@ -62,34 +55,6 @@ def _gather_slab(pos: ti.template(), active: ti.template(), n: ti.i32, lo: ti.f6
                     for c in ti.static(range(3)):
                         out[k, c] = pos[i][c]
 
-
-@ti.kernel
-def _mark_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64) -> ti.i32:
-    c = 0
-    for i in range(n):
-        if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
-            active[i] = 0
-            c += 1
-    return c
-
-
-@ti.kernel
-def _remove_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64,
-                   x_due: ti.f64) -> ti.i32:
-    """If any active particle is beyond x_due, mark every one beyond x_cut inactive (as
-    _mark_beyond); returns how many were marked. One launch: a parallel count, then (only
-    when due, rarely) a serial marking pass."""
-    due = 0
-    for i in range(n):
-        if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_due:
-            due += 1
-    c = 0
-    if due > 0:
-        for i in range(n):
-            if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
-                active[i] = 0
-                c += 1
-    return c
 
 
 def gather_slab(state, lo: float, hi: float, capacity_hint: int = 256) -> np.ndarray:
@@ -112,9 +77,6 @@ def gather_slab(state, lo: float, hi: float, capacity_hint: int = 256) -> np.nda
     raise RuntimeError("gather_slab: the slab changed between two passes")  # pragma: no cover
 
 
-# ---------------------------------------------------------------------------------------------
-# inflow
-
 
 class InflowInserter:
     """Equilibrium hard-sphere fluid at phi0 streaming in at u0 through the inflow plane.
@@ -128,8 +90,8 @@ class InflowInserter:
     the equilibrium fluid (Var N = <N> S(0), Carnahan-Starling); False gives the mean count
     exactly (fractional remainder carried), which suppresses density fluctuations longer
     than a batch. ``mc_backend``: ``"numpy"`` (any arch) or ``"taichi"`` (one serial kernel,
-    CPU runtime only; what :class:`~taichi_shock.running.simulation.Simulation` uses on the CPU), see
-    :func:`~taichi_shock.domain.hard_spheres.mc_sweeps`.
+    CPU runtime only; what :class:`~taichi_shock.running.simulation.Simulation` uses on the
+    CPU), see :func:`~taichi_shock.domain.hard_spheres.mc_sweeps`.
 
     Particles the inserter has generated lie in ``[lowest_x, ...)`` with
     ``lowest_x = x_in - margin - batch_width`` (and ``frontier`` >= ``lowest_x`` is the
@@ -264,8 +226,8 @@ class InflowInserter:
         """Stream the frontier by u0 dt; generate the batches that keep it upstream of
         ``x_in - margin``. Returns (positions (k, 3), velocities (k, 3)) to append, k >= 0.
 
-        ``state``: the :class:`~taichi_shock.engine.state.ParticleState` after the drift. Only when a
-        batch is due, the active particles with x in [frontier - batch_width - 1,
+        ``state``: the :class:`~taichi_shock.engine.state.ParticleState` after the drift. Only
+        when a batch is due, the active particles with x in [frontier - batch_width - 1,
         frontier + 1] are read from it (one small kernel; the particles at the frontier are
         the fixed seam layer, anything further upstream an obstacle). ``None``: the inserter's
         own copy of its last batch's upstream layer is used (host-only driving; exact when
@@ -325,181 +287,3 @@ class InflowInserter:
         self.generated = int(d["generated"])
         self.seconds = float(d.get("seconds", 0.0))
         self._layer = np.asarray(d.get("layer", []), dtype=float).reshape(-1, 3)
-
-
-# ---------------------------------------------------------------------------------------------
-# outflow
-
-
-class OutflowRemover:
-    """Deletes (marks inactive) the particles with x > x_out.
-
-    ``slack`` >= 0 batches deletions: nothing is marked until some particle is beyond
-    ``x_out + slack``; then every particle beyond ``x_out`` is. 0 (default) deletes at every
-    step. ``check_every`` >= 1: look only on steps that are multiples of it (``apply(state,
-    step)``; the others return 0 without a launch, and the step number, not a call count,
-    decides, so a resumed run checks on the same steps); with a slack, a particle then gets
-    at most ``check_every`` steps of motion past ``x_out + slack`` before it goes. The caller
-    compacts the state and invalidates neighbour lists when the count > 0.
-    """
-
-    def __init__(self, x_out: float, slack: float = 0.0, check_every: int = 1):
-        if slack < 0:
-            raise ValueError(f"slack must be >= 0, got {slack}")
-        if int(check_every) < 1:
-            raise ValueError(f"check_every must be >= 1, got {check_every}")
-        self.x_out = float(x_out)
-        self.slack = float(slack)
-        self.check_every = int(check_every)
-
-    def apply(self, state, step: int | None = None) -> int:
-        """Mark the particles past the outflow plane inactive; returns how many. ``step``:
-        the step number (checked only when a multiple of ``check_every``; None: always)."""
-        if state.n == 0 or (step is not None and step % self.check_every):
-            return 0
-        if self.slack > 0:  # count beyond x_out + slack and mark beyond x_out: one launch
-            return int(_remove_beyond(state.position, state.active, state.n, self.x_out,
-                                      self.x_out + self.slack))
-        return int(_mark_beyond(state.position, state.active, state.n, self.x_out))
-
-
-# ---------------------------------------------------------------------------------------------
-# ledger
-
-
-class LedgerError(RuntimeError):
-    """inserted - deleted differs from the active particles: particles were lost or made."""
-
-
-class ParticleLedger:
-    """inserted, deleted and active particles, counted every step, checked against the state."""
-
-    def __init__(self):
-        self.inserted = 0
-        self.deleted = 0
-        self.active = 0  # last checked
-        self.steps = 0  # record() calls
-        self.checks = 0
-
-    @property
-    def expected_active(self) -> int:
-        return self.inserted - self.deleted
-
-    def record_inserted(self, k: int) -> None:
-        if k < 0:
-            raise ValueError(f"cannot insert {k} particles")
-        self.inserted += int(k)
-
-    def record_deleted(self, k: int) -> None:
-        if k < 0:
-            raise ValueError(f"cannot delete {k} particles")
-        self.deleted += int(k)
-
-    def record(self, inserted: int = 0, deleted: int = 0) -> None:
-        """One step's insertions and deletions."""
-        self.record_inserted(inserted)
-        self.record_deleted(deleted)
-        self.steps += 1
-
-    def check(self, state, active: int | None = None) -> int:
-        """Assert inserted - deleted == state.n_active (the kernel count, not ``state.n``);
-        returns the active count or raises :class:`LedgerError`.
-
-        ``active``: that count when a kernel that ran anyway this step already made it from
-        the ``active`` flags of ``[0, state.n)`` after every slot change of the step (the
-        simulation passes what ``GasForces.apply`` returns); None counts with
-        ``state.n_active`` (one more launch)."""
-        active = int(state.n_active if active is None else active)
-        if active != self.expected_active:
-            raise LedgerError(
-                f"particle ledger broken after {self.steps} steps: inserted {self.inserted} - "
-                f"deleted {self.deleted} = {self.expected_active}, but the state holds "
-                f"{active} active particles ({active - self.expected_active:+d})")
-        self.active = active
-        self.checks += 1
-        return active
-
-    def as_dict(self) -> dict:
-        return {"inserted": self.inserted, "deleted": self.deleted, "active": self.active,
-                "steps": self.steps, "checks": self.checks}
-
-    def load_dict(self, d: dict) -> None:
-        self.inserted = int(d["inserted"])
-        self.deleted = int(d["deleted"])
-        self.active = int(d.get("active", self.inserted - self.deleted))
-        self.steps = int(d.get("steps", 0))
-        self.checks = int(d.get("checks", 0))
-
-
-# ---------------------------------------------------------------------------------------------
-# the upstream region on its own (validation driver for tests and tools/upstream_structure.py)
-
-
-@ti.kernel
-def _drift(pos: ti.template(), vel: ti.template(), active: ti.template(), n: ti.i32,
-           dt: ti.f64):
-    for i in range(n):
-        if active[i] == 1:
-            pos[i] += ti.cast(dt * vel[i], pos.dtype)
-
-
-@ti.kernel
-def _count_between(pos: ti.template(), active: ti.template(), n: ti.i32, lo: ti.f64,
-                   hi: ti.f64) -> ti.i32:
-    c = 0
-    for i in range(n):
-        x = ti.cast(pos[i][0], ti.f64)
-        if active[i] == 1 and x >= lo and x <= hi:
-            c += 1
-    return c
-
-
-class ForceFreeStream:
-    """The open boundaries driven without forces: every particle drifts at its velocity (u0),
-    then step 2 of ``Simulation.step`` (removal, insertion, compaction, ledger check) runs
-    exactly as in the simulation. A pure advection of the inserted material through
-    ``[x_in, x_out]``, for validating the inflow (tests, tools/upstream_structure.py)."""
-
-    def __init__(self, state, inserter: InflowInserter, remover: OutflowRemover,
-                 ledger: ParticleLedger | None = None):
-        self.state, self.inflow, self.outflow = state, inserter, remover
-        self.ledger = ledger or ParticleLedger()
-        self.time = 0.0
-        self.steps = 0
-
-    def fill(self, x_hi: float | None = None) -> np.ndarray:
-        """Initial fill over [x_in, x_hi] (default x_out); returns the positions."""
-        x_hi = self.outflow.x_out if x_hi is None else x_hi
-        pos, vel = self.inflow.initial_fill(self.inflow.x_in, x_hi)
-        self.state.add(pos, vel)
-        self.ledger.record_inserted(len(pos))
-        self.ledger.check(self.state)
-        return pos
-
-    def step(self, dt: float) -> tuple[int, np.ndarray]:
-        """One step; returns (deleted, inserted positions)."""
-        s = self.state
-        if s.n:
-            _drift(s.position, s.velocity, s.active, s.n, float(dt))
-        removed = self.outflow.apply(s)
-        pos, vel = self.inflow.advance(dt, s)
-        if removed:
-            s.compact()
-        if len(pos):
-            s.add(pos, vel)
-        self.ledger.record(inserted=len(pos), deleted=removed)
-        self.ledger.check(s)
-        self.time += dt
-        self.steps += 1
-        return removed, pos
-
-    def count_in(self, lo: float, hi: float) -> int:
-        """Active particles with lo <= x <= hi (a kernel, no transfer)."""
-        s = self.state
-        return int(_count_between(s.position, s.active, s.n, float(lo), float(hi))) if s.n else 0
-
-    def positions(self) -> np.ndarray:
-        """Active positions (host copy)."""
-        s = self.state
-        p = s.position.to_numpy()[: s.n]
-        return p[s.active.to_numpy()[: s.n] == 1]
