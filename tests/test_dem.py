@@ -249,23 +249,25 @@ def test_single_precision_runs(arch, precision):
 
 @pytest.mark.parametrize("box", ["cube", "channel"])
 def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
-    """The CPU's single-task multi-step kernel gives the plain kernel's result bit for bit,
-    rebuilds included, whatever the number of loop iterations it is given (one: a single
-    worker does every pass; 3 or 700: one block, extra iterations that find nothing to do;
-    the production setting: one block per thread). It runs the passes in sweeps of two,
-    the second a few runs behind the first: the criterion must have fired after first
-    passes (the second is then discarded) and after second ones. Periodic x (the second
-    pass's runs whose rows reach across it go last) and open x (the shock runs' channel).
-    Then short run() calls, whose first half-step and criterion the pooled launch does:
-    the criterion must have fired there too (the launch then returns 0 and the host
-    rebuilds). One engine for every setting: each engine compiles its own kernels."""
+    """The pooled schedule's single-task multi-step kernel (the CPU's) gives the plain
+    schedule's result (a GPU's kernels, on the CPU) bit for bit, rebuilds included, whatever
+    the number of loop iterations it is given (one: a single worker does every pass; 3 or
+    700: one block, extra iterations that find nothing to do; the production setting: one
+    block per thread). It runs the passes in sweeps of two, the second a few runs behind
+    the first: the criterion must have fired after first passes (the second is then
+    discarded) and after second ones. Periodic x (the second pass's runs whose rows reach
+    across it go last) and open x (the shock runs' channel). Then short run() calls, whose
+    first half-step and criterion the pooled launch does: the criterion must have fired
+    there too (the launch then returns 0 and the host rebuilds). One pooled engine for
+    every setting: each engine compiles its own kernels."""
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=11)
-    state = ParticleState(len(x))
     if box == "cube":
         b = Box.periodic_cube(L)
     else:  # open x with a margin: the gas spreads a little beyond the lattice
         b = Box((-2.0, 0.0, 0.0), (L + 2.0, L, L), (False, True, True))
-    eng = DEMEngine(state, table1_contact(0.7), b, dt=DT)
+    engines = {s: DEMEngine(ParticleState(len(x)), table1_contact(0.7), b, dt=DT, schedule=s)
+               for s in ("plain", "pooled")}
+    eng = engines["pooled"]
     pooled = eng._pool_workers
     kernel = eng._fused_steps_pool
     codes = []
@@ -277,24 +279,28 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
 
     eng._fused_steps_pool = recorded
     out = {}
-    run_min = eng.pool_run_min
-    # (name, loop iterations, fewest chunks a run holds): runs of one chunk give the most
-    # runs a pass (the longest dependency plans)
-    modes = [("plain", 0, run_min), (pooled(), pooled(), run_min), (1, 1, run_min),
-             (3, 3, run_min), (700, 700, run_min), ("runs of 1", pooled(), 1)]
-    for mode, n_it, fewest in modes:
-        eng.pool_run_min = fewest
+    run_min = eng.POOL_RUN_MIN
+    # (name, engine, loop iterations, fewest chunks a run holds): runs of one chunk give
+    # the most runs a pass (the longest dependency plans)
+    modes = [("plain", engines["plain"], 0, run_min), (pooled(), eng, pooled(), run_min),
+             (1, eng, 1, run_min), (3, eng, 3, run_min), (700, eng, 700, run_min),
+             ("runs of 1", eng, pooled(), 1)]
+    for mode, e, n_it, fewest in modes:
+        state = e.state
+        monkeypatch.setattr(e, "POOL_RUN_MIN", fewest)
         state.load_numpy({"position": x, "velocity": v})
-        eng.invalidate()
-        eng.compute_forces()
-        r0 = eng.rebuilds
-        monkeypatch.setattr(eng, "_pool_workers", lambda n_it=n_it: n_it)
-        eng.run(1000)
+        e.invalidate()
+        e.compute_forces()
+        r0 = e.rebuilds
+        if e is eng:
+            monkeypatch.setattr(e, "_pool_workers", lambda n_it=n_it: n_it)
+        e.run(1000)
         for i in range(240):  # 2 in 5 steps are a launch's first half-step
-            eng.run(2 + i % 2)
+            e.run(2 + i % 2)
         d = state.to_numpy()
         o = np.argsort(d["pid"])
-        out[mode] = (d["position"][o], d["velocity"][o], d["force"][o], eng.rebuilds - r0)
+        out[mode] = (d["position"][o], d["velocity"][o], d["force"][o], e.rebuilds - r0)
+    assert engines["plain"]._pool_workers() == 0
     assert out["plain"][3] >= 3  # the criterion fired inside the multi-step launches
     fired = {-c % 2 for c in codes if c < 0}
     assert fired == {0, 1}, f"fired only after {'first' if 1 in fired else 'second'} passes"
@@ -305,23 +311,19 @@ def test_pooled_passes_equal_plain_passes(cpu64, monkeypatch, box):
 
 
 @pytest.mark.parametrize("box,kernel", [("cube", "pooled"), ("channel", "pooled"),
-                                        ("cube", "plain, parallel check")])
-def test_stepped_bounds_contain_measured_displacements(arch, monkeypatch, box, kernel):
+                                        ("cube", "plain")])
+def test_stepped_bounds_contain_measured_displacements(arch, box, kernel):
     """run()'s passes after a launch's first bound their steps dt v instead of measuring
     each displacement against its build position, and the check adds those bounds to the
     chunks' bounds of the check before. After 120 passes (no rebuild: a wide skin), every
     particle's measured displacement lies in its chunk's bounds, in a colliding gas whose
     particles start at the periodic faces (so they wrap). And the stepped criterion is
-    close to the measured one (same start, every pass measured). The CPU's pooled kernel
-    (one launch), and the GPU's plain kernel with its parallel check (launches of
-    SUBSTEPS passes)."""
-    from taichi_shock.engine.neighbors import VerletList
-
+    close to the measured one (same start, every pass measured). The pooled schedule's
+    kernel (the CPU's: one launch), and the plain schedule's (a GPU's, with its parallel
+    check: launches of SUBSTEPS passes). The measured bounds (f32's rule) are forced on
+    the f64 engine for the comparison."""
     if kernel == "pooled" and arch != "cpu":
         pytest.skip("the pooled kernel is the CPU's")
-    if kernel != "pooled":
-        monkeypatch.setattr(DEMEngine, "_pool_workers", lambda self: 0)
-        monkeypatch.setattr(VerletList, "PARALLEL_CHECK", True)
     x, v, L = _lattice_gas(9, 1.02, 2.0, seed=4)
     x = (x + 0.5 * 1.02 - 0.004) % L  # a layer 0.004 d inside the upper faces
     if box == "cube":
@@ -329,7 +331,9 @@ def test_stepped_bounds_contain_measured_displacements(arch, monkeypatch, box, k
     else:
         b = Box((-2.0, 0.0, 0.0), (L + 2.0, L, L), (False, True, True))
     state = ParticleState(len(x))
-    eng = DEMEngine(state, table1_contact(0.7), b, dt=DT, skin=0.6)
+    eng = DEMEngine(state, table1_contact(0.7), b, dt=DT, skin=0.6,
+                    schedule="pooled" if kernel == "pooled" else "plain")
+    assert eng.nlist.parallel_check is (kernel != "pooled")
     nl = eng.nlist
     bounds = {}
     for stepped in (True, False):
@@ -358,26 +362,28 @@ def test_stepped_bounds_contain_measured_displacements(arch, monkeypatch, box, k
 
 
 def test_parallel_check_equals_serial_check(arch, monkeypatch):
-    """The rebuild check merged in parallel (chunks into groups, groups into slabs: a GPU's
-    default, with the chunk table filled in parallel) builds the same tables as the CPU's
-    serial loop and fires when the serial merge does, with the same bounds, bit for bit, over
-    step()'s check (fused with the forces). Groups of 8 chunks, so that every slab holds
-    several on every arch (4 particles a chunk here, 16 on a GPU). run()'s plain kernel
-    calls the same check (test_step_parts_equal_step_and_run compares the two paths on
-    every arch, so on a GPU with this check)."""
-    from taichi_shock.engine.neighbors import VerletList
+    """The plain schedule's rebuild check, merged in parallel (chunks into groups, groups
+    into slabs: a GPU's, with the chunk table filled in parallel), builds the same tables
+    as the pooled schedule's serial loop (the CPU's) and fires when the serial merge does,
+    with the same bounds, bit for bit, over step()'s check (fused with the forces). Groups
+    of 8 chunks, so that every slab holds several. run()'s plain kernel calls the same check
+    (test_pooled_passes_equal_plain_passes compares the two schedules' run())."""
+    from taichi_shock.engine.verlet import VerletList
 
+    if arch != "cpu":
+        pytest.skip("the pooled schedule (its serial check) is the CPU's")
     x, v, L = _lattice_gas(12, 1.25, 10.0, seed=5)
     engines = {}
     monkeypatch.setattr(VerletList, "CHECK_GROUP", 8)
     for parallel in (False, True):
-        monkeypatch.setattr(VerletList, "PARALLEL_CHECK", parallel)
         state = ParticleState(len(x))
         state.add(x, v)
-        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT)
+        eng = DEMEngine(state, table1_contact(0.7), Box.periodic_cube(L), dt=DT,
+                        schedule="plain" if parallel else "pooled")
         assert eng.nlist.parallel_check is parallel
         eng.compute_forces()
         engines[parallel] = eng
+
     def tables(nl):
         nc, ng = nl.nchunks[None], nl.ngroups[None]
         return (nc, ng, nl.chunk_start.to_numpy()[: nc + 1], nl.chunk_slab.to_numpy()[:nc],

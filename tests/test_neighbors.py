@@ -5,8 +5,8 @@ import pytest
 import taichi as ti
 
 from taichi_shock.engine.geometry import Box, brute_force_pairs
-from taichi_shock.engine.neighbors import VerletList
 from taichi_shock.engine.state import ParticleState
+from taichi_shock.engine.verlet import VerletList
 
 
 def _config(rng, box: Box, n: int) -> np.ndarray:
@@ -90,27 +90,27 @@ _LIST_TABLES = ("cell_start", "cell_of", "order", "nbr_count", "row_start", "x_r
                 "chunk_lo", "chunk_hi", "chunk_max2")
 
 
-@pytest.mark.parametrize("parallel_check", [False, True])
-def test_pooled_rebuild_equals_plain_kernels(arch, monkeypatch, parallel_check):
-    """The CPU's rebuild in one pooled task gives what the plain kernels give, bit for bit:
-    every field of the state, the cell, slab and chunk tables, the rows, the CSR list and
-    the reset bounds. Off-box particles, holes, rows that overflow (the pooled build stops,
-    the host grows them), chunks of 13; the pool's loop with the production iterations,
-    one (one worker does every stage), 3 and 700, so that workers meet on every stage."""
+def test_pooled_rebuild_equals_plain_kernels(arch):
+    """The pooled schedule's rebuild (the CPU's: one pooled task, the chunks laid out
+    serially) gives what the plain schedule's kernels give (a GPU's: the chunks laid out in
+    parallel), bit for bit: every field of the state, the cell, slab and chunk tables, the
+    rows, the CSR list and the reset bounds. Off-box particles, holes, rows that overflow
+    (the pooled build stops, the host grows them), chunks of 13; the pool's loop with the
+    production iterations, one (one worker does every stage), 3 and 700, so that workers
+    meet on every stage."""
     from taichi_shock.engine.schedule import pool_workers
 
     if arch != "cpu":
         pytest.skip("the pooled rebuild is the CPU's")
-    monkeypatch.setattr(VerletList, "PARALLEL_CHECK", parallel_check)
     box = Box.channel(-5.0, 7.3, 4.4)  # 11 x 4 x 4 cells of 1.1 d
     lists = []
-    for _ in range(2):
+    for schedule in ("plain", "pooled"):
         state = ParticleState(450)
         lists.append(VerletList(state, box, cutoff=1.0, skin=0.1, max_neighbors=4,
-                                slab_cells=2))
+                                slab_cells=2, schedule=schedule))
     plain, pooled = lists
-    plain._pool_workers = lambda: 0
-    assert pool_workers() > 0
+    assert plain._pool_workers() == 0 and plain.parallel_check
+    assert pool_workers() > 0 and not pooled.parallel_check
     rng = np.random.default_rng(3)
     for mode in (pool_workers(), 1, 3, 700):
         pooled._pool_workers = lambda mode=mode: mode
@@ -166,6 +166,15 @@ def test_periodic_axis_needs_three_cells(arch):
     state = ParticleState(4)
     with pytest.raises(ValueError, match="at least 3"):
         VerletList(state, Box.channel(0.0, 10.0, 3.0), cutoff=1.0, skin=0.1)
+
+
+def test_schedule_is_named_with_the_allowed_ones(arch):
+    state = ParticleState(4)
+    with pytest.raises(ValueError, match=r"schedule must be one of \('auto', 'pooled', "
+                                         r"'plain'\), got 'fast'"):
+        VerletList(state, Box.periodic_cube(5.0), schedule="fast")
+    expected = "pooled" if arch == "cpu" else "plain"
+    assert VerletList(state, Box.periodic_cube(5.0)).schedule == expected
 
 
 def test_bytes_per_particle_below_1kib(arch):

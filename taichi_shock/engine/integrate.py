@@ -14,7 +14,7 @@ one pass (``v += dt f; x += dt v``), which is the same arithmetic up to rounding
 
 import taichi as ti
 
-from taichi_shock.engine.neighbors import unit_roundoff
+from taichi_shock.engine.criterion import unit_roundoff
 
 
 @ti.data_oriented
@@ -74,7 +74,7 @@ class VelocityVerlet:
     def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template(),
                                 skip_if_flagged: ti.template()):
         """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
-        bounds of each slab of ``nl`` (a :class:`~taichi_shock.engine.neighbors.VerletList`).
+        bounds of each slab of ``nl`` (a :class:`~taichi_shock.engine.verlet.VerletList`).
         With ``skip_if_flagged`` nothing moves once ``nl.flag`` is set."""
         for c in range(nl.nchunks[None]):
             go = True
