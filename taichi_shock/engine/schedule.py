@@ -34,7 +34,6 @@ BACKOFF = 64
 PAD = 16
 """i32 per 64-byte cache line: counters that threads spin on share no line."""
 
-
 SCHEDULES = ("auto", "pooled", "plain")
 
 
@@ -72,8 +71,8 @@ def is_worker(w):
     it, each of them found the work done only after a round of atomic operations on the
     stage counters (511 a thread, up to ~8 each in run()'s pooled launch), at the same
     time as the other thread's and on the same cache lines: 30-70 us a launch at 1e4
-    particles on 2 threads. Correct for
-    any split of the range: a worker only waits on items that a running worker claimed."""
+    particles on 2 threads. Correct for any split of the range: a worker only waits on
+    items that a running worker claimed."""
     return w % POOL_BLOCK == 0
 
 
@@ -98,7 +97,6 @@ def wait_at_least(counter: ti.template(), k, target):
     return got
 
 
-@ti.data_oriented
 class PooledRebuild:
     """The CPU's rebuild of a :class:`~taichi_shock.engine.verlet.VerletList` (a base of it)
     in pooled tasks: every stage of the plain kernels' sort, build and rows is claimed in
@@ -238,8 +236,8 @@ class PooledRebuild:
     def _sort_and_build_pool(self, n: ti.i32, nbr: ti.template(), K: ti.i32,
                              workers: ti.i32) -> ti.types.vector(2, ti.i32):
         """:meth:`_sort` and :meth:`_build` on the CPU: the sort's eight stages and the
-        build as ONE pooled parallel task (:meth:`_pool_stages`).
-        Returns (the longest row, the active count). The sort's stages take no CSR, so
+        build as ONE pooled parallel task (:meth:`_pool_stages`). Returns (the longest row,
+        the active count). The sort's stages take no CSR, so
         they pass ``nbr`` in its place; the rows' stages are a kernel of their own, the
         only one to recompile when the CSR grows (one kernel for all stages also
         compiled twice as long)."""
@@ -262,7 +260,6 @@ class PooledRebuild:
         return self.row_start[n]
 
 
-@ti.data_oriented
 class PooledSteps:
     """run()'s pure-DEM passes on the CPU as ONE pooled task a launch
     (:meth:`_fused_steps_pool`), composed into :class:`~taichi_shock.engine.dem.DEMEngine`
