@@ -26,9 +26,10 @@ COMPILE_MODES = ("full", "fast")
 IR optimisations before LLVM's; ``fast`` leaves them out (``advanced_optimization=False``).
 On the CPU the bench engine's kernels compiled in 4.8-6.1 s instead of 30-37 s, and ran the
 bench workload 0.8-1.6x as fast (medians 1.03 at 1e5 particles, 1.20 at 1e4: the difference
-is below this VM's noise between processes), to the same bits; the kernels of the rest of a step agree to rounding
-(``tests/test_compile_modes.py``). The test suite compiles fast (tests/conftest.py); long
-runs keep full, whose kernels the offline cache keeps after the first run."""
+is below this VM's noise between processes), to the same bits; the kernels of the rest of a
+step agree to rounding (``tests/test_compile_modes.py``). The test suite compiles fast
+(tests/conftest.py); long runs keep full, whose kernels the offline cache keeps after the
+first run."""
 
 
 def cuda_available() -> bool:

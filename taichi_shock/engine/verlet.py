@@ -38,7 +38,8 @@ class VerletList(PooledRebuild, RebuildCriterion, CellSort):
     :mod:`taichi_shock.engine.criterion`). ``schedule`` (:func:`.schedule.resolve_schedule`):
     "pooled" runs the rebuild in pooled tasks and merges the check serially (the CPU's
     default), "plain" runs the plain kernels and the parallel check (a GPU's, the only one
-    there).
+    there). The chunk lengths follow the arch, not the schedule: both schedules on one arch
+    check the same chunks, so they give the same lists and bounds bit for bit.
     """
 
     RUN_CHUNK = 64
