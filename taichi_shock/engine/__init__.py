@@ -1,0 +1,1 @@
+"""The DEM engine: particle state, neighbour search, contact forces, integration, schedule."""
