@@ -159,6 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     except BackendError as exc:  # e.g. TAICHI_SHOCK_THREADS=0: one line, not a traceback
         print(f"taichi-shock {args.command}: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full or unwritable disk, in any command: one line, exit 1
+        from taichi_shock.running.runner import quiet_unraisable, storage_error
+
+        if not storage_error(exc):
+            raise
+        quiet_unraisable()
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"taichi-shock {args.command}: cannot write: {where}{exc.strerror or exc}",
+              file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -12,13 +12,14 @@ import time
 import numpy as np
 import pytest
 
-for _mod in ("taichi_shock.running.simulation", "taichi_shock.running.runner",
-             "taichi_shock.domain.inflow", "taichi_shock.engine.dem",
-             "taichi_shock.physics.forces"):
-    pytest.importorskip(_mod, reason=f"{_mod} is not there yet")
-
-from taichi_shock.io.checkpoint import list_checkpoints  # noqa: E402
-from taichi_shock.io.hdf5 import read_run  # noqa: E402
+# the package's own modules, imported plainly: a broken import fails, never skips
+import taichi_shock.domain.inflow  # noqa: F401
+import taichi_shock.engine.dem  # noqa: F401
+import taichi_shock.physics.forces  # noqa: F401
+import taichi_shock.running.runner  # noqa: F401
+import taichi_shock.running.simulation  # noqa: F401
+from taichi_shock.io.checkpoint import list_checkpoints
+from taichi_shock.io.hdf5 import read_run
 
 STEPS = 300
 CHECKPOINT_EVERY = 60

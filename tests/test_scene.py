@@ -49,7 +49,29 @@ INVALID = [
     ("[gas]\nphi0 = 0.1\n[gas]\nphi0 = 0.2\n", "line 3"),  # TOML syntax error, with its line
     ("[gas\nphi0 = 0.1\n", "line 1"),
     ("gas = 3\n", "gas"),  # a table given as a value
+    ("[numerics]\nneighbor_skin_d = 0\n", "numerics.neighbor_skin_d: 0.0 is outside the "
+     "allowed range (0, 2]"),  # a zero skin: no list could be built
+    ("[numerics]\nmax_overlap_d = 0\n", "numerics.max_overlap_d"),
 ]
+
+# names that would leave the output folder or be no folder at all
+BAD_NAMES = ["../x", "/x", "", ".", "..", "a/b", "a b", "x\\y", "runs/../../etc", "n" * 101]
+
+
+@pytest.mark.parametrize("name", BAD_NAMES)
+def test_scene_name_must_be_a_plain_file_name(tmp_path, capsys, name):
+    path = tmp_path / "bad.toml"
+    path.write_text(f"[scene]\nname = '{name}'\n")  # a TOML literal string
+    assert cli.main(["validate", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "scene.name" in err and "A-Z a-z 0-9 . _ -" in err, err
+    with pytest.raises(SceneError, match="scene.name"):
+        default_scene().with_overrides({"scene.name": name})
+
+
+def test_plain_names_are_valid():
+    for name in ("default", "case1_reduced_e0.7", "resume-tiny", "A.b-c_9", ".hidden"):
+        assert default_scene().with_overrides({"scene.name": name}).name == name
 
 
 @pytest.mark.parametrize("text,needle", INVALID)

@@ -215,19 +215,64 @@ def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample:
 
 
 def write_statistics(path: Path, stats: dict) -> None:
-    """Replace ``/statistics`` in the run file with ``stats``."""
+    """Replace ``/statistics`` in the run file with ``stats``, atomically.
+
+    The run file itself is never written in place: it is copied to a temporary file beside
+    it (``.run.h5.statistics-<pid>``), the statistics are written into the copy, which is
+    closed and fsynced, and renamed over the run file (then the folder is fsynced). A kill
+    or a full disk at any moment leaves the run file as it was (with its older
+    statistics, if any) or as it is after the analysis, never in between. While the copy
+    is made the original is held open read-only, so a run still writing it (HDF5's file
+    lock) is refused rather than raced.
+    """
+    import os
+    import shutil
+
     import h5py
 
-    with h5py.File(path, "a") as f:
-        if "statistics" in f:
-            del f["statistics"]
-        g = f.create_group("statistics")
-        for k, v in stats.items():
-            if k == "attrs":
-                continue
-            g.create_dataset(k, data=np.asarray(v))
-        for k, v in stats["attrs"].items():
-            g.attrs[k] = np.asarray(v) if isinstance(v, tuple) else v
+    path = Path(path)
+    for old in path.parent.glob(f".{path.name}.statistics-*"):  # left by a killed analysis
+        try:
+            os.kill(int(old.name.rsplit("-", 1)[1]), 0)
+        except (ValueError, ProcessLookupError):
+            old.unlink(missing_ok=True)
+        except PermissionError:  # a live process of another user
+            pass
+    tmp = path.with_name(f".{path.name}.statistics-{os.getpid()}")
+    try:
+        try:
+            src = h5py.File(path, "r")  # a shared lock: no writer may hold the file
+        except BlockingIOError:
+            raise RunFileError(f"{path}: a run is writing it; analyze it when the run "
+                               "has ended") from None
+        with src:
+            shutil.copyfile(path, tmp)
+        with h5py.File(tmp, "r+") as f:
+            if "statistics" in f:
+                del f["statistics"]
+            g = f.create_group("statistics")
+            for k, v in stats.items():
+                if k == "attrs":
+                    continue
+                g.create_dataset(k, data=np.asarray(v))
+            for k, v in stats["attrs"].items():
+                g.attrs[k] = np.asarray(v) if isinstance(v, tuple) else v
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    except OSError:  # pragma: no cover - file systems without directory fsync
+        pass
+    finally:
+        os.close(fd)
 
 
 def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw) -> dict:

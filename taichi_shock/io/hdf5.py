@@ -23,12 +23,23 @@ Every public write method flushes before it returns; a run killed at any moment 
 that :func:`read_run` (and plain ``h5py.File``) opens, holding every record written before
 the last completed call. ``tests/test_io.py`` checks this by SIGKILLing a writing subprocess.
 
+A full disk (ENOSPC, EDQUOT, a file-size limit's EFBIG): HDF5 does not survive a write that
+fails half way through a flush (objects already on disk may then point at space that was
+never written). So before each public write the writer reserves the space it may need
+(``posix_fallocate`` of the bytes it is about to add, plus every chunk it may allocate and
+a metadata margin, :data:`RESERVE_MARGIN`) beyond the file's current end; when the disk
+cannot give it, the OSError is raised before HDF5 writes anything and the file stays as
+of its last flush (a checkpoint taken before stays consistent with it, and ``--resume``
+continues). The reserved tail is zeros past HDF5's end of allocation, which readers
+ignore.
+
 Resume: open with ``resume=True`` and call :meth:`HDF5Writer.truncate_after` with the
 checkpoint's step (and optionally the counts recorded in the checkpoint).
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -47,6 +58,8 @@ SAMPLE_CHUNK_ROWS = 16384
 """Rows per chunk of the per-particle sample datasets (16384 x 3 x f32 = 192 KiB)."""
 INDEX_CHUNK_ROWS = 1024
 """Rows per chunk of the per-sample and ledger datasets."""
+RESERVE_MARGIN = 1 << 18
+"""Bytes reserved beyond each write's own for HDF5's metadata (see the module docstring)."""
 
 LEDGER_COLUMNS = ("step", "inserted", "deleted", "active")
 SNAPSHOT_REQUIRED = ("position", "velocity", "phi_v", "pid")
@@ -119,6 +132,7 @@ class HDF5Writer:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.x_in = float(params.x_in)
         self.x_out = float(params.x_out)
+        self._fd = None
         if resume and self.path.exists():
             try:
                 self._f = h5py.File(self.path, "r+")
@@ -132,9 +146,33 @@ class HDF5Writer:
         else:
             self._f = h5py.File(self.path, "w", fs_strategy="none", track_order=False)
             _disable_metadata_evictions(self._f)
+            self._fd = os.open(self.path, os.O_RDWR)
+            self._reserve(0)
             self._write_header(scene, params)
             self._init_appendables()
+        if self._fd is None:
+            self._fd = os.open(self.path, os.O_RDWR)
+        self._reserve(0)
         self.flush()
+
+    def _reserve(self, nbytes: int, chunks: int = 0) -> None:
+        """Make sure the disk holds 2 ``nbytes`` + ``chunks`` (the chunks an append may
+        allocate) + a margin beyond HDF5's current end of file (OSError ENOSPC / EDQUOT /
+        EFBIG when it cannot, before HDF5 writes anything)."""
+        if self._fd is None:
+            return
+        extra = int(chunks)
+        end = int(self._f.id.get_filesize())  # HDF5's end of allocation, not our tail
+        want = end + 2 * int(nbytes) + extra + RESERVE_MARGIN
+        try:
+            os.posix_fallocate(self._fd, 0, want)
+        except OSError as exc:
+            if exc.errno in (errno.EOPNOTSUPP, errno.EINVAL):  # no fallocate: write zeros
+                size = os.fstat(self._fd).st_size
+                if size < want:
+                    os.pwrite(self._fd, bytes(want - size), size)
+            else:
+                raise OSError(exc.errno, exc.strerror, str(self.path)) from None
 
     # ------------------------------------------------------------------ header
     def _write_header(self, scene: Any, params: Any) -> None:
@@ -221,6 +259,8 @@ class HDF5Writer:
                              f"{len(position)}, {len(velocity)}, {len(phi_v)}")
         inside = (position[:, 0] >= self.x_in) & (position[:, 0] <= self.x_out)
         position, velocity, phi_v = position[inside], velocity[inside], phi_v[inside]
+        self._reserve(len(position) * 28 + 64,
+                      chunks=SAMPLE_CHUNK_ROWS * 28 + 3 * INDEX_CHUNK_ROWS * 8)
         s = self._f["samples"]
         count, rows = int(s.attrs["count"]), int(s.attrs["rows"])
         if count and int(s["step"][count - 1]) >= int(step):
@@ -241,6 +281,7 @@ class HDF5Writer:
 
     def append_ledger(self, step: int, inserted: int, deleted: int, active: int) -> None:
         """Append one ledger row (particles inserted and deleted since the last row)."""
+        self._reserve(64, chunks=len(LEDGER_COLUMNS) * INDEX_CHUNK_ROWS * 8)
         g = self._f["ledger"]
         count = int(g.attrs["count"])
         for c, v in zip(LEDGER_COLUMNS, (step, inserted, deleted, active), strict=True):
@@ -258,6 +299,7 @@ class HDF5Writer:
         missing = [k for k in SNAPSHOT_REQUIRED if k not in arrays]
         if missing:
             raise ValueError(f"snapshot arrays lack {missing}")
+        self._reserve(sum(np.asarray(a).nbytes for a in arrays.values()))
         g = self._f["snapshots"]
         name = snapshot_name(step)
         if name in g:
@@ -281,6 +323,7 @@ class HDF5Writer:
 
     def set_timings(self, timings: dict[str, float]) -> None:
         """Replace ``/timings`` attrs (seconds per phase, plus anything numeric)."""
+        self._reserve(8 * len(timings) + 4096)
         g = self._f["timings"]
         for k in list(g.attrs):
             del g.attrs[k]
@@ -335,9 +378,14 @@ class HDF5Writer:
             self._f.flush()
 
     def close(self) -> None:
-        if self._f:
-            self._f.flush()
-            self._f.close()
+        try:
+            if self._f:
+                self._f.flush()
+                self._f.close()
+        finally:
+            if self._fd is not None:
+                os.close(self._fd)
+                self._fd = None
 
     @property
     def closed(self) -> bool:

@@ -3,18 +3,31 @@
     from taichi_shock.running.runner import run_scene
     summary = run_scene(load_scene("scenes/case1_reduced_e0.7.toml"), out_dir="runs/c1")
 
-A run folder holds ``scene.toml`` (the full validated scene), ``run.h5`` (docs/output.md),
+A run folder holds ``.taichi_shock_run`` (the marker of a folder this program made,
+written first), ``scene.toml`` (the full validated scene), ``run.h5`` (docs/output.md),
 ``checkpoints/``, optional ``vtk/`` and ``images/``, and ``summary.json`` (written last,
-atomically: its presence means the run finished). An existing non-empty folder is refused
-unless ``resume`` (continue from its latest good checkpoint) or ``overwrite``.
+atomically: its presence means the run ended; ``"status"`` says ``"finished"`` or
+``"failed"`` with the ``"reason"``). An existing non-empty folder is refused unless
+``resume`` (continue from its latest good checkpoint) or ``overwrite``; both act only on a
+run folder (its marker, or a ``run.h5`` of this program for folders made before the
+marker) and refuse any other folder, which is never deleted.
+
+Faults: the simulation's health check (:mod:`taichi_shock.engine.health`) stops a run whose
+state blows up before anything is written from it (:class:`RunFailedError`, exit 1,
+summary.json ``"status": "failed"``, the last good checkpoint kept). A full or unwritable
+disk (ENOSPC, EDQUOT, EACCES, EROFS, EFBIG) ends the run with :class:`RunStorageError`
+(one line, exit 1); checkpoints are written atomically, so the last one stays whole and
+``--resume`` continues from it.
 """
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,24 +40,106 @@ SAMPLE_FIELDS = ("position", "velocity", "phi_v")
 """What a statistics sample stores per particle (run.h5 ``/samples``)."""
 
 
+MARKER = ".taichi_shock_run"
+"""The file that marks a folder as a run folder of this program (written first)."""
+MARKER_FORMAT = "taichi_shock-run-folder"
+
+MAX_STEPS = 10**10
+"""Largest ``steps`` override (as ``numerics.steps``)."""
+
+STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EFBIG}
+"""OSErrors that mean the disk is full or not writable (not a bug: one line, exit 1)."""
+
+
 class RunFolderError(RuntimeError):
     """The output folder cannot be used as asked (exists, or nothing to resume)."""
 
 
+class RunFailedError(RuntimeError):
+    """The run stopped because its state failed the health check. ``summary`` is what
+    summary.json records (``"status": "failed"``, ``"reason"``, ``"last_checkpoint"``)."""
+
+    def __init__(self, message: str, summary: dict[str, Any]):
+        super().__init__(message)
+        self.summary = summary
+
+
+class RunStorageError(RuntimeError):
+    """Writing the run's outputs failed: the disk is full or not writable."""
+
+
+def storage_error(exc: BaseException) -> bool:
+    """True for an OSError that says the disk is full or not writable (HDF5 puts the errno
+    of the failed write into its message)."""
+    if not isinstance(exc, (OSError, RuntimeError)):
+        return False
+    if isinstance(exc, OSError) and exc.errno in STORAGE_ERRNOS:
+        return True
+    text = str(exc)
+    return any(f"errno = {e}," in text for e in STORAGE_ERRNOS)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, fsync, rename over ``path``."""
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def is_run_folder(out: Path) -> bool:
+    """``out`` was made by this program: it holds the marker, or a run.h5 of this program
+    (run folders made before the marker existed)."""
+    if (out / MARKER).is_file():
+        return True
+    run_file = out / "run.h5"
+    if not run_file.is_file():
+        return False
+    try:
+        import h5py
+
+        with h5py.File(run_file, "r", locking=False) as f:
+            from taichi_shock.io.hdf5 import FORMAT
+
+            fmt = f.attrs.get("format")
+            return (fmt.decode() if isinstance(fmt, bytes) else fmt) == FORMAT
+    except (OSError, ValueError):
+        return False
+
+
+def write_marker(out: Path, scene: Scene) -> None:
+    atomic_write_text(out / MARKER, json.dumps(
+        {"format": MARKER_FORMAT, "version": 1, "scene": scene.name,
+         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}) + "\n")
+
+
+def _listing(out: Path, limit: int = 5) -> str:
+    names = sorted(p.name for p in out.iterdir())
+    more = f", ... ({len(names)} in all)" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
 
 
 def prepare_out_dir(out: Path, resume: bool, overwrite: bool) -> bool:
-    """Create or check the run folder. Returns True when an earlier run is to be resumed."""
+    """Create or check the run folder. Returns True when an earlier run is to be resumed.
+    ``overwrite`` and ``resume`` act only on a run folder (:func:`is_run_folder`)."""
     if resume and overwrite:
         raise RunFolderError("choose one of --resume and --overwrite")
+    if out.exists() and not out.is_dir():
+        raise RunFolderError(f"{out} exists and is not a folder (nothing was written)")
     if out.exists() and any(out.iterdir()):
+        if (overwrite or resume) and not is_run_folder(out):
+            flag = "--overwrite" if overwrite else "--resume"
+            raise RunFolderError(
+                f"{flag}: {out} is not a taichi_shock run folder (no {MARKER} marker, no "
+                f"run.h5 of this program; it holds {_listing(out)}); refusing to "
+                f"{'delete' if overwrite else 'resume'} it: choose another --out "
+                "(nothing was written or deleted)")
         if overwrite:
             shutil.rmtree(out)
         elif resume:
@@ -60,12 +155,16 @@ def prepare_out_dir(out: Path, resume: bool, overwrite: bool) -> bool:
 
 
 def _empty_dir(out: Path) -> None:
-    """Remove what a fresh run wrote into ``out`` (empty when it began: prepare_out_dir)."""
-    for child in out.iterdir():
-        if child.is_dir() and not child.is_symlink():
-            shutil.rmtree(child)
-        else:
-            child.unlink()
+    """Remove what a fresh run wrote into ``out`` (empty when it began: prepare_out_dir).
+    Best effort: a failure here must not hide the one that ended the run."""
+    try:
+        for child in out.iterdir():
+            if child.is_dir() and not child.is_symlink():
+                shutil.rmtree(child)
+            else:
+                child.unlink()
+    except OSError:
+        pass
 
 
 def default_out_dir(scene: Scene) -> Path:
@@ -109,7 +208,48 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
 
     ``stop_after`` ends the call after that many steps of this call without finishing the
     run (no summary.json) — used to test resuming.
+
+    Raises :class:`RunFolderError` (the folder cannot be used, nothing written),
+    :class:`RunFailedError` (the health check stopped the run; summary.json says why) and
+    :class:`RunStorageError` (the disk is full or not writable; the last checkpoint is
+    whole, ``resume=True`` continues from it).
     """
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer))
+                              or not 1 <= steps <= MAX_STEPS):
+        raise ValueError(f"steps must be an integer in [1, {MAX_STEPS:.0e}], got {steps!r}")
+    out = Path(out_dir) if out_dir is not None else default_out_dir(scene)
+    try:
+        return _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress,
+                          analyze, stop_after, cpus)
+    except (OSError, RuntimeError) as exc:
+        if isinstance(exc, (RunFolderError, RunFailedError)) or not storage_error(exc):
+            raise
+        raise RunStorageError(_storage_message(out, exc)) from exc
+
+
+def _storage_message(out: Path, exc: OSError) -> str:
+    from taichi_shock.io.checkpoint import list_checkpoints
+
+    what = getattr(exc, "strerror", None) or str(exc).split("(")[0].strip()
+    if not getattr(exc, "strerror", None):  # HDF5: "... errno = 28, error message = '...'"
+        text = str(exc)
+        i = text.find("error message = '")
+        if i >= 0:
+            what = text[i + 17:].split("'")[0]
+    where = getattr(exc, "filename", None) or out
+    found = list_checkpoints(out / "checkpoints") if out.is_dir() else []
+    if found:
+        step, path = found[-1]
+        after = (f"the last checkpoint (step {step}, {path.name}) is intact: free space or "
+                 f"fix the permissions, then rerun with --resume")
+    else:
+        after = "no checkpoint was written: free space or fix the permissions and rerun"
+    return f"cannot write {where}: {what}; {after}"
+
+
+def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, analyze,
+               stop_after, cpus) -> dict[str, Any]:
+    from taichi_shock.engine.health import SimulationHealthError
     from taichi_shock.io import truncate_outputs
     from taichi_shock.io.checkpoint import load_latest_checkpoint, write_checkpoint
     from taichi_shock.io.hdf5 import HDF5Writer
@@ -119,12 +259,16 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     from taichi_shock.running.triggers import Periodic
     from taichi_shock.running.warmup import StationarityMonitor
 
-    out = Path(out_dir) if out_dir is not None else default_out_dir(scene)
     resuming = prepare_out_dir(out, resume, overwrite)
     scene_file = out / "scene.toml"
     if resuming:
         if (out / "summary.json").exists():
             summary = json.loads((out / "summary.json").read_text())
+            if summary.get("status") == "failed":
+                raise RunFailedError(
+                    f"--resume: the run in {out} stopped at step {summary.get('steps')} and "
+                    f"would stop again: {summary.get('reason')}; fix the scene and run it "
+                    "with --overwrite", summary)
             summary["already_complete"] = True
             return summary
         if scene_file.exists():
@@ -132,7 +276,12 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
             if saved.to_dict() != scene.to_dict():
                 raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})")
     else:
-        atomic_write_text(scene_file, scene.to_toml())
+        try:
+            write_marker(out, scene)
+            atomic_write_text(scene_file, scene.to_toml())
+        except BaseException:
+            _empty_dir(out)
+            raise
 
     writer = None
     try:
@@ -153,7 +302,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         # first inflow batches are made): leave its folder as it was, empty
         if not resuming:
             if writer is not None:
-                writer.close()
+                _close_quietly(writer)
             _empty_dir(out)
         raise
     ckpt_dir = out / "checkpoints"
@@ -162,7 +311,13 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         if loaded is None:
             raise RunFolderError(f"--resume: no usable checkpoint in {ckpt_dir}")
         arrays, meta = loaded
-        sim.load_state_dict(arrays, meta)
+        try:
+            sim.load_state_dict(arrays, meta)
+        except SimulationHealthError as exc:  # a bad restart: nothing is written from it
+            _close_quietly(writer)
+            raise RunFailedError(f"--resume: the checkpoint {loaded.path.name} holds a bad "
+                                 f"state: {exc}", {"status": "failed", "reason": str(exc)}) \
+                from exc
         if "warmup" in meta:
             # saved inside the checkpoint step, before that step's record(): redo it
             monitor = StationarityMonitor.from_state_dict(meta["warmup"])
@@ -215,30 +370,47 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     show = o.progress if progress is None else progress
     bar = _Progress(total, sim.step_count, bool(show))
     start_step = sim.step_count
+    failure = None
     try:
-        while sim.step_count < total:
-            if stop_after is not None and sim.step_count - start_step >= stop_after:
-                break
-            sim.step()
-            monitor.record(sim.step_count, sim.ledger.active)
-            bar(sim)
-    finally:
-        bar.close(sim)
+        try:
+            while sim.step_count < total:
+                if stop_after is not None and sim.step_count - start_step >= stop_after:
+                    break
+                sim.step()
+                monitor.record(sim.step_count, sim.ledger.active)
+                bar(sim)
+            if sim.step_count >= total:
+                sim.check_health()  # before the final snapshot
+        except SimulationHealthError as exc:
+            failure = exc
+        finally:
+            bar.close(sim)
         writer.set_timings(sim.timings())
         writer.flush()
+    except BaseException:
+        _close_quietly(writer)
+        raise
+    if failure is not None:
+        writer.close()
+        _fail(out, scene, sim, failure)
     finished = sim.step_count >= total
     if not finished:
         writer.close()
         return {"steps": sim.step_count, "finished": False}
-    if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
-        snapshot(sim)  # the final state is always in the run file
-    n_samples = writer.n_samples
+    try:
+        if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
+            snapshot(sim)  # the final state is always in the run file
+        n_samples = writer.n_samples
+    except BaseException:
+        _close_quietly(writer)
+        raise
     writer.close()
     counts = _counts(sim.ledger)
     timings = sim.timings()
     wall = timings["wall_s"]  # every leg of a resumed run
     summary: dict[str, Any] = {
         "scene": scene.name,
+        "status": "finished",
         "steps": sim.step_count,
         **monitor.summary(),
         "dt_s": sim.params.dt_s,
@@ -257,6 +429,9 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
         "voronoi_backend": timings["voronoi_backend"],
         "voronoi_calls": timings["voronoi_calls"],
         "voronoi_refresh": sim.voronoi.stats(),
+        "capacity": sim.capacity,
+        "capacity_grown": sim.capacity_grown,
+        "health_checks": sim.health.checks if sim.health is not None else 0,
         "timings": timings,
         "out_dir": str(out),
     }
@@ -276,9 +451,53 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     return summary
 
 
+def _close_quietly(writer) -> None:
+    """Close the run file after a failure; a second failure (the disk still full) must not
+    hide the first."""
+    try:
+        writer.close()
+    except Exception:
+        pass
+
+
+def _fail(out: Path, scene: Scene, sim, exc) -> None:
+    """Record why the run stopped in summary.json and raise :class:`RunFailedError`."""
+    from taichi_shock.io.checkpoint import list_checkpoints
+
+    found = list_checkpoints(out / "checkpoints")
+    last = ({"step": found[-1][0], "file": str(found[-1][1].relative_to(out))}
+            if found else None)
+    summary: dict[str, Any] = {
+        "scene": scene.name,
+        "status": "failed",
+        "reason": str(exc),
+        "failure": exc.as_dict(),
+        "steps": sim.step_count,
+        "last_checkpoint": last,
+        "dt_s": sim.params.dt_s,
+        "active": int(sim.ledger.active),
+        "arch": sim.arch,
+        "precision": sim.precision,
+        "wall_s": sim.timings()["wall_s"],
+        "out_dir": str(out),
+    }
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2,
+                                                         default=_json_default))
+    kept = (f"the last good checkpoint is step {last['step']} ({last['file']})" if last
+            else "no checkpoint was written")
+    raise RunFailedError(f"the run stopped at {exc}; {kept}; nothing after step "
+                         f"{exc.step} was written; summary.json records why", summary)
+
+
 def _counts(ledger) -> dict[str, int]:
     d = ledger.as_dict()
     return {k: int(d[k]) for k in ("inserted", "deleted", "active")}
+
+
+def quiet_unraisable() -> None:
+    """After a write failure, HDF5 fails again while the interpreter frees the run file's
+    handles at exit ("Exception ignored in ..."); the error was reported once already."""
+    sys.unraisablehook = lambda unraisable: None
 
 
 def _json_default(o):
@@ -296,7 +515,8 @@ def register(sub) -> None:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--resume", action="store_true", help="continue the run in --out")
     g.add_argument("--overwrite", action="store_true", help="replace the run in --out")
-    p.add_argument("--steps", type=int, help="override the run length in steps")
+    p.add_argument("--steps", type=steps_arg("--steps"), metavar="N",
+                   help=f"override the run length in steps (1 to {MAX_STEPS:.0e})")
     p.add_argument("--arch", choices=("auto", "cpu", "cuda"), help="override numerics.arch")
     p.add_argument("--precision", choices=("f64", "f32"), help="override numerics.precision")
     p.add_argument("--cpus", metavar="LIST", help="pin the run to these CPUs, one thread "
@@ -308,8 +528,30 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_run)
 
 
+def int_arg(option: str, lo: int, hi: int):
+    """argparse type: an integer in [lo, hi] (else exit 2 naming ``option`` and the range)."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"must be an integer in [{lo}, {hi:.0e}], got {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{lo}, {hi:.0e}], got {v}")
+        return v
+
+    parse.__name__ = option  # argparse names the option in its message
+    return parse
+
+
+def steps_arg(option: str = "--steps"):
+    return int_arg(option, 1, MAX_STEPS)
+
+
 def parse_overrides(items: list[str]) -> dict[str, Any]:
-    import tomllib
+    from taichi_shock.running.scene import tomllib
 
     out = {}
     for item in items:
@@ -325,6 +567,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 def cmd_run(args) -> int:
     from taichi_shock.engine.backend import parse_cpus
+    from taichi_shock.engine.health import SimulationHealthError
     from taichi_shock.io.checkpoint import CheckpointError
     from taichi_shock.io.hdf5 import RunFileError
 
@@ -348,6 +591,13 @@ def cmd_run(args) -> int:
         return 2
     except (RunFileError, CheckpointError) as exc:
         print(f"taichi-shock run: cannot resume: {exc}", file=sys.stderr)
+        return 1
+    except (RunFailedError, SimulationHealthError) as exc:
+        print(f"taichi-shock run: {exc}", file=sys.stderr)
+        return 1
+    except RunStorageError as exc:
+        quiet_unraisable()
+        print(f"taichi-shock run: {exc}", file=sys.stderr)
         return 1
     keys = ("scene", "steps", "inserted", "deleted", "active", "wall_s",
             "particle_steps_per_s", "voronoi_s", "arch", "out_dir")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import re
 import sys
 from dataclasses import dataclass, field, fields, replace
 from importlib import resources
@@ -22,7 +23,28 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MAX_INFLOW_PHI0 = 0.30
-"""Largest pre-shock volume fraction the inflow inserter supports (issue 4)."""
+"""Largest pre-shock volume fraction the inflow inserter supports."""
+
+NAME_CHARACTERS = "A-Z a-z 0-9 . _ -"
+_NAME_RE = re.compile(r"[A-Za-z0-9._-]{1,100}")
+
+
+def name_problem(name: str, key: str = "scene.name") -> str | None:
+    """Why ``name`` cannot be a folder name (a plain file name of :data:`NAME_CHARACTERS`,
+    1 to 100 of them, not ``.`` or ``..``), or None when it can."""
+    if _NAME_RE.fullmatch(name) and name not in (".", ".."):
+        return None
+    if not name:
+        why = "is empty"
+    elif name in (".", ".."):
+        why = "is not a folder name"
+    elif len(name) > 100:
+        why = f"is {len(name)} characters long"
+    else:
+        bad = sorted({c for c in name if not re.fullmatch(r"[A-Za-z0-9._-]", c)})
+        why = "holds " + " ".join(repr(c) for c in bad)
+    return (f"{key}: {name!r} {why}; it names the run's folder, so it must be a plain file "
+            f"name of 1 to 100 characters among {NAME_CHARACTERS}, not . or ..")
 
 
 class SceneError(ValueError):
@@ -70,7 +92,9 @@ F = (int, float)  # TOML integers are accepted where a float is expected
 
 SCHEMA: dict[str, list[Key]] = {
     "scene": [
-        _k("name", str, "scene", "Name of the scene, used for default output folders."),
+        _k("name", str, "scene", "Name of the scene, used as a folder name (runs/<name>, a "
+           "sweep's OUT/<name>): a plain file name of 1 to 100 characters among A-Z a-z 0-9 "
+           "and . _ -, not . or .."),
         _k("description", str, "", "Free text, copied into the outputs."),
     ],
     "domain": [
@@ -141,9 +165,16 @@ SCHEMA: dict[str, list[Key]] = {
         _k("neighbor_skin_d", F, 0.3, "Verlet skin: the list holds pairs closer than 1 + skin "
            "and is rebuilt when the rigorous relative-displacement bound reaches the skin "
            "(0.3: fastest of 0.1/0.2/0.3 on full-size case 1, docs/performance.md).", "d",
-           lo=0, hi=2),
+           lo=0, lo_open=True, hi=2),
         _k("capacity_factor", F, 1.5, "Particle storage as a multiple of the expected count; "
-           "grown on overflow.", "-", lo=1, hi=10),
+           "grown on overflow (by 1.5x, the engines rebuilt over the larger storage).", "-",
+           lo=1, hi=10),
+        _k("max_overlap_d", F, 0.2, "Health check: the run stops (exit 1, summary.json "
+           "status failed) when a contact overlap deeper than this is met, or a position or "
+           "velocity is not finite; checked every 16 steps and before every output. Normal "
+           "runs reach 0.01-0.065 d; a deeper contact was under-resolved by dt or the "
+           "particles are too soft (taichi_shock/engine/health.py).", "d", lo=0,
+           lo_open=True, hi=1),
     ],
     "voronoi": [
         _k("interval", int, 30, "Refresh each particle's Voronoi volume fraction every N "
@@ -261,6 +292,7 @@ class NumericsConfig:
     seed: int = 12345
     neighbor_skin_d: float = 0.3
     capacity_factor: float = 1.5
+    max_overlap_d: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -436,6 +468,9 @@ def scene_from_dict(data: dict[str, Any], source: str = "<scene>") -> Scene:
             else:
                 values[key.name] = key.default
         tables[tname] = _TABLES[tname](**values)
+    bad_name = name_problem(tables["scene"].name)
+    if bad_name:
+        problems.append(bad_name)
     scene = Scene(**tables)
     if not problems:
         problems.extend(_check_combinations(scene))
@@ -536,6 +571,10 @@ def schema_markdown() -> str:
         "problem, each naming its key, and exits 2. The engine converts to non-dimensional "
         "units (d, a0, d/a0, m_p; see `docs/model.md`) once, on load.",
         "",
+        "`scene.name` names the run's folder (`runs/<name>`, a sweep's `OUT/<name>`): it "
+        f"must be a plain file name of 1 to 100 characters among {NAME_CHARACTERS}, not "
+        "`.` or `..` (no `/`, no spaces), and the scenes of one sweep need distinct names.",
+        "",
         "Combination checks, run after every key is valid:",
         "",
         f"- `gas.phi0` at most {MAX_INFLOW_PHI0} (the inflow inserter's limit);",
@@ -546,8 +585,16 @@ def schema_markdown() -> str:
         "- `inflow.batch_width_d` at most `domain.upstream_d`;",
         "- `numerics.warmup_flow_throughs` below `numerics.flow_throughs` unless `steps` is set.",
         "",
-        "Generated from `taichi_shock/scene.py` by `taichi-shock scene-doc`; a test keeps "
-        "the two in step.",
+        "While it runs, a health check (`taichi_shock/engine/health.py`, every 16 steps "
+        "and before every sample, snapshot and checkpoint) stops the run with exit 1 when a "
+        "position or velocity is not finite or a contact overlap exceeds "
+        "`numerics.max_overlap_d`: the message names the step, a particle id and the likely "
+        "cause (dt against the Hertz contact time at the impact speed met); `summary.json` "
+        "records `\"status\": \"failed\"` and the `\"reason\"`, the run file holds nothing "
+        "from the bad state and the last good checkpoint is kept.",
+        "",
+        "Generated from `taichi_shock/running/scene.py` by `taichi-shock scene-doc`; a test "
+        "keeps the two in step.",
         "",
     ]
     for table, keys in SCHEMA.items():

@@ -14,7 +14,15 @@ One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/architecture.md):
 4. gas forces + inviscid-unsteady history              (GasForces.apply, one launch)
 5. ledger check (every step; the active count comes from the gas kernel of step 4 when there
    are gas forces, else from ``state.n_active``); half kick   (DEMEngine.second_half)
-6. observers on their triggers (Voronoi refresh first, then samplers/writers)
+6. health check (every ``HealthCheck.EVERY`` steps and on every step an observer runs:
+   non-finite positions or velocities, or a contact overlap beyond
+   ``numerics.max_overlap_d``, raise :class:`~taichi_shock.engine.health.SimulationHealthError`
+   before any observer sees the state; :mod:`taichi_shock.engine.health`)
+7. observers on their triggers (Voronoi refresh first, then samplers/writers)
+
+Particle storage grows when an insertion would overflow it (by :data:`GROWTH`, at least to
+what is needed): the state is copied into a larger :class:`ParticleState` and the engines
+over it are rebuilt (their kernels compile once more); nothing is dropped.
 """
 
 from __future__ import annotations
@@ -36,6 +44,9 @@ from taichi_shock.running.scene import Scene
 from taichi_shock.running.triggers import Periodic, Trigger
 
 PHASES = ("dem", "gas", "boundaries", "voronoi", "observers")
+
+GROWTH = 1.5
+"""Factor by which particle storage grows when an insertion would overflow it."""
 
 
 @dataclass
@@ -77,20 +88,21 @@ class Observer:
 
 class Simulation:
     """The engine for one scene. Taichi is initialised here (arch and precision of the scene
-    unless overridden; ``threads`` and ``cpus`` as in :func:`~taichi_shock.engine.backend.init_taichi`,
-    e.g. ``cpus=[0]``: one thread pinned to CPU 0, the fastest for small scenes)."""
+    unless overridden; ``threads`` and ``cpus`` as in
+    :func:`~taichi_shock.engine.backend.init_taichi`, e.g. ``cpus=[0]``: one thread pinned to
+    CPU 0, the fastest for small scenes). ``health=False`` leaves the health check out (and
+    the contact pass's overlap tracking: the engine's kernels as before it)."""
 
     def __init__(self, scene: Scene, *, arch: str | None = None, precision: str | None = None,
-                 threads: int | None = None, capacity: int | None = None, cpus=None):
+                 threads: int | None = None, capacity: int | None = None, cpus=None,
+                 health: bool = True):
         import taichi as ti
 
         from taichi_shock.domain.inflow import InflowInserter
         from taichi_shock.domain.ledger import ParticleLedger
         from taichi_shock.domain.outflow import OutflowRemover
-        from taichi_shock.engine.dem import DEMEngine
         from taichi_shock.engine.geometry import Box
         from taichi_shock.engine.state import ParticleState
-        from taichi_shock.physics.forces import GasForces
 
         self.scene = scene
         self.params: NondimParameters = nondimensionalize(scene)
@@ -106,9 +118,10 @@ class Simulation:
         buffer = 2.0 * scene.inflow.batch_width_d + 2.0
         self.box = Box(lower=(p.x_in - buffer, -w / 2, -w / 2), upper=(p.x_out + 2.0, w / 2, w / 2),
                        periodic=(False, True, True))
-        self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
-                             skin=scene.numerics.neighbor_skin_d)
-        self.gas = GasForces(self.state, p, scene.forces) if scene.forces.any else None
+        self._health_on = bool(health)
+        self.max_overlap_d = scene.numerics.max_overlap_d
+        self.capacity_grown = 0  # times the storage grew
+        self._build_engines()
         self.inflow = InflowInserter(
             x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
             batch_width=scene.inflow.batch_width_d, mc_sweeps=scene.inflow.mc_sweeps,
@@ -136,6 +149,45 @@ class Simulation:
         self._builds_before = 0  # neighbour list builds of earlier legs
 
     # ---------------------------------------------------------------- set-up
+    def _build_engines(self) -> None:
+        """The DEM engine, gas forces and health check over ``self.state``."""
+        from taichi_shock.engine.dem import DEMEngine
+        from taichi_shock.engine.health import HealthCheck
+        from taichi_shock.physics.forces import GasForces
+
+        p, scene = self.params, self.scene
+        # the contact pass keeps its running maximum overlap for the health check
+        self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
+                             skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on)
+        self.gas = GasForces(self.state, p, scene.forces) if scene.forces.any else None
+        self.health = (HealthCheck(self.state, self.dem.forces.max_overlap_seen)
+                       if self._health_on else None)
+
+    def grow(self, needed: int, exact: bool = False) -> None:
+        """Make room for at least ``needed`` particles: copy the state into larger storage
+        (``GROWTH`` times the current, or ``needed`` plus a margin; ``exact``: ``needed``)
+        and rebuild the engines over it. Slots, ids and every per-particle field are kept."""
+        from taichi_shock.engine.state import ParticleState
+
+        if needed <= self.capacity:
+            return
+        new_cap = int(needed) if exact else max(int(math.ceil(GROWTH * self.capacity)),
+                                                 int(needed) + 64)
+        old = self.state
+        arrays = old.to_numpy(only_active=False)
+        state = ParticleState(new_cap, old.dtype, force_components=old.force_components)
+        state.load_numpy(arrays, next_id=old.next_id)
+        self._builds_before += self.dem.rebuilds
+        self.state = state
+        self.capacity = new_cap
+        self.capacity_grown += 1
+        self._build_engines()  # its list is built on the next compute_forces()
+
+    def _add_particles(self, pos: np.ndarray, vel: np.ndarray) -> None:
+        if self.state.n + len(pos) > self.capacity:
+            self.grow(self.state.n + len(pos))
+        self.state.add(pos, vel)
+
     def expected_capacity(self) -> int:
         """Particles the domain holds at most (downstream at phie), times the safety factor."""
         p, s = self.params, self.scene
@@ -149,7 +201,7 @@ class Simulation:
         if self._initialised:
             return
         pos, vel = self.inflow.initial_fill(self.params.x_in, self.params.x_out)
-        self.state.add(pos, vel)
+        self._add_particles(pos, vel)
         if self.gas is not None:
             self.gas.prime()  # iu history starts now, also for particles placed behind the shock
         self.ledger.record_inserted(len(pos))
@@ -157,6 +209,7 @@ class Simulation:
         self.refresh_voronoi()
         self.ledger.check(self.state, self.compute_forces())
         self._initialised = True
+        self.check_health()
 
     def add_observer(self, name: str, trigger: Trigger, fn: Callable[[Simulation], None]) -> None:
         self.observers.append(Observer(name, trigger, fn))
@@ -190,6 +243,9 @@ class Simulation:
         self.step_count += 1
         self.particle_steps += self.state.n
         self.time += self.params.dt
+        if self.health is not None and self._health_due():
+            with self.timer("dem"):
+                self.check_health()
         for obs in self.observers:
             if obs.trigger(self.step_count):
                 with self.timer("voronoi" if obs.name == "voronoi" else "observers"):
@@ -203,12 +259,94 @@ class Simulation:
         if removed:
             self.state.compact()
         if len(pos):
-            self.state.add(pos, vel)
+            self._add_particles(pos, vel)
         if removed or len(pos):
             self.dem.invalidate()
         self.ledger.record(inserted=len(pos), deleted=removed)
         if check:
             self.ledger.check(self.state)
+
+    # ---------------------------------------------------------------- health
+    def _health_due(self) -> bool:
+        from taichi_shock.engine.health import HealthCheck
+
+        k = self.step_count
+        return k % HealthCheck.EVERY == 0 or any(o.trigger(k) for o in self.observers)
+
+    def check_health(self):
+        """Run the health check now (:mod:`taichi_shock.engine.health`); raise
+        :class:`~taichi_shock.engine.health.SimulationHealthError` naming the step, a
+        particle id and the likely cause when the state fails it. Returns the report (None
+        when the check is off)."""
+        from taichi_shock.engine.health import SimulationHealthError, worst_overlap_pair
+
+        if self.health is None:
+            return None
+        rep = self.health.check(self.step_count)
+        if rep.bad_slot >= 0:
+            i = rep.bad_slot
+            pid = int(self.state.pid[i])
+            x = np.array([float(c) for c in self.state.position[i]])
+            v = np.array([float(c) for c in self.state.velocity[i]])
+            what = "position" if not np.isfinite(x).all() else "velocity"
+            raise SimulationHealthError(
+                self.step_count, pid, "non-finite", float("nan"),
+                f"non-finite {what} (x = {_vec(x)}, v = {_vec(v)} in d, a0)",
+                self._likely_cause(rep))
+        if rep.max_overlap > self.max_overlap_d:
+            a = self.state.to_numpy(only_active=True, fields=("position", "velocity", "pid"))
+            pid, now = worst_overlap_pair(a["position"], a["pid"], self.params.width)
+            if pid >= 0:
+                named = f"this particle is in the deepest contact now, {now:.3g} d"
+            else:  # the pair has passed through each other: name the fastest particle
+                speed = np.nan_to_num(np.linalg.norm(a["velocity"], axis=1), nan=np.inf)
+                k = int(np.argmax(speed))
+                pid = int(a["pid"][k])
+                named = (f"no contact now; this is the fastest particle, "
+                         f"{speed[k] * self.params.scales.velocity_m_s:.4g} m/s")
+            since = self.health.last.step if self.health.last is not None else 0
+            raise SimulationHealthError(
+                self.step_count, pid, "overlap", rep.max_overlap,
+                f"a contact overlap of {rep.max_overlap:.3g} d was met between steps {since} "
+                f"and {self.step_count}, beyond numerics.max_overlap_d = "
+                f"{self.max_overlap_d:g} d ({named})", self._likely_cause(rep))
+        self.health.last = rep
+        return rep
+
+    def _likely_cause(self, rep) -> str:
+        """The time step against the Hertz contact time at the relative speed met."""
+        from taichi_shock.engine.health import STEPS_PER_CONTACT_MIN, hertz_impact_speed
+
+        p, n = self.params, self.scene.numerics
+        a0 = p.scales.velocity_m_s
+        how = "from the overlap met"
+        v = hertz_impact_speed(rep.max_overlap, p.contact)
+        if not math.isfinite(v) and self.health.last is not None:
+            last = self.health.last
+            v = hertz_impact_speed(last.max_overlap, p.contact)
+            how = f"from the overlap met before step {last.step}"
+            if not (math.isfinite(v) and v > 0) and last.max_speed > 0:
+                v, how = 2.0 * last.max_speed, f"twice the largest speed at step {last.step}"
+        designed = (f"numerics.impact_speed_m_s = {n.impact_speed_m_s:g} m/s"
+                    if n.impact_speed_m_s else f"u0 - u1 = {p.impact_speed * a0:.4g} m/s")
+        fix = ("lower numerics.dt_s (or numerics.dt_contact_fraction), or set "
+               "numerics.impact_speed_m_s to the fastest impacts")
+        if not (math.isfinite(v) and v > 0):
+            return (f"the time step dt = {p.dt_s:.3g} s is likely too large for the impacts "
+                    f"met (it was chosen for impacts at {designed}), or the state was loaded "
+                    f"from a bad restart; {fix}")
+        t_c = p.contact.contact_time(v)
+        steps = t_c / p.dt
+        tc_s = t_c * p.scales.time_s
+        if steps < STEPS_PER_CONTACT_MIN:
+            return (f"the time step: impacts at about {v * a0:.4g} m/s ({how}) last "
+                    f"t_c = {tc_s:.3g} s, only {steps:.2g} steps of dt = {p.dt_s:.3g} s (a "
+                    f"contact needs at least {STEPS_PER_CONTACT_MIN:g}; dt was chosen for "
+                    f"impacts at {designed}); {fix}")
+        return (f"impacts at about {v * a0:.4g} m/s ({how}; t_c = {tc_s:.3g} s = "
+                f"{steps:.3g} steps, resolved) press the particles deeper than the limit: "
+                "they are too soft for these impacts (particles.youngs_modulus_pa), or "
+                "raise numerics.max_overlap_d")
 
     def refresh_voronoi(self, full: bool = False) -> None:
         self.voronoi.refresh(self.state, full=full)
@@ -296,12 +434,15 @@ class Simulation:
             "wall_s": self._wall_before + time.perf_counter() - self._t_created,
             "particle_steps": self.particle_steps,
             "list_builds": self._builds_before + self.dem.rebuilds,
+            "capacity": self.capacity,
         }
         # Rebuild neighbour lists here as a resumed run will, so both continue identically.
         self.dem.invalidate()
         return arrays, meta
 
     def load_state_dict(self, arrays: dict[str, np.ndarray], meta: dict) -> None:
+        n = len(arrays["position"])
+        self.grow(max(n, int(meta.get("capacity", 0))), exact=True)  # storage that grew
         self.state.load_numpy(arrays, next_id=int(meta["next_id"]))
         self.step_count = int(meta["step"])
         self.time = float(meta["time"])
@@ -317,3 +458,8 @@ class Simulation:
         self.dem.invalidate()
         self._initialised = True
         self.ledger.check(self.state)
+        self.check_health()  # a bad restart stops here
+
+
+def _vec(a: np.ndarray) -> str:
+    return "(" + ", ".join(f"{float(c):.4g}" for c in a) + ")"

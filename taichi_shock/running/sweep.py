@@ -7,8 +7,14 @@
 Each scene runs in its own folder ``OUT/<scene name>`` as a separate ``taichi-shock run``
 process (a crash of one run cannot take a worker, or the others, down). Running the same
 sweep again skips finished runs (their ``summary.json`` exists), resumes interrupted ones
-from their latest checkpoint, and restarts those that never wrote one. With no scheduler
-address, a ``LocalCluster`` sized to this machine is started (one worker per
+from their latest checkpoint, and restarts those that never wrote one. A run that failed
+(summary.json ``"status": "failed"``) is reported as failed again without rerunning while
+its scene is unchanged, and rerun from the start once the scene file changed.
+
+Before anything starts, :func:`check_sweep` refuses (exit 2) a sweep in which two scenes
+share a name (they would share a folder), and one whose folder ``OUT/<name>`` exists, is
+not empty and is not a run folder of this program (it is never replaced). With no
+scheduler address, a ``LocalCluster`` sized to this machine is started (one worker per
 ``threads_per_run`` cores).
 """
 
@@ -23,20 +29,73 @@ from pathlib import Path
 from typing import Any
 
 from taichi_shock.io.checkpoint import list_checkpoints
+from taichi_shock.running.runner import int_arg, is_run_folder, steps_arg
 from taichi_shock.running.scene import SceneError, load_scene
 
 
+class SweepError(ValueError):
+    """The sweep cannot start; ``problems`` holds one line per problem."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        super().__init__("\n".join(problems))
+
+
+def check_sweep(scenes: list[str], out_dir: str | Path) -> list[str]:
+    """Problems that stop the whole sweep before it starts: two scenes of one name (one
+    folder for both), or a folder ``OUT/<name>`` that holds something other than a run of
+    this program. Invalid scene files are not listed here (:func:`run_one` reports them)."""
+    out = Path(out_dir)
+    by_name: dict[str, list[str]] = {}
+    for s in scenes:
+        try:
+            name = load_scene(s).name
+        except SceneError:
+            continue
+        by_name.setdefault(name, []).append(str(s))
+    problems = []
+    for name, files in by_name.items():
+        if len(files) > 1:
+            problems.append(f"scene.name {name!r} is used by {len(files)} scenes "
+                            f"({', '.join(files)}); each run needs its own folder "
+                            f"{out / name}: give each scene its own name")
+    for name, files in by_name.items():
+        run_dir = out / name
+        if run_dir.exists() and (not run_dir.is_dir() or (any(run_dir.iterdir())
+                                                          and not is_run_folder(run_dir))):
+            problems.append(f"{run_dir} (for {files[0]}) exists and is not a taichi_shock run "
+                            "folder; it is never replaced: move it or choose another --out")
+    return problems
+
+
 def plan_run(scene_path: str, out_dir: Path) -> tuple[str, Path, list[str]]:
-    """(name, run folder, extra CLI flags) for one scene: skip, resume, overwrite or new."""
+    """(name, run folder, extra CLI flags) for one scene: skip, resume, overwrite or new;
+    ``["FAILED", reason]`` for a run that failed with this very scene, ``["REFUSED",
+    why]`` for a folder that is not a run folder."""
     scene = load_scene(scene_path)
     run_dir = out_dir / scene.name
-    if (run_dir / "summary.json").exists():
-        return scene.name, run_dir, ["SKIP"]
+    summary_file = run_dir / "summary.json"
+    if summary_file.exists():
+        summary = json.loads(summary_file.read_text())
+        if summary.get("status") != "failed":
+            return scene.name, run_dir, ["SKIP"]
+        if _same_scene(run_dir, scene):
+            return scene.name, run_dir, ["FAILED", str(summary.get("reason"))]
+        return scene.name, run_dir, ["--overwrite"]  # the scene was changed: run it anew
+    if run_dir.exists() and any(run_dir.iterdir()) and not is_run_folder(run_dir):
+        return scene.name, run_dir, ["REFUSED", f"{run_dir} is not a taichi_shock run folder"]
     if list_checkpoints(run_dir / "checkpoints"):
         return scene.name, run_dir, ["--resume"]
     if run_dir.exists() and any(run_dir.iterdir()):
         return scene.name, run_dir, ["--overwrite"]
     return scene.name, run_dir, []
+
+
+def _same_scene(run_dir: Path, scene) -> bool:
+    try:
+        return load_scene(run_dir / "scene.toml").to_dict() == scene.to_dict()
+    except SceneError:
+        return False
 
 
 def run_one(scene_path: str, out_dir: str, threads: int | None = None,
@@ -51,6 +110,9 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
         summary = json.loads((run_dir / "summary.json").read_text())
         return {"scene": name, "status": "skipped", "out_dir": str(run_dir),
                 "wall_s": summary.get("wall_s")}
+    if flags and flags[0] in ("FAILED", "REFUSED"):
+        return {"scene": name, "status": "failed", "out_dir": str(run_dir),
+                "error": flags[1], "rerun": False}
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "taichi_shock.cli", "run", scene_path, "--out", str(run_dir),
            "--no-progress", *flags, *extra]
@@ -70,6 +132,13 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
     res = {"scene": name, "status": status, "returncode": proc.returncode,
            "out_dir": str(run_dir), "wall_s": time.perf_counter() - t0, "log": str(log),
            "resumed": "--resume" in flags}
+    if proc.returncode != 0:
+        try:
+            summary = json.loads((run_dir / "summary.json").read_text())
+            if summary.get("status") == "failed":
+                res["error"] = summary.get("reason")
+        except (OSError, ValueError):
+            pass
     if proc.returncode == 0 and proc.stdout.strip():
         try:
             res["summary"] = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -88,9 +157,14 @@ def local_cluster(threads_per_run: int):
 
 def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str | None = None,
           threads_per_run: int | None = None, extra: tuple[str, ...] = ()) -> list[dict]:
-    """Run every scene; returns one result per scene (status done/skipped/failed/invalid)."""
+    """Run every scene; returns one result per scene (status done/skipped/failed/invalid).
+    Raises :class:`SweepError` before starting anything when :func:`check_sweep` finds a
+    problem."""
     from dask.distributed import Client, as_completed
 
+    problems = check_sweep([str(s) for s in scenes], out_dir)
+    if problems:
+        raise SweepError(problems)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     threads = threads_per_run or min(2, os.cpu_count() or 1)
@@ -122,8 +196,10 @@ def register(sub) -> None:
     p.add_argument("--scheduler", help="address of an existing dask scheduler (default: a "
                    "LocalCluster sized to this machine)")
     p.add_argument("--out", default="runs/sweep", help="folder for the runs (runs/sweep)")
-    p.add_argument("--threads-per-run", type=int, help="CPU threads per run (default 2)")
-    p.add_argument("--steps", type=int, help="override every run's length in steps")
+    p.add_argument("--threads-per-run", type=int_arg("--threads-per-run", 1, 4096),
+                   metavar="N", help="CPU threads per run (default 2)")
+    p.add_argument("--steps", type=steps_arg("--steps"), metavar="N",
+                   help="override every run's length in steps (>= 1)")
     p.set_defaults(func=cmd_sweep)
 
 
@@ -134,11 +210,16 @@ def cmd_sweep(args) -> int:
             load_scene(s)
         except SceneError as exc:
             bad += [f"{exc.source}: {line}" for line in exc.problems]
+    bad += [f"taichi-shock sweep: {line}" for line in check_sweep(args.scenes, args.out)]
     if bad:
         print("\n".join(bad), file=sys.stderr)
         return 2
     extra = ("--steps", str(args.steps)) if args.steps else ()
-    results = sweep(args.scenes, args.out, args.scheduler, args.threads_per_run, extra)
+    try:
+        results = sweep(args.scenes, args.out, args.scheduler, args.threads_per_run, extra)
+    except SweepError as exc:  # the folders changed since the check above
+        print("\n".join(f"taichi-shock sweep: {p}" for p in exc.problems), file=sys.stderr)
+        return 2
     failed = [r for r in results if r["status"] == "failed"]
     print(json.dumps({"runs": len(results), "failed": len(failed),
                       "skipped": sum(r["status"] == "skipped" for r in results)}))
