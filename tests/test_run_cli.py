@@ -74,7 +74,7 @@ def test_summary_and_json_line(tiny_run):
         n = led.attrs["count"]
         assert np.all(led["inserted"][:n] - led["deleted"][:n] == led["active"][:n])
     assert (out / "scene.toml").exists()
-    # issue 5: each particle's force components in the outputs, for diagnosis
+    # each particle's force components in the outputs, for diagnosis
     from taichi_shock.io.hdf5 import read_snapshot
 
     snap = read_snapshot(out / "run.h5")

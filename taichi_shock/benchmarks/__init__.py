@@ -1,0 +1,1 @@
+"""The benchmarks behind `taichi-shock bench` and `taichi-shock collide`."""

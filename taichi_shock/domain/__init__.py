@@ -1,0 +1,1 @@
+"""The shock-attached domain: inflow, outflow, ledger, hard-sphere sampling, Voronoi volumes."""

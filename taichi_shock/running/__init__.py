@@ -1,0 +1,1 @@
+"""Running a scene: scene file and validation, Simulation and its step, the runner, sweeps."""

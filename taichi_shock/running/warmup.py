@@ -1,4 +1,4 @@
-"""Warm-up until statistically stationary, then sampling (issue 8).
+"""Warm-up until statistically stationary, then sampling.
 
 The run starts from a uniform bed at phi0 moving at u0, so the downstream region first has to
 compact and relax. Statistics are sampled only once the run is stationary by this criterion:

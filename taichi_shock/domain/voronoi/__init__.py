@@ -1,0 +1,1 @@
+"""Voronoi volume fractions: backend interface, Voro++ on the host, Taichi backend, refresh."""
