@@ -84,12 +84,13 @@ def test_unknown_monte_carlo_backend_is_refused_by_name():
         InflowInserter(X_IN, 8.0, 0.1, 1.0, mc_backend="cuda")
 
 
-def test_taichi_monte_carlo_depends_only_on_the_generator(cpu64):
+@pytest.mark.parametrize("backend", ["taichi", "taichi-parallel"])
+def test_taichi_monte_carlo_depends_only_on_the_generator(cpu64, backend):
     """Same generator state, same batch (what resuming from a checkpoint relies on)."""
     a = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=3.0, mc_sweeps=6, rng=4,
-                       mc_backend="taichi")
+                       mc_backend=backend)
     b = InflowInserter(X_IN, 8.0, 0.1, 1.0, batch_width=3.0, mc_sweeps=6, rng=4,
-                       mc_backend="taichi")
+                       mc_backend=backend)
     pa, _ = a.initial_fill(X_IN, X_IN + 6.0)
     pb, _ = b.initial_fill(X_IN, X_IN + 6.0)
     np.testing.assert_array_equal(pa, pb)
@@ -236,8 +237,9 @@ RUNS = {0.05: (1200.0, 11), 0.10: (420.0, 12)}
                                          for be in MC_BACKENDS],
                 ids=lambda p: f"{p[0]}-{p[1]}")
 def run(request):
-    """Each inflow volume fraction with each Monte Carlo backend (the NumPy checkerboard and
-    the Taichi kernel that simulations on the CPU use)."""
+    """Each inflow volume fraction with each Monte Carlo backend (the NumPy checkerboard, the
+    serial Taichi kernel that simulations on the CPU use, and the parallel checkerboard that
+    they use on a GPU)."""
     phi0, backend = request.param
     length, seed = RUNS[phi0]
     return _stream_run(phi0, length, seed, backend)
@@ -346,7 +348,7 @@ def test_count_fluctuations_are_those_of_the_equilibrium_fluid(run):
 def test_phi030_is_supported_without_layering(backend):
     """The densest supported inflow: no overlaps, flat seams, contact value of the
     equilibrium fluid (host-driven: the inserter's own seam layer)."""
-    if backend == "taichi":
+    if backend != "numpy":
         init_taichi("cpu", "f64")
     phi0, w = 0.30, 12.0
     ins = InflowInserter(X_IN, w, phi0, 1.0, batch_width=5.0, mc_sweeps=30, rng=5,

@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """DEM throughput of the bench workload against the GPU's chunk length (benchmark, not a
-test): ``VerletList.GPU_CHUNK`` slots per chunk, one GPU thread per chunk.
+test): ``VerletList.GPU_CHUNK`` slots per chunk, one GPU thread per chunk (by default the
+length follows the capacity, :func:`taichi_shock.engine.verlet.gpu_chunk`; the sweep fixes
+it to each value in turn, and the row of the default rule is marked).
 
     python tools/gpu_chunk_sweep.py --particles 1000000 --steps 500 --chunks 4 8 16 32 \\
         [--arch cuda] [--json]
@@ -43,8 +45,11 @@ def main(argv=None) -> int:
     from taichi_shock.engine.backend import init_taichi
     from taichi_shock.engine.verlet import VerletList
 
+    from taichi_shock.engine.verlet import gpu_chunk
+
     arch = init_taichi(a.arch, "f64")
     workload = bench_workload(a.particles)
+    rule = gpu_chunk(int(workload.positions_d.shape[0]))  # bench_engine: capacity = n
     rows, first = [], None
     default = VerletList.GPU_CHUNK
     try:
@@ -66,7 +71,8 @@ def main(argv=None) -> int:
             rows.append({"chunk": chunk, "slots_per_chunk": eng.nlist.chunk,
                          "particle_steps_per_s": eng.state.n * a.steps / wall,
                          "wall_s": wall, "rebuilds": eng.rebuilds,
-                         "end_state_equals_first": same})
+                         "end_state_equals_first": same,
+                         "default_rule": chunk == rule})
     finally:
         VerletList.GPU_CHUNK = default
     out = {"arch": arch, "particles": int(workload.positions_d.shape[0]), "steps": a.steps,
@@ -78,7 +84,8 @@ def main(argv=None) -> int:
         for r in rows:
             print(f"  chunk {r['chunk']:4d} ({r['slots_per_chunk']} slots): "
                   f"{r['particle_steps_per_s']:.4g} particle-steps/s, {r['rebuilds']} builds, "
-                  f"end state {'equal' if r['end_state_equals_first'] else 'DIFFERENT'}")
+                  f"end state {'equal' if r['end_state_equals_first'] else 'DIFFERENT'}"
+                  f"{' (the default rule)' if r['default_rule'] else ''}")
     return 0 if all(r["end_state_equals_first"] for r in rows) else 1
 
 

@@ -62,7 +62,7 @@ MIN_DISTANCE = 1.0 + 1e-9
 
 _CELL_MIN = 1.0 + 1e-6  # checkerboard cell width: > MIN_DISTANCE with room for rounding
 
-MC_BACKENDS = ("numpy", "taichi")
+MC_BACKENDS = ("numpy", "taichi", "taichi-parallel")
 """Implementations of the Monte Carlo sweeps (:func:`mc_sweeps`)."""
 
 
@@ -294,8 +294,11 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: Slab, sweeps: int,
     ``backend``: ``"numpy"`` (this function, any arch) or ``"taichi"``: the same chain with a
     random sequential visiting order instead of the checkerboard, as one serial Taichi kernel
     on an initialised CPU runtime (:mod:`taichi_shock.domain.hard_spheres_taichi`, ~16x
-    faster at the inflow's sizes). Both draw every random number from ``rng``. ``tally``:
-    the plain sweeps' trial moves are added to it.
+    faster at the inflow's sizes), or ``"taichi-parallel"``: this checkerboard on the Taichi
+    device, one colour's cells in parallel (any arch, a GPU's; its per-cell draws come from
+    a counter-based hash seeded from ``rng``, so it is another chain with the same
+    equilibrium). All depend only on ``rng``'s state. ``tally``: the plain sweeps' trial
+    moves are added to it.
     """
     if backend not in MC_BACKENDS:
         raise ValueError(f"mc backend must be one of {MC_BACKENDS}, got {backend!r}")
@@ -309,11 +312,12 @@ def mc_sweeps(free: np.ndarray, fixed: np.ndarray, slab: Slab, sweeps: int,
         fixed = fixed[near]
     # internal coordinates: y, z in [0, W); x in [0, L) when periodic, else as given
     q = slab.to_tree_coords(np.concatenate([free, fixed]))
-    if backend == "taichi":
-        from taichi_shock.domain.hard_spheres_taichi import mc_sweeps_taichi
+    if backend in ("taichi", "taichi-parallel"):
+        from taichi_shock.domain import hard_spheres_taichi as hst
 
-        q, step, acc, counts = mc_sweeps_taichi(q, n_free, slab, _mc_grid(slab), int(sweeps),
-                                                rng, step, adapt, target, jumps, MIN_DISTANCE)
+        run = hst.mc_sweeps_taichi if backend == "taichi" else hst.mc_sweeps_taichi_parallel
+        q, step, acc, counts = run(q, n_free, slab, _mc_grid(slab), int(sweeps), rng, step,
+                                   adapt, target, jumps, MIN_DISTANCE)
         if tally is not None:
             tally.attempted += counts[0]
             tally.accepted += counts[1]

@@ -19,18 +19,18 @@ def _mark_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti
 def _remove_beyond(pos: ti.template(), active: ti.template(), n: ti.i32, x_cut: ti.f64,
                    x_due: ti.f64) -> ti.i32:
     """If any active particle is beyond x_due, mark every one beyond x_cut inactive (as
-    _mark_beyond); returns how many were marked. One launch: a parallel count, then (only
-    when due, rarely) a serial marking pass."""
+    _mark_beyond); returns how many were marked. One launch of two parallel passes: the
+    count beyond x_due, then the marking, whose slots skip it unless that count is > 0
+    (the marks and their count do not depend on the order of the slots)."""
     due = 0
     for i in range(n):
         if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_due:
             due += 1
     c = 0
-    if due > 0:
-        for i in range(n):
-            if active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
-                active[i] = 0
-                c += 1
+    for i in range(n):
+        if due > 0 and active[i] == 1 and ti.cast(pos[i][0], ti.f64) > x_cut:
+            active[i] = 0
+            c += 1
     return c
 
 

@@ -80,6 +80,10 @@ class CellSort:
         self.block_sum = ti.field(ti.i32, nblocks + 1)
         self.cell_of = ti.field(ti.i32, cap)
         self.order = ti.field(ti.i32, cap)
+        # the stable compaction's flags and their exclusive scan (its destinations)
+        self.keep = ti.field(ti.i32, cap)
+        self.keep_dest = ti.field(ti.i32, cap + 1)
+        self.keep_block_sum = ti.field(ti.i32, (cap + self.SCAN_BLOCK - 1) // self.SCAN_BLOCK + 1)
         # one scratch buffer per permuted field
         self._pairs = []
         for f in state.per_particle_fields().values():
@@ -285,6 +289,41 @@ class CellSort:
         self._scatter_func(n)
         self._permute_func(n)
         return self.cell_start[self.ncell]
+
+    # ------------------------------------------------------------------ compaction
+    def compact_state(self) -> int:
+        """Remove the holes of the state (slots in [0, n) with ``active`` 0), keeping the
+        order of the survivors; returns the number removed. A parallel stable compaction:
+        the exclusive scan of the active flags gives each survivor its new slot, every
+        per-particle field goes to its scratch buffer there and back into [0, n_active);
+        the slots [n_active, n) keep their data with ``active`` 0. The same slots, bit for
+        bit, as the serial :meth:`ParticleState.compact
+        <taichi_shock.engine.state.ParticleState.compact>`, in four parallel passes."""
+        st = self.state
+        if st.n == 0:
+            return 0
+        new_n = int(self._compact_kernel(st.n))
+        removed = st.n - new_n
+        st.n = new_n
+        return removed
+
+    @ti.kernel
+    def _compact_kernel(self, n: ti.i32) -> ti.i32:
+        for i in range(n):
+            self.keep[i] = ti.select(self.state.active[i] == 1, 1, 0)
+        self._exclusive_scan(self.keep, self.keep_block_sum, self.keep_dest, n)
+        for i in range(n):
+            if self.keep[i] == 1:
+                d = self.keep_dest[i]
+                for pair in ti.static(self._pairs):
+                    pair[1][d] = pair[0][i]
+        for k in range(self.keep_dest[n]):
+            for pair in ti.static(self._pairs):
+                pair[0][k] = pair[1][k]
+        for i in range(n):
+            if i >= self.keep_dest[n]:
+                self.state.active[i] = 0
+        return self.keep_dest[n]
 
     # ------------------------------------------------------------------ neighbour cells
     @ti.func

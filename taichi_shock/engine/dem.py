@@ -96,6 +96,15 @@ class DEMEngine(PooledSteps):
         :meth:`first_half`: the next :meth:`compute_forces` rebuilds."""
         self._valid = False
 
+    def compact(self) -> int:
+        """Remove the state's holes (stable, in parallel: :meth:`CellSort.compact_state
+        <taichi_shock.engine.cells.CellSort.compact_state>`, the same slots as
+        ``state.compact()``); invalidates the list when any went. Returns how many."""
+        removed = self.nlist.compact_state()
+        if removed:
+            self.invalidate()
+        return removed
+
     def compute_forces(self) -> None:
         """Rebuild the list if needed, then ``state.force = contact forces`` (and
         ``state.f_contact`` when the state keeps components)."""

@@ -23,6 +23,27 @@ from taichi_shock.engine.geometry import Box
 from taichi_shock.engine.schedule import PooledRebuild, pool_workers, resolve_schedule
 
 
+GPU_MIN_CHUNKS = 4 * 132 * 64
+"""Chunks (one GPU thread each in the drift's bounds and the check) a list keeps at least
+when the capacity allows: 4 x the SM count x the warps an SM holds, on an H100 (132 SMs, 64
+warps each): 33,792."""
+
+GPU_CHUNK_RANGE = (4, 16)
+"""The shortest and longest chunks :func:`gpu_chunk` picks."""
+
+
+def gpu_chunk(capacity: int) -> int:
+    """Slots per chunk on a GPU for a state of ``capacity`` slots: the largest power of two in
+    :data:`GPU_CHUNK_RANGE` that leaves at least :data:`GPU_MIN_CHUNKS` chunks, else the
+    shortest. 4 up to 270k slots (the paper's 135k-270k particles: 34k-68k threads), 8 up
+    to 540k, 16 from 1.08e6 (62,500 threads at 1e6). The CPU's chunks do not follow it."""
+    lo, hi = GPU_CHUNK_RANGE
+    c = lo
+    while 2 * c <= hi and int(capacity) // (2 * c) >= GPU_MIN_CHUNKS:
+        c *= 2
+    return c
+
+
 class NeighborOverflowError(RuntimeError):
     """A neighbour structure could not hold every neighbour and could not grow."""
 
@@ -45,9 +66,9 @@ class VerletList(PooledRebuild, RebuildCriterion, CellSort):
     RUN_CHUNK = 64
     """Slots per chunk of the lists that ``DEMEngine.run`` builds on the CPU (at least
     ``chunk``)."""
-    GPU_CHUNK = 16
-    """Slots per chunk on a GPU (one thread walks a chunk: 16 gives 62,500 threads at 1e6
-    particles); not yet measured on a GPU, ``tools/gpu_chunk_sweep.py`` compares values."""
+    GPU_CHUNK = None
+    """Slots per chunk on a GPU: None (default) follows the capacity (:func:`gpu_chunk`); an
+    int fixes it (``tools/gpu_chunk_sweep.py`` compares values)."""
 
     def __init__(self, state, box: Box, cutoff: float = 1.0, skin: float = 0.1,
                  max_neighbors: int = 16, slab_cells: int = 4, chunk: int | None = None,
@@ -64,7 +85,7 @@ class VerletList(PooledRebuild, RebuildCriterion, CellSort):
         arch_is_cuda = ti.lang.impl.current_cfg().arch == ti.cuda
         if chunk is None:
             if arch_is_cuda:
-                chunk = int(self.GPU_CHUNK)
+                chunk = int(self.GPU_CHUNK or gpu_chunk(state.capacity))
             else:
                 # Taichi's CPU backend runs a loop of <= 512 iterations whose bound is read
                 # from a field on one thread: keep more than 1024 chunks when the state allows
