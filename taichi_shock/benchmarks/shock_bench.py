@@ -46,12 +46,13 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
     from taichi_shock.engine.backend import compile_settings, cpu_settings
     from taichi_shock.running.simulation import PhaseTimer, Simulation
 
-    sim = Simulation(scene, arch=arch, threads=threads, precision=precision, health=True)
+    sim = Simulation(scene, arch=arch, threads=threads, precision=precision, health=True,
+                     profile=True)
     bed = load_bed(sim, checkpoint, form_steps)
     sim.run(warmup)
     import taichi as ti
 
-    sim.timer = PhaseTimer(sync=ti.sync if sim.arch == "cuda" else None)
+    sim.timer = PhaseTimer(sync=sim.timer.sync)  # profile: synchronised on a GPU
     ps0, builds0, s0 = sim.particle_steps, sim.dem.rebuilds, sim.step_count
     if sim.arch == "cuda":
         ti.sync()

@@ -91,11 +91,21 @@ class Simulation:
     unless overridden; ``threads`` and ``cpus`` as in
     :func:`~taichi_shock.engine.backend.init_taichi`, e.g. ``cpus=[0]``: one thread pinned to
     CPU 0, the fastest for small scenes). ``health=False`` leaves the health check out (and
-    the contact pass's overlap tracking: the engine's kernels as before it)."""
+    the contact pass's overlap tracking: the engine's kernels as before it).
+
+    ``profile``: the phase timers synchronise the device at the end of every phase, so that
+    each phase's seconds are its own (on a GPU: a host round trip per phase and step; off by
+    default, the phases' seconds are then launch times there). ``schedule``: the DEM
+    engine's launches (:func:`~taichi_shock.engine.schedule.resolve_schedule`: "auto",
+    "plain" — on the CPU exactly the launches a GPU takes — or "pooled").
+    ``inflow_backend``: the inflow's Monte Carlo
+    (:data:`~taichi_shock.domain.hard_spheres.MC_BACKENDS`; "auto": the serial "taichi"
+    kernel on the CPU, the parallel "taichi-parallel" checkerboard on a GPU)."""
 
     def __init__(self, scene: Scene, *, arch: str | None = None, precision: str | None = None,
                  threads: int | None = None, capacity: int | None = None, cpus=None,
-                 health: bool = True):
+                 health: bool = True, profile: bool = False, schedule: str = "auto",
+                 inflow_backend: str = "auto"):
         import taichi as ti
 
         from taichi_shock.domain.inflow import InflowInserter
@@ -119,13 +129,15 @@ class Simulation:
         self.box = Box(lower=(p.x_in - buffer, -w / 2, -w / 2), upper=(p.x_out + 2.0, w / 2, w / 2),
                        periodic=(False, True, True))
         self._health_on = bool(health)
+        self.schedule = schedule
         self.max_overlap_d = scene.numerics.max_overlap_d
         self.capacity_grown = 0  # times the storage grew
         self._build_engines()
         self.inflow = InflowInserter(
             x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
             batch_width=scene.inflow.batch_width_d, mc_sweeps=scene.inflow.mc_sweeps,
-            rng=self.rng, mc_backend="taichi" if self.arch == "cpu" else "numpy")
+            rng=self.rng, mc_backend=(inflow_backend if inflow_backend != "auto" else
+                                      "taichi" if self.arch == "cpu" else "taichi-parallel"))
         # batch deletions, looked for every 8th step (docs/boundaries.md)
         self.outflow = OutflowRemover(p.x_out, slack=1.5, check_every=8)
         self.ledger = ParticleLedger()
@@ -134,7 +146,8 @@ class Simulation:
                                              outside_value=p.phi0, policy=vc.refresh,
                                              tolerance_d=vc.tolerance_d, slab_d=vc.slab_d,
                                              reach_d=vc.reach_d, full_every=vc.full_every)
-        self.timer = PhaseTimer(sync=ti.sync if self.arch == "cuda" else None)
+        self.profile = bool(profile)
+        self.timer = PhaseTimer(sync=ti.sync if self.profile and self.arch != "cpu" else None)
         self.observers: list[Observer] = []
         self.step_count = 0
         self.particle_steps = 0  # particle-steps advanced by this object (throughput)
@@ -158,7 +171,8 @@ class Simulation:
         p, scene = self.params, self.scene
         # the contact pass keeps its running maximum overlap for the health check
         self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
-                             skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on)
+                             skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on,
+                             schedule=self.schedule)
         self.gas = GasForces(self.state, p, scene.forces) if scene.forces.any else None
         self.health = (HealthCheck(self.state, self.dem.forces.max_overlap_seen)
                        if self._health_on else None)
@@ -257,7 +271,7 @@ class Simulation:
         removed = self.outflow.apply(self.state, self.step_count)
         pos, vel = self.inflow.advance(self.params.dt, self.state)
         if removed:
-            self.state.compact()
+            self.dem.compact()  # stable, in parallel
         if len(pos):
             self._add_particles(pos, vel)
         if removed or len(pos):
