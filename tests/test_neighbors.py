@@ -261,3 +261,16 @@ def test_neighbour_search_work_is_linear_in_n(cpu64):
     assert candidates.max() < 30.0  # vs N - 1 for all pairs
     assert per_volume.max() / per_volume.min() - 1.0 < 0.02
     assert entries.max() / entries.min() - 1.0 < 0.02
+
+
+def test_gpu_chunk_follows_the_capacity():
+    """The GPU's chunk length: 4 at the paper's 135k-270k particles (>= 33,792 chunks), longer
+    only when the chunk count stays above that, never beyond 16."""
+    from taichi_shock.engine.verlet import GPU_MIN_CHUNKS, gpu_chunk
+
+    assert gpu_chunk(1000) == gpu_chunk(135_000) == gpu_chunk(270_000) == 4
+    assert gpu_chunk(270_336) == gpu_chunk(540_671) == 8
+    assert gpu_chunk(540_672) == gpu_chunk(1_000_000) == gpu_chunk(10**8) == 16
+    for cap in (2e5, 3e5, 6e5, 2e6, 5e6):
+        c = gpu_chunk(int(cap))
+        assert c in (4, 8, 16) and (c == 4 or int(cap) // c >= GPU_MIN_CHUNKS)

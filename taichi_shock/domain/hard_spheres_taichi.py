@@ -1,4 +1,5 @@
-"""The hard-sphere Monte Carlo chain as one serial Taichi kernel (CPU): same chain, ~16x faster.
+"""The hard-sphere Monte Carlo chain in Taichi: one serial kernel (the CPU's), and the parallel
+checkerboard (a GPU's).
 
 :func:`taichi_shock.domain.hard_spheres.mc_sweeps` runs the Metropolis sweeps of a batch in
 NumPy, one checkerboard colour at a time (``backend="numpy"``), or here (``"taichi"``): on
@@ -21,7 +22,18 @@ Every random number is drawn on the host from the caller's ``numpy.random.Genera
 visiting orders, the proposals, the grid shifts), so the result depends only on that
 generator's state: a checkpointed run resumes bit for bit. Serial code on a GPU would be
 slow, so :class:`~taichi_shock.running.simulation.Simulation` uses this kernel on the CPU
-only and NumPy elsewhere.
+only.
+
+On a GPU it uses :func:`mc_sweeps_taichi_parallel` (``backend="taichi-parallel"``, any arch):
+the NumPy checkerboard on the device. Every sweep bins all particles into the shifted grid
+(one parallel pass, each cell's free particles then sorted by index), then runs the 8
+colours in a random order, each one launch in which every cell of the colour holding a free
+particle moves one of them, in parallel; the step adapts on the device after each plain
+sweep. The grid shifts, the colour orders and a seed come from the generator; each cell's
+draws from a counter-based hash of (seed, sweep, colour, cell, draw) (``_uniform``), so the
+result is the same whatever the thread count or the order the threads run in, and the
+positions cross to the device and back once a batch (about 10 launches a sweep, no host
+round trip between them).
 """
 
 import math

@@ -89,9 +89,10 @@ class InflowInserter:
     plane see their upstream neighbours). ``count_fluctuations``: batch counts fluctuate as in
     the equilibrium fluid (Var N = <N> S(0), Carnahan-Starling); False gives the mean count
     exactly (fractional remainder carried), which suppresses density fluctuations longer
-    than a batch. ``mc_backend``: ``"numpy"`` (any arch) or ``"taichi"`` (one serial kernel,
+    than a batch. ``mc_backend``: ``"numpy"`` (any arch), ``"taichi"`` (one serial kernel,
     CPU runtime only; what :class:`~taichi_shock.running.simulation.Simulation` uses on the
-    CPU), see :func:`~taichi_shock.domain.hard_spheres.mc_sweeps`.
+    CPU) or ``"taichi-parallel"`` (the checkerboard on the device, any arch; what it uses
+    on a GPU), see :func:`~taichi_shock.domain.hard_spheres.mc_sweeps`.
 
     Particles the inserter has generated lie in ``[lowest_x, ...)`` with
     ``lowest_x = x_in - margin - batch_width`` (and ``frontier`` >= ``lowest_x`` is the

@@ -35,8 +35,8 @@ GPU_CHUNK_RANGE = (4, 16)
 def gpu_chunk(capacity: int) -> int:
     """Slots per chunk on a GPU for a state of ``capacity`` slots: the largest power of two in
     :data:`GPU_CHUNK_RANGE` that leaves at least :data:`GPU_MIN_CHUNKS` chunks, else the
-    shortest. 4 up to 270k slots (the paper's 135k-270k particles: 34k-68k threads), 8 up
-    to 540k, 16 from 1.08e6 (62,500 threads at 1e6). The CPU's chunks do not follow it."""
+    shortest: 4 below 270,336 slots (the paper's 135k-270k particles: 34k-68k threads), 8
+    below 540,672, 16 from there (62,500 threads at 1e6). The CPU's chunks do not follow it."""
     lo, hi = GPU_CHUNK_RANGE
     c = lo
     while 2 * c <= hi and int(capacity) // (2 * c) >= GPU_MIN_CHUNKS:
