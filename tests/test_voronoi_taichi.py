@@ -235,3 +235,23 @@ def test_grid_counting_sort_equals_a_stable_argsort(arch):
     np.testing.assert_array_equal(pos, p[ref])
     counts = np.bincount(cid, minlength=int(np.prod(g)))
     np.testing.assert_array_equal(start, np.concatenate([[0], np.cumsum(counts)]))
+
+
+def test_auto_fallback_is_reported(monkeypatch, cpu64):
+    """voronoi.backend = auto never falls back to the host silently: a failed self-check
+    warns with its reason, and the host backend carries it (runs record it)."""
+    from taichi_shock.domain.voronoi import taichi_cells as tc
+
+    monkeypatch.setattr(tc, "_VERDICT", {})
+    monkeypatch.setattr(tc, "self_check_failure", lambda backend: "a test's reason")
+    with pytest.warns(RuntimeWarning, match="a test's reason"):
+        backend = make_backend("auto")
+    assert isinstance(backend, HostVoronoi)
+    assert backend.fallback_reason == "a test's reason"
+    with pytest.warns(RuntimeWarning, match="a test's reason"):  # every time it is chosen
+        assert make_backend("auto") is backend
+    monkeypatch.setattr(tc, "_VERDICT", {})
+    monkeypatch.setattr(tc, "self_check_failure", lambda backend: None)
+    chosen = make_backend("auto")
+    assert isinstance(chosen, TaichiVoronoi)
+    assert getattr(chosen, "fallback_reason", None) is None

@@ -88,6 +88,7 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
         "dem_particle_steps_per_s": ps / dem_s if dem_s > 0 else float("nan"),
         "list_builds": sim.dem.rebuilds - builds0,
         "voronoi_backend": getattr(sim.voronoi.backend, "name", "?"),
+        "voronoi_fallback": getattr(sim.voronoi.backend, "fallback_reason", None),
         "phases": phases,
         "dt": sim.params.dt,
         "state": sim,

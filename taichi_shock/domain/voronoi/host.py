@@ -16,6 +16,8 @@ class HostVoronoi:
     """
 
     name = "voro++"
+    fallback_reason: str | None = None
+    """Why ``voronoi.backend = auto`` fell back to this backend (None: it was chosen)."""
     DUPLICATE_DISTANCE = 1e-5  # pyvoro2's backend-safety floor (squared distance 1e-10)
 
     def __init__(self, block_size: float | None = 2.5, fast: bool = True):

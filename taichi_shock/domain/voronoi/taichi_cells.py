@@ -414,6 +414,12 @@ def _runtime_id() -> tuple:
 def self_check(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
                rtol: float = 1e-10) -> bool:
     """True when ``backend`` matches the host on a small random y/z-periodic configuration."""
+    return self_check_failure(backend, n, seed, rtol) is None
+
+
+def self_check_failure(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
+                       rtol: float = 1e-10) -> str | None:
+    """Why ``backend`` fails the self-check against the host (None: it passes)."""
     rng = np.random.default_rng(seed)
     bounds = ((-6.0, 6.0), (-3.5, 3.5), (-3.0, 3.0))
     lo = np.array([b[0] for b in bounds])
@@ -422,28 +428,49 @@ def self_check(backend: TaichiVoronoi, n: int = 600, seed: int = 12345,
     try:
         ref = HostVoronoi().volumes(pts, bounds)
         got = backend.volumes(pts, bounds)
-    except Exception:  # noqa: BLE001 - any failure means "not usable"
-        return False
-    return bool(np.all(np.abs(got - ref) <= rtol * np.abs(ref)))
+    except Exception as exc:  # noqa: BLE001 - any failure means "not usable"
+        return f"the Taichi backend raised {type(exc).__name__}: {exc}"
+    err = np.abs(got - ref) / np.abs(ref)
+    if not np.all(err <= rtol):
+        return (f"the Taichi backend's volumes differ from Voro++'s by up to {np.max(err):.3g} "
+                f"relative (allowed {rtol:g})")
+    return None
 
 
 def auto_backend():
     """The Taichi backend when it passes its self-check on this arch, else the host one.
 
     The Taichi backend is the faster one wherever it runs (see docs/performance.md), so the
-    choice is its self-check; the verdict is cached per Taichi runtime (arch and init).
+    choice is its self-check; the verdict is cached per Taichi runtime (arch and init). A
+    fallback is never silent: it warns with the reason, and the host backend returned
+    carries it as ``fallback_reason`` (runs record it in their timings and summary).
     """
     try:
         key = _runtime_id()
     except Exception:  # noqa: BLE001 - Taichi not initialised: nothing to check
-        return HostVoronoi()
+        return _fallback("Taichi is not initialised")
     if key not in _VERDICT:
         tb = TaichiVoronoi()
-        ok = False
         try:
-            ok = self_check(tb)
-        except Exception:  # noqa: BLE001
-            ok = False
+            why = self_check_failure(tb)
+        except Exception as exc:  # noqa: BLE001
+            why = f"the self-check raised {type(exc).__name__}: {exc}"
         _VERDICT.clear()
-        _VERDICT[key] = tb if ok else HostVoronoi()
+        _VERDICT[key] = tb if why is None else _fallback(why)
+    elif getattr(_VERDICT[key], "fallback_reason", None):
+        _warn_fallback(_VERDICT[key].fallback_reason)
     return _VERDICT[key]
+
+
+def _warn_fallback(why: str) -> None:
+    import warnings
+
+    warnings.warn(f"voronoi.backend = auto: using the host backend (Voro++), slower: {why}",
+                  RuntimeWarning, stacklevel=3)
+
+
+def _fallback(why: str) -> HostVoronoi:
+    host = HostVoronoi()
+    host.fallback_reason = why
+    _warn_fallback(why)
+    return host
