@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import requires_liggghts
 
@@ -231,3 +232,66 @@ def test_gpu_chunk_sweep_tool(arch, capsys):
                for row in r["rows"])
     if arch == "cuda":
         assert [row["slots_per_chunk"] for row in r["rows"]] == [4, 32]
+
+
+DEFAULT_SCENE = Path(__file__).resolve().parents[1] / "taichi_shock" / "scenes" / "default.toml"
+
+
+def test_bench_scene_times_the_shock_step_by_phase(capsys):
+    assert main(["bench", "--scene", str(DEFAULT_SCENE), "--steps", "20", "--warmup", "2",
+                 "--arch", "cpu", "--json"]) == 0
+    r = _json_out(capsys)
+    assert r["steps"] == 20 and r["particles_mean"] > 100 and r["arch"] == "cpu"
+    assert set(r["phases"]) == {"dem", "gas", "boundaries", "voronoi", "observers", "other"}
+    assert sum(v["s"] for v in r["phases"].values()) == pytest.approx(r["wall_s"])
+    assert r["phases"]["dem"]["s"] > 0 and r["phases"]["gas"]["s"] > 0
+    # the DEM phase is a part of the step: its own rate is the higher one
+    assert r["dem_particle_steps_per_s"] > r["particle_steps_per_s"] > 0
+    assert r["voronoi_fallback"] is None and "not formed" in r["bed"]
+
+
+def test_bench_scene_rejects_bad_options(capsys):
+    assert main(["bench", "--checkpoint", "nowhere.tsck"]) == 2
+    err = capsys.readouterr().err
+    assert "--checkpoint needs --scene" in err and "no such file: nowhere.tsck" in err
+
+
+def test_liggghts_bed_data_file(tmp_path):
+    """The shock bed in a LIGGGHTS data file: SI positions and velocities, y/z periodic."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import liggghts_run_bench
+
+    from taichi_shock.physics.units import nondimensionalize
+    from taichi_shock.running.scene import load_scene
+
+    scene = load_scene(DEFAULT_SCENE)
+    params = nondimensionalize(scene)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-5, 5, (7, 3))
+    v = rng.normal(size=(7, 3))
+    bed = liggghts_run_bench._Bed(x, v, scene, params)
+    liggghts_run_bench.write_bed_data(tmp_path / "bed.data", bed)
+    text = (tmp_path / "bed.data").read_text()
+    assert "7 atoms" in text
+    atoms = np.loadtxt(text.split("Atoms\n\n")[1].split("\n\nVelocities")[0].splitlines())
+    vel = np.loadtxt(text.split("Velocities\n\n")[1].splitlines())
+    np.testing.assert_allclose(atoms[:, 4:7], x * params.scales.length_m, rtol=1e-15)
+    np.testing.assert_allclose(vel[:, 1:4], v * params.scales.velocity_m_s, rtol=1e-15)
+    w = params.width * params.scales.length_m
+    assert f"{-w / 2!r} {w / 2!r} ylo yhi" in text
+
+
+@requires_liggghts
+def test_liggghts_run_bench_tool(capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import liggghts_run_bench
+
+    assert liggghts_run_bench.main(["--scene", str(DEFAULT_SCENE), "--steps", "20",
+                                    "--warmup", "2", "--ranks", "1", "--repeat", "2",
+                                    "--json"]) == 0
+    r = _json_out(capsys)
+    assert len(r["rounds"]) == 2
+    for row in r["rounds"]:
+        assert row["liggghts_1"] > 0 and row["taichi_shock_dem"] > 0
+        assert row["ratio_1"] == pytest.approx(row["taichi_shock_dem"] / row["liggghts_1"])
+    assert r["median_ratio"]["1"] > 0

@@ -84,11 +84,15 @@ LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps
 
 
 def run_liggghts(workdir: Path, ranks: int, w, steps: int, warmup: int, newton: str,
-                 tangential: str, binary: str) -> dict:
+                 tangential: str, binary: str, input_text: str | None = None) -> dict:
+    """One LIGGGHTS run of ``w`` (its data file written already); ``input_text``: the input
+    script (default: the bench template filled in for ``w``)."""
     tag = f"{ranks}.{newton}.{tangential}"
     inp = workdir / f"in.bench.{tag}"
     log = workdir / f"log.bench.{tag}"
-    inp.write_text(liggghts_input(w, steps, warmup, newton, tangential))
+    if input_text is None:
+        input_text = liggghts_input(w, steps, warmup, newton, tangential)
+    inp.write_text(input_text)
     cmd = [binary, "-in", inp.name, "-log", log.name, "-echo", "none", "-screen", "none"]
     if ranks > 1 or shutil.which("mpirun"):
         cmd = ["mpirun", "--allow-run-as-root", "--oversubscribe", "-np", str(ranks),
