@@ -27,19 +27,6 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 
-def proc_stat():
-    """(busy, steal, total) jiffies of the whole machine from Linux's /proc/stat, or None off
-    Linux. Two readings' difference tells how much of the interval the hypervisor took from
-    this VM's vCPUs ("steal"). Jiffies are 1/100 s: sum many intervals."""
-    try:
-        with open("/proc/stat") as f:
-            v = [int(x) for x in f.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return None
-    user, nice, system, idle, iowait, irq, softirq, steal = v
-    return user + nice + system + irq + softirq, steal, sum(v)
-
-
 BOUNDS = ((-100.0, 100.0), (-15.0, 15.0), (-15.0, 15.0))
 PERIODIC = (False, True, True)
 
@@ -156,6 +143,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    from taichi_shock.benchmarks.machine import proc_stat
     from taichi_shock.domain.voronoi.host import HostVoronoi
     from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
     from taichi_shock.engine.backend import init_taichi
