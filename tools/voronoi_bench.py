@@ -26,7 +26,6 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-
 BOUNDS = ((-100.0, 100.0), (-15.0, 15.0), (-15.0, 15.0))
 PERIODIC = (False, True, True)
 
