@@ -43,9 +43,7 @@ def main(argv=None) -> int:
 
     from taichi_shock.benchmarks.bench import WARMUP_STEPS, bench_engine, bench_workload
     from taichi_shock.engine.backend import init_taichi
-    from taichi_shock.engine.verlet import VerletList
-
-    from taichi_shock.engine.verlet import gpu_chunk
+    from taichi_shock.engine.verlet import VerletList, gpu_chunk
 
     arch = init_taichi(a.arch, "f64")
     workload = bench_workload(a.particles)
