@@ -6,6 +6,7 @@
     temperature_components.png T_j / (3T), the component shares                    (Fig 18)
     voronoi_variance.png       <phi_v'^2> / upstream value, with the 3Gamma curve  (Figs 16, 22)
     voronoi_histograms.png     V/V_p histograms upstream and downstream vs 3Gamma   (Figs 10-12)
+    gas_profiles.png           coupled gas only: gas u (updates), particle <v_x>, slip, residuals
 
 :func:`wave_model_figure` draws the travelling-wave 3Gamma (eq 38) for several amplitudes
 (Fig. 13); ``taichi-shock threegamma --phi PHI --wave A ... --plot FILE`` calls it.
@@ -140,6 +141,44 @@ def wave_model_figure(phi: float, amplitudes, path: Path, weighting: str = "part
     ax.set_title(rf"3$\Gamma$ over one wavelength, $\langle\phi\rangle$ = {phi:g} ({weighting})",
                  fontsize=9)
     ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def gas_profiles_figure(gas: dict, stats: dict | None, path: Path) -> Path:
+    """The coupled gas (``RunData.gas``): gas velocity of the first, middle and last update
+    with the particles' <v_x> (when ``stats`` has it) and the slip u - <v_x>, ρ and p of the
+    last update, and the fixed-point residual per update."""
+    plt = _plt()
+    x = gas["x"]
+    n = len(gas["step"])
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    ax = axes[0]
+    for k in sorted({0, n // 2, n - 1}):
+        ax.plot(x, gas["u"][k], "-", lw=1.0,
+                label=f"gas u, update {int(gas['iteration'][k])} (step {int(gas['step'][k])})")
+    if stats is not None and "velocity_mean" in stats:
+        xc = stats["slab_centre"]
+        vx = stats["velocity_mean"][:, 0]
+        ax.plot(xc, vx, "k--", lw=1.0, label=r"particles $\langle v_x\rangle$")
+        ax.plot(xc, np.interp(xc, x, gas["u"][n - 1]) - vx, "C3:", label="slip (last update)")
+    ax.axvline(0.0, color="g", lw=0.8)
+    ax.set_xlabel("x / d")
+    ax.set_ylabel("velocity / a0")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    ax.plot(x, gas["rho"][n - 1], "C0-", label=r"$\rho/\rho_0$")
+    p_last = gas["p"][n - 1]
+    ax.plot(x, p_last / p_last[0], "C1-", label="p / p(first slab)")
+    ax.set_xlabel("x / d")
+    ax.legend(fontsize=8)
+    ax = axes[2]
+    ax.semilogy(gas["iteration"], np.maximum(gas["residual"], 1e-16), "ko-", ms=3)
+    ax.set_xlabel("update")
+    ax.set_ylabel("residual max |du|/|u|")
     fig.tight_layout()
     path = Path(path)
     fig.savefig(path, dpi=110)

@@ -286,6 +286,14 @@ def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw
         from taichi_shock.analysis.plots import write_figures
 
         stats["figures"] = write_figures(stats, Path(out_dir) if out_dir else run_dir)
+        from taichi_shock.io.hdf5 import read_run
+
+        gas = read_run(path, snapshots="none", samples=False).gas
+        if gas and len(gas["step"]):  # a coupled-gas run: the gas profiles
+            from taichi_shock.analysis.plots import gas_profiles_figure
+
+            stats["figures"].append(gas_profiles_figure(
+                gas, stats, (Path(out_dir) if out_dir else run_dir) / "gas_profiles.png"))
     return stats
 
 

@@ -62,6 +62,11 @@ RESERVE_MARGIN = 1 << 18
 """Bytes reserved beyond each write's own for HDF5's metadata (see the module docstring)."""
 
 LEDGER_COLUMNS = ("step", "inserted", "deleted", "active")
+GAS_SCALARS = (("iteration", np.int64), ("step", np.int64), ("residual", np.float64),
+               ("shift", np.float64))
+GAS_FIELDS = ("u", "rho", "p", "T", "phi")
+"""``/gas/profiles`` (coupled gas): one row per fixed-point update, the scalars and the gas
+fields on the slab centres ``/gas/x``."""
 SNAPSHOT_REQUIRED = ("position", "velocity", "phi_v", "pid")
 SNAPSHOT_OPTIONAL = ("f_qs", "f_pg", "f_iu", "f_contact")
 UNIT_ATTRS = ("length_m", "velocity_m_s", "time_s", "mass_kg", "gas_density_kg_m3",
@@ -244,8 +249,51 @@ class HDF5Writer:
 
     def counts(self) -> dict[str, Any]:
         """What the file holds; store it in a checkpoint's meta to check a resume."""
-        return {"samples": self.n_samples, "sample_rows": int(self._f["samples"].attrs["rows"]),
-                "ledger": self.n_ledger, "snapshots": self.snapshot_steps()}
+        out = {"samples": self.n_samples, "sample_rows": int(self._f["samples"].attrs["rows"]),
+               "ledger": self.n_ledger, "snapshots": self.snapshot_steps()}
+        if "gas" in self._f:
+            out["gas_profiles"] = self.n_gas_profiles
+        return out
+
+    @property
+    def n_gas_profiles(self) -> int:
+        return int(self._f["gas"].attrs["count"]) if "gas" in self._f else 0
+
+    def append_gas_profile(self, iteration: int, step: int, residual: float, shift: float,
+                           x: np.ndarray, fields: dict[str, np.ndarray],
+                           model: str = "coupled") -> None:
+        """Append one coupled-gas update to ``/gas/profiles`` (created at the first call with
+        the slab centres ``x`` as ``/gas/x``); ``fields`` holds :data:`GAS_FIELDS`."""
+        x = np.asarray(x, dtype=np.float64)
+        nx = len(x)
+        self._reserve(8 * (len(GAS_FIELDS) * nx + 4) + 64,
+                      chunks=(len(GAS_FIELDS) * nx + len(GAS_SCALARS)) * 8 * 64)
+        if "gas" not in self._f:
+            g = self._f.create_group("gas")
+            g.attrs["model"] = model
+            g.attrs["count"] = np.int64(0)
+            g.create_dataset("x", data=x)
+            pr = g.create_group("profiles")
+            for name, dt in GAS_SCALARS:
+                pr.create_dataset(name, (0,), dt, maxshape=(None,), chunks=(64,))
+            for name in GAS_FIELDS:
+                pr.create_dataset(name, (0, nx), np.float64, maxshape=(None, nx),
+                                  chunks=(64, nx))
+        g = self._f["gas"]
+        if g["x"].shape != (nx,):
+            raise RunFileError(f"gas profile on {nx} slabs, the run file's on {g['x'].shape[0]}")
+        pr = g["profiles"]
+        count = int(g.attrs["count"])
+        if count and int(pr["step"][count - 1]) >= int(step):
+            raise RunFileError(f"gas profile at step {step} is not after the last one "
+                               f"({int(pr['step'][count - 1])}); truncate_after() on resume")
+        for (name, dt), v in zip(GAS_SCALARS, (iteration, step, residual, shift), strict=True):
+            _write_rows(pr[name], count, np.array([v], dt))
+        for name in GAS_FIELDS:
+            _write_rows(pr[name], count, np.asarray(fields[name], np.float64).reshape(1, nx))
+        self._f.flush()
+        g.attrs["count"] = np.int64(count + 1)
+        self._f.flush()
 
     def append_sample(self, step: int, time: float, position: np.ndarray,
                       velocity: np.ndarray, phi_v: np.ndarray) -> int:
@@ -356,6 +404,16 @@ class HDF5Writer:
         for c in LEDGER_COLUMNS:
             g[c].resize((lkeep,))
         g.attrs["count"] = np.int64(lkeep)
+        if "gas" in self._f:
+            g = self._f["gas"]
+            pr = g["profiles"]
+            gcount = int(g.attrs["count"])
+            gkeep = int(np.searchsorted(pr["step"][:gcount], step, side="right"))
+            for name, _ in GAS_SCALARS:
+                pr[name].resize((gkeep,))
+            for name in GAS_FIELDS:
+                pr[name].resize((gkeep, pr[name].shape[1]))
+            g.attrs["count"] = np.int64(gkeep)
         snaps = self._f["snapshots"]
         for name in list(snaps):
             grp = snaps[name]
@@ -449,6 +507,24 @@ class RunData:
     snapshots: dict[int, dict[str, Any]] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     statistics: dict[str, Any] = field(default_factory=dict)
+    gas: dict[str, Any] = field(default_factory=dict)
+    """The coupled gas (``/gas``): ``model``, ``x`` (slab centres) and per update
+    ``iteration``, ``step``, ``residual``, ``shift`` and ``u``, ``rho``, ``p``, ``T``, ``phi``
+    (rows: updates); empty for a frozen run."""
+
+
+def read_gas_group(g: h5py.Group) -> dict[str, Any]:
+    """The committed rows of ``/gas`` as NumPy arrays."""
+    count = int(g.attrs.get("count", 0))
+    model = g.attrs.get("model", "coupled")
+    out: dict[str, Any] = {"model": model.decode() if isinstance(model, bytes) else str(model),
+                           "x": g["x"][()]}
+    pr = g["profiles"]
+    for name, _ in GAS_SCALARS:
+        out[name] = pr[name][:count]
+    for name in GAS_FIELDS:
+        out[name] = pr[name][:count]
+    return out
 
 
 def _attrs(obj: h5py.HLObject | None) -> dict[str, Any]:
@@ -607,6 +683,7 @@ def read_run(path: str | os.PathLike, snapshots: str | list[int] = "all",
             snapshots=snap_data,
             timings=_attrs(f.get("timings")),
             statistics=stats,
+            gas=read_gas_group(f["gas"]) if "gas" in f else {},
         )
 
 

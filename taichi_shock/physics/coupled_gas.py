@@ -646,14 +646,26 @@ def _side_interp(x_nodes, y, split):
     return f
 
 
+THERMAL_METHODS = ("lsoda", "exponential")
+"""How T_p is integrated along x: ``lsoda`` (scipy solve_ivp, adaptive: smooth fluxes) or
+``exponential`` (fixed substeps of :data:`THERMAL_SUBSTEPS` per slab, each the exact
+relaxation toward the gas temperature at its start: unconditionally stable, first order in
+the substep, and a bounded cost on the noisy fluxes of a particle run)."""
+THERMAL_SUBSTEPS = 8
+
+
 def solve_profile(inflow: Inflow, fluxes: ParticleFluxes, heat_transfer: bool = True,
-                  rtol: float = 1e-8) -> GasProfile:
+                  rtol: float = 1e-8, thermal_method: str = "lsoda") -> GasProfile:
     """Steady gas on the fluxes' slab centres (module docstring: invariants, roots, T_p).
 
     The frozen shock (M_g0 > 1) sits at x = 0: slabs upstream take the root continuous with the
     inflow, slabs downstream the subsonic root; at M_g0 = 1 every slab takes the subsonic root.
-    ``heat_transfer=False`` freezes T_p at T0 (delta > 0 only).
+    ``heat_transfer=False`` freezes T_p at T0 (delta > 0 only); ``thermal_method`` one of
+    :data:`THERMAL_METHODS`.
     """
+    if thermal_method not in THERMAL_METHODS:
+        raise ValueError(f"thermal_method must be one of {THERMAL_METHODS}, got "
+                         f"{thermal_method!r}")
     g = inflow.gamma
     x = fluxes.x
     shock_x = 0.0 if inflow.mach > 1.0 else None
@@ -685,7 +697,8 @@ def solve_profile(inflow: Inflow, fluxes: ParticleFluxes, heat_transfer: bool = 
         Tp = np.divide(thermal, denom, out=np.full_like(x, inflow.T0), where=denom > 0)
     else:
         u, rho, p, T, Tp, choked = _integrate_particle_temperature(inflow, fluxes, G, Mg, Emech,
-                                                                    shock_x, rtol)
+                                                                    shock_x, rtol,
+                                                                    thermal_method)
     post = None
     if shock_x is not None:
         ur, rr, pr = normal_shock(g, inflow.mach)
@@ -694,7 +707,8 @@ def solve_profile(inflow: Inflow, fluxes: ParticleFluxes, heat_transfer: bool = 
                       post=post, choked=choked)
 
 
-def _integrate_particle_temperature(inflow, fluxes, G, Mg, Emech, shock_x, rtol):
+def _integrate_particle_temperature(inflow, fluxes, G, Mg, Emech, shock_x, rtol,
+                                    method="lsoda"):
     g, c = inflow.gamma, inflow.c_particle
     x = fluxes.x
     arrays = {"G": G, "Mg": Mg, "Emech": Emech, "phi": fluxes.phi, "V": fluxes.volume,
@@ -721,8 +735,27 @@ def _integrate_particle_temperature(inflow, fluxes, G, Mg, Emech, shock_x, rtol)
         src = vals["dD"] / (vals["P"] * c) if vals["P"] > 0 else 0.0
         return [(rate * (T - tp) + src * up_vel) / up_vel]
 
+    def exponential():
+        out = np.empty_like(x)
+        tp = inflow.T0
+        out[0] = tp
+        for j in range(len(x) - 1):
+            h = (x[j + 1] - x[j]) / THERMAL_SUBSTEPS
+            for k in range(THERMAL_SUBSTEPS):
+                vals, u, rho, p, T, _ = local(x[j] + k * h, tp)
+                if vals["phi"] <= 0.0 or vals["V"] <= 0.0:
+                    continue
+                up_vel = vals["V"] / vals["phi"]
+                rate = float(thermal_rate(inflow, rho, u - up_vel))
+                src = vals["dD"] / (vals["P"] * c) if vals["P"] > 0 else 0.0
+                tp = T + (tp - T) * math.exp(-rate * h / up_vel) + src * h
+            out[j + 1] = tp
+        return out
+
     if len(x) == 1:
         tp = np.array([inflow.T0])
+    elif method == "exponential":
+        tp = exponential()
     else:
         dx = float(np.min(np.diff(x)))
         sol = solve_ivp(rhs, (x[0], x[-1]), [inflow.T0], t_eval=x, method="LSODA", rtol=rtol,
@@ -797,7 +830,8 @@ class CoupledGas:
 
     def __init__(self, inflow: Inflow, x, omega: float = 0.5, tol: float = 1e-4,
                  coupled: bool = True, anchor: str | None = "half_jump",
-                 anchor_fraction: float = 0.5, heat_transfer: bool = True):
+                 anchor_fraction: float = 0.5, heat_transfer: bool = True,
+                 thermal_method: str = "lsoda"):
         if not 0.0 < omega <= 1.0:
             raise ValueError(f"omega must be in (0, 1], got {omega!r}")
         if anchor not in (None, "half_jump"):
@@ -810,6 +844,10 @@ class CoupledGas:
         self.anchor = anchor if inflow.mach <= 1.0 else None
         self.anchor_fraction = float(anchor_fraction)
         self.heat_transfer = bool(heat_transfer)
+        if thermal_method not in THERMAL_METHODS:
+            raise ValueError(f"thermal_method must be one of {THERMAL_METHODS}, got "
+                             f"{thermal_method!r}")
+        self.thermal_method = thermal_method
         self.profile = GasProfile.frozen(inflow, self.x)
         self.fluxes: ParticleFluxes | None = None
         self.history: list[float] = []
@@ -839,20 +877,24 @@ class CoupledGas:
             raise ValueError("particle fluxes are not on this profile's slab centres")
         stored = (particle_fluxes if self.fluxes is None
                   else self.fluxes.blend(particle_fluxes, self.omega))
-        prof = solve_profile(self.inflow, stored, heat_transfer=self.heat_transfer)
+        prof = self._solve(stored)
         shift = 0.0
         if self.anchor == "half_jump":
             xh = self._half_jump_x(prof)
             if xh is not None and abs(xh) > 1e-12:
                 shift = xh
                 stored = stored.shifted(shift, self.inflow)
-                prof = solve_profile(self.inflow, stored, heat_transfer=self.heat_transfer)
+                prof = self._solve(stored)
         old = self.profile.u
         r = float(np.max(np.abs(prof.u - old) / np.abs(old)))
         self.fluxes, self.profile = stored, prof
         self.history.append(r)
         self.shifts.append(shift)
         return r
+
+    def _solve(self, fluxes: ParticleFluxes) -> GasProfile:
+        return solve_profile(self.inflow, fluxes, heat_transfer=self.heat_transfer,
+                             thermal_method=self.thermal_method)
 
     # --- queries for the force kernels
     def state_at(self, xq) -> dict[str, np.ndarray]:
@@ -875,6 +917,7 @@ class CoupledGas:
         return {"inflow": self.inflow.to_dict(), "x": self.x.tolist(), "omega": self.omega,
                 "tol": self.tol, "coupled": self.coupled, "anchor": self.anchor,
                 "anchor_fraction": self.anchor_fraction, "heat_transfer": self.heat_transfer,
+                "thermal_method": self.thermal_method,
                 "profile": self.profile.to_dict(),
                 "fluxes": None if self.fluxes is None else self.fluxes.to_dict(),
                 "history": list(self.history), "shifts": list(self.shifts)}
@@ -883,7 +926,8 @@ class CoupledGas:
     def from_dict(cls, d: dict) -> CoupledGas:
         obj = cls(Inflow(**d["inflow"]), d["x"], omega=d["omega"], tol=d["tol"],
                   coupled=d["coupled"], anchor=d["anchor"],
-                  anchor_fraction=d["anchor_fraction"], heat_transfer=d["heat_transfer"])
+                  anchor_fraction=d["anchor_fraction"], heat_transfer=d["heat_transfer"],
+                  thermal_method=d.get("thermal_method", "lsoda"))
         obj.profile = GasProfile.from_dict(d["profile"])
         obj.fluxes = None if d["fluxes"] is None else ParticleFluxes.from_dict(d["fluxes"])
         obj.history = list(d["history"])
@@ -894,4 +938,4 @@ class CoupledGas:
 __all__ = ["CoupledGas", "Equilibrium", "GasProfile", "Inflow", "ParticleFluxes",
            "equilibrium", "gas_roots", "gas_state", "mixture_fluxes", "normal_shock",
            "particle_slab_fluxes", "ranz_marshall", "relaxing_particle_fluxes", "slab_edges",
-           "solve_profile", "thermal_rate"]
+           "solve_profile", "thermal_rate", "THERMAL_METHODS"]

@@ -360,6 +360,10 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
         meta["warmup"] = monitor.state_dict()
         write_checkpoint(ckpt_dir, s.step_count, arrays, meta)
 
+    if sim.coupling is not None:
+        sim.coupling.listeners.append(
+            lambda c, step: write_gas_profile(writer, c, step))
+
     if stats_every:
         sim.add_observer("sample", Periodic(stats_every), sample)
     if o.snapshot_interval:
@@ -427,6 +431,7 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
         **compile_settings(),
         "voronoi_s": timings["voronoi_s"],
         "voronoi_backend": timings["voronoi_backend"],
+        "voronoi_fallback": timings["voronoi_fallback"],
         "voronoi_calls": timings["voronoi_calls"],
         "voronoi_refresh": sim.voronoi.stats(),
         "capacity": sim.capacity,
@@ -434,7 +439,10 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
         "health_checks": sim.health.checks if sim.health is not None else 0,
         "timings": timings,
         "out_dir": str(out),
+        "gas_model": scene.gas.model,
     }
+    if sim.coupling is not None:
+        summary.update(sim.coupling.summary())
     summary["samples"] = n_samples
     summary["analyzed"] = False
     if analyze and n_samples:
@@ -449,6 +457,13 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                   f"{out}'", file=sys.stderr)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
+
+
+def write_gas_profile(writer, coupling, step: int) -> None:
+    """One coupled-gas update into the run file's ``/gas/profiles`` (a coupling listener)."""
+    prof, upd = coupling.profile, coupling.updates[-1]
+    writer.append_gas_profile(upd.iteration, step, upd.residual, upd.shift, prof.x,
+                              {k: getattr(prof, k) for k in ("u", "rho", "p", "T", "phi")})
 
 
 def _close_quietly(writer) -> None:

@@ -132,6 +132,31 @@ SCHEMA: dict[str, list[Key]] = {
            "the lab-frame shock speed.", "-", lo=0, lo_open=True, hi=50),
         _k("phi0", F, 0.1, "Pre-shock particle volume fraction.", "-", lo=0, lo_open=True,
            hi=0.5),
+        _k("model", str, "frozen", "Gas model: 'frozen' (the paper's: pre-shock gas upstream "
+           "of x = 0, the multiphase equilibrium downstream) or 'coupled' (a steady 1D gas "
+           "made consistent with the particles' slab-averaged fluxes by a fixed-point "
+           "iteration during the run; docs/model.md, \"Two-way coupled gas\").",
+           choices=("frozen", "coupled")),
+        _k("coupling_interval_flow_throughs", F, 0.5, "Coupled gas: length of one "
+           "fixed-point window (particle fluxes averaged, then the gas updated), in "
+           "flow-through times of the domain.", "-", lo=0, lo_open=True, hi=1e3),
+        _k("coupling_interval_steps", int, None, "Coupled gas: window length in steps "
+           "(overrides coupling_interval_flow_throughs).", "steps", lo=1, hi=1e10,
+           optional=True),
+        _k("coupling_settle_fraction", F, 0.5, "Coupled gas: leading fraction of each window "
+           "left out of the flux average (the particles' response to the last gas update).",
+           "-", lo=0, hi=1, hi_open=True),
+        _k("coupling_sample_steps", int, 20, "Coupled gas: particle slab fluxes are sampled "
+           "every N steps inside the averaged part of a window.", "steps", lo=1, hi=1e9),
+        _k("coupling_relaxation", F, 0.5, "Coupled gas: under-relaxation omega of the stored "
+           "fluxes, F <- F + omega (F_new - F) (the first update takes F_new).", "-", lo=0,
+           lo_open=True, hi=1),
+        _k("coupling_tolerance", F, 1e-3, "Coupled gas: converged when the largest relative "
+           "change of the gas velocity over the slabs in one update is below this (keep it "
+           "above the DEM noise, about 1e-3).", "-", lo=0, lo_open=True, hi=1),
+        _k("coupling_slab_d", F, 5.0, "Coupled gas: width of the slabs on which particle "
+           "fluxes are averaged and the gas is solved; upstream_d and downstream_d must be "
+           "multiples of it (x = 0 is a slab edge).", "d", lo=0.5, hi=100),
     ],
     "forces": [
         _k("quasi_steady", bool, True, "Quasi-steady drag (Faxen, Rowe, Wen-Yu; eq 18)."),
@@ -265,6 +290,18 @@ class GasConfig:
     delta: float = 1.0
     mach: float = 1.0
     phi0: float = 0.1
+    model: str = "frozen"
+    coupling_interval_flow_throughs: float = 0.5
+    coupling_interval_steps: int | None = None
+    coupling_settle_fraction: float = 0.5
+    coupling_sample_steps: int = 20
+    coupling_relaxation: float = 0.5
+    coupling_tolerance: float = 1e-3
+    coupling_slab_d: float = 5.0
+
+    @property
+    def coupled(self) -> bool:
+        return self.model == "coupled"
 
 
 @dataclass(frozen=True)
@@ -517,6 +554,18 @@ def _check_combinations(scene: Scene) -> list[str]:
             f"inflow.batch_width_d: {scene.inflow.batch_width_d} d is longer than the upstream "
             f"region domain.upstream_d = {dom.upstream_d} d"
         )
+    if g.coupled:
+        w = g.coupling_slab_d
+        for key, length in (("upstream_d", dom.upstream_d), ("downstream_d", dom.downstream_d)):
+            k = length / w
+            if abs(k - round(k)) > 1e-9 or round(k) < 1:
+                problems.append(
+                    f"domain.{key}: {length} d is not a whole number of coupled-gas slabs "
+                    f"(gas.coupling_slab_d = {w} d); x = 0 must be a slab edge")
+        if g.mach < 1.0:
+            problems.append(
+                f"gas.mach: {g.mach} < 1; the coupled gas model needs M_g0 >= 1 (allowed "
+                "range [1, 50] with gas.model = 'coupled')")
     if n.warmup_flow_throughs >= n.flow_throughs and n.steps is None:
         problems.append(
             f"numerics.warmup_flow_throughs: {n.warmup_flow_throughs} must be less than "
@@ -583,7 +632,9 @@ def schema_markdown() -> str:
         "(`numerics.impact_speed_m_s`, default u0 - u1);",
         "- `domain.width_d` at least three neighbour cells (3 x (1 + `numerics.neighbor_skin_d`));",
         "- `inflow.batch_width_d` at most `domain.upstream_d`;",
-        "- `numerics.warmup_flow_throughs` below `numerics.flow_throughs` unless `steps` is set.",
+        "- `numerics.warmup_flow_throughs` below `numerics.flow_throughs` unless `steps` is set;",
+        "- with `gas.model = \"coupled\"`: `domain.upstream_d` and `domain.downstream_d` whole "
+        "multiples of `gas.coupling_slab_d`, and `gas.mach` at least 1.",
         "",
         "While it runs, a health check (`taichi_shock/engine/health.py`, every 16 steps "
         "and before every sample, snapshot and checkpoint) stops the run with exit 1 when a "

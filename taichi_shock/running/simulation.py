@@ -132,6 +132,13 @@ class Simulation:
         self.schedule = schedule
         self.max_overlap_d = scene.numerics.max_overlap_d
         self.capacity_grown = 0  # times the storage grew
+        self.coupling = None  # the two-way coupled gas (running/coupling.py), if the scene's
+        if scene.gas.coupled:
+            from taichi_shock.physics.forces.gas import GasTable
+            from taichi_shock.running.coupling import GasCoupling
+
+            table = GasTable(self.box.lower[0], self.box.upper[0], dtype=dtype_of(self.precision))
+            self.coupling = GasCoupling(scene, p, table)
         self._build_engines()
         self.inflow = InflowInserter(
             x_in=p.x_in, width=w, phi0=p.phi0, u0=p.gas.u0,
@@ -156,6 +163,8 @@ class Simulation:
         self.last_voronoi_step = -1
         self._voronoi_exact = False
         self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi)
+        if self.coupling is not None:
+            self.add_observer("gas_coupling", self.coupling.trigger, self.coupling)
         self._initialised = False
         self._t_created = time.perf_counter()
         self._wall_before = 0.0  # wall seconds of earlier legs of a resumed run
@@ -173,7 +182,9 @@ class Simulation:
         self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
                              skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on,
                              schedule=self.schedule)
-        self.gas = GasForces(self.state, p, scene.forces) if scene.forces.any else None
+        table = self.coupling.table if self.coupling is not None else None
+        self.gas = (GasForces(self.state, p, scene.forces, table=table) if scene.forces.any
+                    else None)
         self.health = (HealthCheck(self.state, self.dem.forces.max_overlap_seen)
                        if self._health_on else None)
 
@@ -417,6 +428,7 @@ class Simulation:
         t["particle_steps"] = self.particle_steps
         t["voronoi_calls"] = self.voronoi.calls
         t["voronoi_backend"] = getattr(self.voronoi.backend, "name", "?")
+        t["voronoi_fallback"] = getattr(self.voronoi.backend, "fallback_reason", None)
         st = self.voronoi.stats()
         t["voronoi_refresh"] = st["policy"]
         t["voronoi_built_fraction"] = st["built_fraction"]
@@ -450,6 +462,8 @@ class Simulation:
             "list_builds": self._builds_before + self.dem.rebuilds,
             "capacity": self.capacity,
         }
+        if self.coupling is not None:
+            meta["gas_coupling"] = self.coupling.state_dict()
         # Rebuild neighbour lists here as a resumed run will, so both continue identically.
         self.dem.invalidate()
         return arrays, meta
@@ -469,6 +483,8 @@ class Simulation:
         self._wall_before = float(meta.get("wall_s", 0.0))
         self._builds_before = int(meta.get("list_builds", 0)) - self.dem.rebuilds
         self.particle_steps = int(meta.get("particle_steps", 0))
+        if self.coupling is not None and "gas_coupling" in meta:
+            self.coupling.load_state_dict(meta["gas_coupling"])
         self.dem.invalidate()
         self._initialised = True
         self.ledger.check(self.state)

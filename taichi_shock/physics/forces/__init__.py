@@ -24,7 +24,7 @@ The viscous-unsteady (Basset) force is neglected, as in the paper. See docs/mode
 """
 
 from taichi_shock.physics.forces.fused import FusedGasForces
-from taichi_shock.physics.forces.gas import GasConstants
+from taichi_shock.physics.forces.gas import GasConstants, GasTable
 from taichi_shock.physics.forces.inviscid_unsteady import InviscidUnsteadyForce
 from taichi_shock.physics.forces.pressure_gradient import PressureGradientForce
 from taichi_shock.physics.forces.quasi_steady import UNSET_PHI_MODES, QuasiSteadyDrag
@@ -46,10 +46,14 @@ class GasForces:
     ``unset_phi_v`` says what a particle whose ``phi_v`` is 0 (Voronoi not computed yet) is
     given: see :data:`~taichi_shock.physics.forces.quasi_steady.UNSET_PHI_MODES` (default
     ``continuity``: phi0 upstream, phi0 u0 / v_x downstream, capped at phie).
+
+    ``table``: a :class:`~taichi_shock.physics.forces.gas.GasTable` for the two-way coupled
+    gas (``gas.model = "coupled"``; the kernels read the local gas state from it, see
+    docs/model.md); None (the default) is the paper's frozen gas, compiled as without it.
     """
 
     def __init__(self, state, params, config: ForcesConfig | None = None, *,
-                 unset_phi_v: str = "continuity"):
+                 unset_phi_v: str = "continuity", table: GasTable | None = None):
         config = ForcesConfig() if config is None else config
         if unset_phi_v not in UNSET_PHI_MODES:
             raise ValueError(f"unset_phi_v must be one of {UNSET_PHI_MODES}, got {unset_phi_v!r}")
@@ -58,16 +62,17 @@ class GasForces:
         self.config = config
         self.constants = GasConstants.from_params(params)
         self.dt = float(params.dt)
-        self.quasi_steady = (QuasiSteadyDrag(self.constants, unset_phi_v)
+        self.table = table
+        self.quasi_steady = (QuasiSteadyDrag(self.constants, unset_phi_v, table=table)
                              if config.quasi_steady else None)
-        self.pressure_gradient = (PressureGradientForce(self.constants)
+        self.pressure_gradient = (PressureGradientForce(self.constants, table=table)
                                   if config.pressure_gradient else None)
-        self.inviscid_unsteady = (InviscidUnsteadyForce(self.constants, self.dt)
+        self.inviscid_unsteady = (InviscidUnsteadyForce(self.constants, self.dt, table=table)
                                   if config.inviscid_unsteady else None)
         self.fused = FusedGasForces(
             self.constants, self.dt, quasi_steady=config.quasi_steady,
             pressure_gradient=config.pressure_gradient,
-            inviscid_unsteady=config.inviscid_unsteady, unset_phi_v=unset_phi_v)
+            inviscid_unsteady=config.inviscid_unsteady, unset_phi_v=unset_phi_v, table=table)
         if state.force_components:
             # Components of disabled forces stay zero (enabled ones are rewritten every step).
             for f in (state.f_qs, state.f_pg, state.f_iu):
@@ -104,5 +109,5 @@ class GasForces:
             self.inviscid_unsteady.prime(self.state, start, stop)
 
 
-__all__ = ["GasForces", "FusedGasForces", "GasConstants", "QuasiSteadyDrag",
+__all__ = ["GasForces", "FusedGasForces", "GasConstants", "GasTable", "QuasiSteadyDrag",
            "PressureGradientForce", "InviscidUnsteadyForce", "UNSET_PHI_MODES"]

@@ -13,6 +13,11 @@ in that order, so ``force`` ends up as ``((f_contact + f_qs) + f_pg) + f_iu``):
   task, compiled as in its own kernel, so the result is bitwise that of the three separate
   launches.
 
+The coupled gas (:class:`~taichi_shock.physics.forces.gas.GasTable`, ``table``) is a
+compile-time switch too: without a table the kernel compiles exactly the frozen gas's code;
+with one each law reads the local gas state from the table (``add_*_coupled``; the
+inviscid-unsteady law only takes the jump state, :meth:`InviscidUnsteadyForce.jump_state`).
+
 Disabled forces are compiled out (``ti.static``). Either way the kernel also counts the active
 slots of ``[0, n)`` and returns that count: the simulation's ledger check uses it instead of a
 separate counting launch (the count is still made from the ``active`` flags, at every step).
@@ -26,8 +31,15 @@ from taichi_shock.physics.forces.inviscid_unsteady import (
     add_inviscid_unsteady,
     kernel_step_factors,
 )
-from taichi_shock.physics.forces.pressure_gradient import add_pressure_gradient
-from taichi_shock.physics.forces.quasi_steady import UNSET_PHI_MODES, add_quasi_steady
+from taichi_shock.physics.forces.pressure_gradient import (
+    add_pressure_gradient,
+    add_pressure_gradient_coupled,
+)
+from taichi_shock.physics.forces.quasi_steady import (
+    UNSET_PHI_MODES,
+    add_quasi_steady,
+    add_quasi_steady_coupled,
+)
 
 
 @ti.data_oriented
@@ -37,7 +49,7 @@ class FusedGasForces:
 
     def __init__(self, gas: GasConstants, dt: float, *, quasi_steady: bool = True,
                  pressure_gradient: bool = True, inviscid_unsteady: bool = True,
-                 unset_phi_v: str = "continuity"):
+                 unset_phi_v: str = "continuity", table=None):
         if unset_phi_v not in UNSET_PHI_MODES:
             raise ValueError(f"unset_phi_v must be one of {UNSET_PHI_MODES}, got {unset_phi_v!r}")
         self.gas = gas
@@ -45,6 +57,7 @@ class FusedGasForces:
         self.enabled = (bool(quasi_steady), bool(pressure_gradient), bool(inviscid_unsteady))
         self._mode = UNSET_PHI_MODES.index(unset_phi_v)
         self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
+        self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
 
     def apply(self, state, single_pass: bool = True) -> int:
         """Add the enabled forces; returns the number of active slots in [0, state.n).
@@ -55,9 +68,63 @@ class FusedGasForces:
         g = self.gas
         er, ei, cr, ci = self.factors
         qs, pg, iu = self.enabled
-        return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
-                               g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
-                               er, ei, cr, ci, qs, pg, iu, self._mode, bool(single_pass)))
+        if self.table is None:
+            return int(self._apply(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1,
+                                   g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
+                                   er, ei, cr, ci, qs, pg, iu, self._mode, bool(single_pass)))
+        t = self.table
+        # the inviscid-unsteady jump state (InviscidUnsteadyForce.jump_state)
+        ju, jr = t.post if t.blend else (g.u0, g.rho0)
+        return int(self._apply_coupled(state, t, state.n, g.u0, g.u1, g.rho0, ju, jr,
+                                       g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p,
+                                       1.0 / self.dt, er, ei, cr, ci, t.blend, t.post[0],
+                                       t.post[1], t.dp, qs, pg, iu, self._mode,
+                                       bool(single_pass)))
+
+    @ti.kernel
+    def _apply_coupled(self, state: ti.template(), table: ti.template(), n: ti.i32, u0: float,
+                       u1: float, rho0: float, ju: float, jr: float, rho_p: float,
+                       nu_g: float, phi0: float, pref: float, inv_dt: float, er: float,
+                       ei: float, cr: float, ci: float, blend: ti.i32, post_u: float,
+                       post_rho: float, dp: float, qs: ti.template(), pg: ti.template(),
+                       iu: ti.template(), mode: ti.template(), single: ti.template()) -> ti.i32:
+        """:meth:`_apply` in the coupled gas (same structure, the ``*_coupled`` laws)."""
+        count = 0
+        if ti.static(single):
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    if ti.static(qs):
+                        add_quasi_steady_coupled(state, i, table, u0, u1, rho0, rho_p, nu_g,
+                                                 phi0, mode, blend, post_u, post_rho)
+                    if ti.static(pg):
+                        add_pressure_gradient_coupled(state, i, table, rho_p, blend, dp)
+                    if ti.static(iu):
+                        add_inviscid_unsteady(state, i, u0, ju, rho0, jr, pref, inv_dt, er,
+                                              ei, cr, ci)
+        if ti.static(not single and qs):
+            for i in range(n):
+                if state.active[i] == 1:
+                    count += 1
+                    add_quasi_steady_coupled(state, i, table, u0, u1, rho0, rho_p, nu_g, phi0,
+                                             mode, blend, post_u, post_rho)
+        if ti.static(not single and pg):
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not qs):
+                        count += 1
+                    add_pressure_gradient_coupled(state, i, table, rho_p, blend, dp)
+        if ti.static(not single and iu):
+            for i in range(n):
+                if state.active[i] == 1:
+                    if ti.static(not (qs or pg)):
+                        count += 1
+                    add_inviscid_unsteady(state, i, u0, ju, rho0, jr, pref, inv_dt, er, ei,
+                                          cr, ci)
+        if ti.static(not single and not (qs or pg or iu)):
+            for i in range(n):
+                count += state.active[i]
+        return count
 
     @ti.kernel
     def _apply(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,

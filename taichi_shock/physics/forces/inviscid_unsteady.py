@@ -101,19 +101,31 @@ class InviscidUnsteadyForce:
     (writes ``f_iu`` when the state keeps force components). Call once per step, after the
     positions of the step are final."""
 
-    def __init__(self, gas: GasConstants, dt: float):
+    def __init__(self, gas: GasConstants, dt: float, table=None):
         if not (dt > 0.0 and math.isfinite(dt)):
             raise ValueError(f"dt must be > 0, got {dt!r}")
         self.gas = gas
         self.dt = float(dt)
         self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
+        self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
+
+    def jump_state(self) -> tuple[float, float]:
+        """(u, rho) at x = 0+ that A = rho (u - v_x) takes: the frozen gas's (u1, rho1); in
+        the coupled gas the post-shock state of a frozen shock, or the inflow state at
+        M_g0 = 1 (no jump: no source)."""
+        if self.table is None:
+            return self.gas.u1, self.gas.rho1
+        if self.table.blend:
+            return self.table.post
+        return self.gas.u0, self.gas.rho0
 
     def add_to(self, state) -> None:
         if state.n == 0:
             return
         g = self.gas
         er, ei, cr, ci = self.factors
-        self._add(state, state.n, g.u0, g.u1, g.rho0, g.rho1, PREFACTOR / g.rho_p,
+        u1, rho1 = self.jump_state()
+        self._add(state, state.n, g.u0, u1, g.rho0, rho1, PREFACTOR / g.rho_p,
                   1.0 / self.dt, er, ei, cr, ci)
 
     def prime(self, state, start: int = 0, stop: int | None = None) -> None:

@@ -16,7 +16,12 @@ impulse to O((v dt)^2) relative (the trapezoid rule over a piecewise quadratic i
 import numpy as np
 import taichi as ti
 
-from taichi_shock.physics.forces.gas import GasConstants, surface_fraction, surface_fraction_np
+from taichi_shock.physics.forces.gas import (
+    GasConstants,
+    coupled_gas_state,
+    surface_fraction,
+    surface_fraction_np,
+)
 
 
 @ti.func
@@ -36,18 +41,45 @@ def add_pressure_gradient(state: ti.template(), i, p0, p1, rho_p):
         state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
 
 
+@ti.func
+def add_pressure_gradient_coupled(state: ti.template(), i, table: ti.template(), rho_p, blend,
+                                  dp):
+    """As :func:`add_pressure_gradient` in the coupled gas: -(dp/dx)(x_i) / rho_p of the
+    smooth profile, plus the eq-19 term of a frozen shock's jump ``dp`` (``blend``)."""
+    x = state.position[i][0]
+    psi, _, _, dpdx = coupled_gas_state(table, x, blend, 0.0, 0.0)
+    fx = -dpdx / rho_p
+    if blend == 1:
+        fx += pressure_gradient_force(psi, 0.0, dp, rho_p)
+    state.force[i][0] += fx
+    if ti.static(state.force_components):
+        state.f_pg[i] = ti.Vector([fx, 0.0, 0.0])
+
+
 @ti.data_oriented
 class PressureGradientForce:
     """Maps :func:`pressure_gradient_force` over a ParticleState (adds to ``force``, writes
     ``f_pg`` when the state keeps force components)."""
 
-    def __init__(self, gas: GasConstants):
+    def __init__(self, gas: GasConstants, table=None):
         self.gas = gas
+        self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
 
     def add_to(self, state) -> None:
         if state.n == 0:
             return
-        self._add(state, state.n, self.gas.p0, self.gas.p1, self.gas.rho_p)
+        if self.table is None:
+            self._add(state, state.n, self.gas.p0, self.gas.p1, self.gas.rho_p)
+        else:
+            t = self.table
+            self._add_coupled(state, state.n, t, self.gas.rho_p, t.blend, t.dp)
+
+    @ti.kernel
+    def _add_coupled(self, state: ti.template(), n: ti.i32, table: ti.template(),
+                     rho_p: float, blend: ti.i32, dp: float):
+        for i in range(n):
+            if state.active[i] == 1:
+                add_pressure_gradient_coupled(state, i, table, rho_p, blend, dp)
 
     @ti.kernel
     def _add(self, state: ti.template(), n: ti.i32, p0: float, p1: float, rho_p: float):
@@ -67,5 +99,5 @@ def pressure_gradient_impulse(gas: GasConstants, speed: float | None = None) -> 
     return -(gas.p1 - gas.p0) / (gas.rho_p * v)
 
 
-__all__ = ["PressureGradientForce", "pressure_gradient_force", "pressure_gradient_force_np",
+__all__ = ["PressureGradientForce", "add_pressure_gradient_coupled", "pressure_gradient_force", "pressure_gradient_force_np",
            "pressure_gradient_impulse", "surface_fraction_np"]

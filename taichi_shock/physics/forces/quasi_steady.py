@@ -22,6 +22,7 @@ import taichi as ti
 
 from taichi_shock.physics.forces.gas import (
     GasConstants,
+    coupled_gas_state,
     momentum_slip,
     momentum_slip_np,
     surface_fraction,
@@ -123,24 +124,60 @@ def add_quasi_steady(state: ti.template(), i, u0, u1, rho0, rho1, rho_p, nu_g, p
         state.f_qs[i] = f
 
 
+@ti.func
+def add_quasi_steady_coupled(state: ti.template(), i, table: ti.template(), u0, u1, rho0,
+                             rho_p, nu_g, phi0, mode: ti.template(), blend, post_u, post_rho):
+    """As :func:`add_quasi_steady` in the coupled gas (:class:`~.gas.GasTable`): the local
+    u(x_i), rho(x_i) replace (u1, rho1) on the particle's downstream side, and the psi blend
+    with the inflow (u0, rho0) acts only across a frozen shock (``blend``); ``u1`` (the
+    equilibrium velocity) only caps an unset phi_v."""
+    v = state.velocity[i]
+    psi, ud, rd, _ = coupled_gas_state(table, state.position[i][0], blend, post_u, post_rho)
+    phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
+    cache = state.wen_yu_cache[i]
+    wy = cache[1]
+    if cache[0] != phi:
+        wy = wen_yu_factor(phi)
+        state.wen_yu_cache[i] = ti.Vector([phi, wy])
+    f = quasi_steady_force_wy(v, psi, wy, u0, ud, rho0, rd, rho_p, nu_g)
+    state.force[i] += f
+    if ti.static(state.force_components):
+        state.f_qs[i] = f
+
+
 @ti.data_oriented
 class QuasiSteadyDrag:
     """Maps :func:`quasi_steady_force` over a ParticleState (adds to ``force``, writes
     ``f_qs`` when the state keeps force components)."""
 
-    def __init__(self, gas: GasConstants, unset_phi_v: str = "continuity"):
+    def __init__(self, gas: GasConstants, unset_phi_v: str = "continuity", table=None):
         if unset_phi_v not in UNSET_PHI_MODES:
             raise ValueError(f"unset_phi_v must be one of {UNSET_PHI_MODES}, got {unset_phi_v!r}")
         self.gas = gas
         self.unset_phi_v = unset_phi_v
         self._mode = UNSET_PHI_MODES.index(unset_phi_v)
+        self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
 
     def add_to(self, state) -> None:
         if state.n == 0:
             return
         g = self.gas
-        self._add(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.rho_p, g.nu_g, g.phi0,
-                  self._mode)
+        if self.table is None:
+            self._add(state, state.n, g.u0, g.u1, g.rho0, g.rho1, g.rho_p, g.nu_g, g.phi0,
+                      self._mode)
+        else:
+            t = self.table
+            self._add_coupled(state, state.n, t, g.u0, g.u1, g.rho0, g.rho_p, g.nu_g, g.phi0,
+                              self._mode, t.blend, t.post[0], t.post[1])
+
+    @ti.kernel
+    def _add_coupled(self, state: ti.template(), n: ti.i32, table: ti.template(), u0: float,
+                     u1: float, rho0: float, rho_p: float, nu_g: float, phi0: float,
+                     mode: ti.template(), blend: ti.i32, post_u: float, post_rho: float):
+        for i in range(n):
+            if state.active[i] == 1:
+                add_quasi_steady_coupled(state, i, table, u0, u1, rho0, rho_p, nu_g, phi0,
+                                         mode, blend, post_u, post_rho)
 
     @ti.kernel
     def _add(self, state: ti.template(), n: ti.i32, u0: float, u1: float, rho0: float,
@@ -193,7 +230,7 @@ def stokes_relaxation_time(rho_p: float, rho_g: float, nu_g: float, phi: float =
     return rho_p / (18.0 * rho_g * nu_g) * (1.0 - phi) ** (-WEN_YU_EXPONENT)
 
 
-__all__ = ["QuasiSteadyDrag", "quasi_steady_force", "quasi_steady_force_np", "drag_correction",
+__all__ = ["QuasiSteadyDrag", "add_quasi_steady_coupled", "quasi_steady_force", "quasi_steady_force_np", "drag_correction",
            "drag_correction_np", "rowe_factor", "rowe_factor_np", "wen_yu_factor",
            "wen_yu_factor_np", "effective_volume_fraction", "effective_volume_fraction_np",
            "RE_SWITCH", "RE_SWITCH_JUMP", "PHI_CAP", "UNSET_PHI_MODES",

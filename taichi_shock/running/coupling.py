@@ -1,0 +1,166 @@
+"""The two-way coupled gas in a run (``gas.model = "coupled"``; docs/model.md, "Two-way
+coupled gas").
+
+:class:`GasCoupling` is an observer of the :class:`~taichi_shock.running.simulation.Simulation`
+driving the fixed point of :class:`~taichi_shock.physics.coupled_gas.CoupledGas`:
+
+- the run is cut into windows of ``interval`` steps (``gas.coupling_interval_steps``, or
+  ``gas.coupling_interval_flow_throughs`` flow-through times);
+- in the averaged part of each window (after its first ``gas.coupling_settle_fraction``),
+  every ``gas.coupling_sample_steps`` steps, the active particles' slab fluxes
+  (:func:`~taichi_shock.physics.coupled_gas.particle_slab_fluxes` on slabs of
+  ``gas.coupling_slab_d`` from x_in to x_out) are taken from a host snapshot of positions and
+  velocities; the window's last step is always sampled;
+- at the window's last step the samples are averaged (:meth:`ParticleFluxes.mean`),
+  ``CoupledGas.update`` relaxes the stored fluxes and solves the gas, and the new profile is
+  uploaded to the kernels' :class:`~taichi_shock.physics.forces.gas.GasTable`; listeners
+  (the run file) are told.
+
+The gas starts as the paper's frozen step (:meth:`GasProfile.frozen`), so the first window
+runs in the frozen gas. The observer's state (the fixed point, the window's samples so far,
+the update records) goes into checkpoints (:meth:`state_dict`), so a resumed run continues bit
+for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from taichi_shock.physics.coupled_gas import (
+    CoupledGas,
+    Inflow,
+    ParticleFluxes,
+    particle_slab_fluxes,
+    slab_edges,
+)
+from taichi_shock.running.triggers import Periodic
+
+
+@dataclass(frozen=True)
+class GasUpdate:
+    """One fixed-point update: its number (1, 2, ...), step, residual and anchor shift (d)."""
+
+    iteration: int
+    step: int
+    residual: float
+    shift: float
+
+
+class GasCoupling:
+    """Observer of the coupled gas (module docstring). ``table`` is the kernels' gas table
+    (created by the caller with the grid the simulation needs and attached here)."""
+
+    def __init__(self, scene, params, table=None):
+        g = scene.gas
+        self.inflow = Inflow.from_params(params)
+        self.edges = slab_edges(params.x_in, params.x_out, g.coupling_slab_d)
+        self.x = 0.5 * (self.edges[:-1] + self.edges[1:])
+        self.x_in, self.x_out = float(params.x_in), float(params.x_out)
+        self.area = float(params.width) ** 2
+        self.rho_p = float(params.rho_p)
+        self.fixed_point = CoupledGas(self.inflow, self.x, omega=g.coupling_relaxation,
+                                      tol=g.coupling_tolerance, thermal_method="exponential")
+        if g.coupling_interval_steps is not None:
+            self.interval = int(g.coupling_interval_steps)
+        else:
+            steps_ft = params.flow_through_time / params.dt
+            self.interval = max(1, int(math.ceil(g.coupling_interval_flow_throughs * steps_ft)))
+        self.sample_every = int(g.coupling_sample_steps)
+        self.settle = int(math.floor(g.coupling_settle_fraction * self.interval))
+        self.trigger = Periodic(math.gcd(self.sample_every, self.interval))
+        self.samples: list[ParticleFluxes] = []
+        self.updates: list[GasUpdate] = []
+        self.listeners: list[Callable[[GasCoupling, int], None]] = []
+        self.table = table
+        if table is not None:
+            table.upload(self.profile)
+
+    # ---------------------------------------------------------------- views
+    @property
+    def profile(self):
+        """The current :class:`~taichi_shock.physics.coupled_gas.GasProfile`."""
+        return self.fixed_point.profile
+
+    @property
+    def residuals(self) -> list[float]:
+        return [u.residual for u in self.updates]
+
+    def attach(self, table) -> None:
+        """Use ``table`` (a GasTable) and upload the current profile to it."""
+        self.table = table
+        table.upload(self.profile)
+
+    # ---------------------------------------------------------------- the observer
+    def sampling(self, step: int) -> bool:
+        """Whether ``step`` is a sampling step of its window (the update step always is)."""
+        r = step % self.interval
+        if r == 0:
+            return step > 0
+        return r > self.settle and step % self.sample_every == 0
+
+    def sample(self, sim) -> ParticleFluxes:
+        a = sim.snapshot(("position", "velocity"))
+        pos, vel = a["position"], a["velocity"]
+        keep = (pos[:, 0] >= self.x_in) & (pos[:, 0] <= self.x_out)
+        return particle_slab_fluxes(pos[keep], vel[keep], self.edges, self.area, self.rho_p)
+
+    def __call__(self, sim) -> None:
+        step = sim.step_count
+        if not self.sampling(step):
+            return
+        self.samples.append(self.sample(sim))
+        if step % self.interval == 0:
+            self.update(step)
+
+    def update(self, step: int) -> float:
+        """Average the window's samples, update the fixed point, upload, tell listeners."""
+        fluxes = ParticleFluxes.mean(self.samples)
+        self.samples = []
+        r = self.fixed_point.update(fluxes)
+        shift = self.fixed_point.shifts[-1] if self.fixed_point.shifts else 0.0
+        self.updates.append(GasUpdate(len(self.updates) + 1, int(step), float(r), float(shift)))
+        if self.table is not None:
+            self.table.upload(self.profile)
+        for fn in self.listeners:
+            fn(self, step)
+        return r
+
+    # ---------------------------------------------------------------- outputs
+    def summary(self) -> dict:
+        """What summary.json records of the coupled gas."""
+        out = self.profile.outflow_state()
+        return {
+            "gas_residuals": self.residuals,
+            "gas_converged": bool(self.fixed_point.converged),
+            "gas_updates": len(self.updates),
+            "gas_interval_steps": self.interval,
+            "gas_anchor_shifts_d": [u.shift for u in self.updates],
+            "gas_outflow": {"u_u0": out["u_u0"], "rho_rho0": out["rho_rho0"],
+                            "p_p0": out["p_p0"], "T_T0": out["T_T0"], "x": out["x"]},
+            "gas_choked_slabs": int(np.count_nonzero(self.profile.choked)),
+        }
+
+    # ---------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict:
+        return {"fixed_point": self.fixed_point.to_dict(),
+                "samples": [s.to_dict() for s in self.samples],
+                "updates": [[u.iteration, u.step, u.residual, u.shift] for u in self.updates],
+                "interval": self.interval}
+
+    def load_state_dict(self, d: dict) -> None:
+        if int(d["interval"]) != self.interval:
+            raise ValueError(f"the checkpoint's coupling window is {d['interval']} steps, "
+                             f"this scene's {self.interval}")
+        self.fixed_point = CoupledGas.from_dict(d["fixed_point"])
+        self.samples = [ParticleFluxes.from_dict(s) for s in d["samples"]]
+        self.updates = [GasUpdate(int(i), int(s), float(r), float(sh))
+                        for i, s, r, sh in d["updates"]]
+        if self.table is not None:
+            self.table.upload(self.profile)
+
+
+__all__ = ["GasCoupling", "GasUpdate"]
