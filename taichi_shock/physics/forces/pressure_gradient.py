@@ -99,5 +99,6 @@ def pressure_gradient_impulse(gas: GasConstants, speed: float | None = None) -> 
     return -(gas.p1 - gas.p0) / (gas.rho_p * v)
 
 
-__all__ = ["PressureGradientForce", "add_pressure_gradient_coupled", "pressure_gradient_force", "pressure_gradient_force_np",
+__all__ = ["PressureGradientForce", "add_pressure_gradient_coupled",
+           "pressure_gradient_force", "pressure_gradient_force_np",
            "pressure_gradient_impulse", "surface_fraction_np"]

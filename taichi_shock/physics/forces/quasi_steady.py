@@ -230,7 +230,8 @@ def stokes_relaxation_time(rho_p: float, rho_g: float, nu_g: float, phi: float =
     return rho_p / (18.0 * rho_g * nu_g) * (1.0 - phi) ** (-WEN_YU_EXPONENT)
 
 
-__all__ = ["QuasiSteadyDrag", "add_quasi_steady_coupled", "quasi_steady_force", "quasi_steady_force_np", "drag_correction",
+__all__ = ["QuasiSteadyDrag", "add_quasi_steady_coupled",
+           "quasi_steady_force", "quasi_steady_force_np", "drag_correction",
            "drag_correction_np", "rowe_factor", "rowe_factor_np", "wen_yu_factor",
            "wen_yu_factor_np", "effective_volume_fraction", "effective_volume_fraction_np",
            "RE_SWITCH", "RE_SWITCH_JUMP", "PHI_CAP", "UNSET_PHI_MODES",
