@@ -428,6 +428,7 @@ class Simulation:
         t["particle_steps"] = self.particle_steps
         t["voronoi_calls"] = self.voronoi.calls
         t["voronoi_backend"] = getattr(self.voronoi.backend, "name", "?")
+        t["voronoi_fallback"] = getattr(self.voronoi.backend, "fallback_reason", None)
         st = self.voronoi.stats()
         t["voronoi_refresh"] = st["policy"]
         t["voronoi_built_fraction"] = st["built_fraction"]
