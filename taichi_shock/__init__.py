@@ -23,7 +23,7 @@ __version__ = "0.1.0"
 _LAZY = {
     "Simulation": "taichi_shock.running.simulation",
     "run_scene": "taichi_shock.running.runner",
-    "read_run": "taichi_shock.io.hdf5",
+    "read_run": "taichi_shock.io.run_reader",
 }
 
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from taichi_shock.io.hdf5 import read_run
+from taichi_shock.io.run_reader import read_run
 from taichi_shock.physics.coupled_gas import relaxing_particle_fluxes
 from taichi_shock.physics.forces.gas import coupled_gas_state_np
 from taichi_shock.physics.forces.quasi_steady import (

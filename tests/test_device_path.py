@@ -68,7 +68,7 @@ def test_device_path_keeps_the_cpu_path_statistics(arch):
         assert r["max_overlap_seen"] < r["max_overlap_d"]
     assert dev["max_overlap_seen"] < 2.0 * ref["max_overlap_seen"] + 1e-3
     s0 = float(cs_structure_factor_zero(ref["phi0"]))
-    for nd, nr in zip(dev["counts"], ref["counts"]):
+    for nd, nr in zip(dev["counts"], ref["counts"], strict=True):
         sigma = math.sqrt(max(1.0, s0) * (nd + nr))
         assert abs(int(nd) - int(nr)) < 4.0 * sigma + 2, (dev["counts"], ref["counts"])
     phi_d = dev["counts"].sum() * SPHERE_VOLUME / (SLABS * dev["slab_volume"])
@@ -101,14 +101,14 @@ def test_parallel_compaction_equals_the_serial(arch):
 
     rng = np.random.default_rng(7)
     n = 3000
+    pos = rng.uniform(0, 20, (n, 3))
+    holes = rng.permutation(n)[: n // 3]
     states = []
-    for _ in range(2):
+    for _ in range(2):  # two states holding the same particles and the same holes
         st = ParticleState(n + 100, ti.f64)
-        st.add(rng.uniform(0, 20, (n, 3)) if not states else pos, np.zeros((n, 3)))
-        pos = st.read_slots("position")
+        st.add(pos, np.zeros((n, 3)))
         act = st.read_slots("active")
-        act[rng.permutation(n)[: n // 3] if not states else holes] = 0
-        holes = np.nonzero(act == 0)[0]
+        act[holes] = 0
         st.write_slots("active", act)
         states.append(st)
     serial, par = states

@@ -20,7 +20,7 @@ from test_run_cli import TINY, run_cli
 import taichi_shock.running.runner  # noqa: F401  (a broken import fails here, not skips)
 from taichi_shock import cli
 from taichi_shock.io.checkpoint import list_checkpoints, read_checkpoint
-from taichi_shock.io.hdf5 import read_run
+from taichi_shock.io.run_reader import read_run
 from taichi_shock.running.runner import MARKER, RunFolderError, prepare_out_dir
 from taichi_shock.running.sweep import check_sweep
 

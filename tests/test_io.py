@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from taichi_shock.io.fields import phi_xz_field
-from taichi_shock.io.hdf5 import HDF5Writer, RunFileError, read_run, read_snapshot
+from taichi_shock.io.hdf5 import HDF5Writer, RunFileError
+from taichi_shock.io.run_reader import read_run, read_snapshot
 from taichi_shock.io.vtk import PVDSeries, VTKWriter, read_pvd, write_vtk_snapshot
 from taichi_shock.physics.units import nondimensionalize
 from taichi_shock.running.scene import default_scene, loads_scene
@@ -304,7 +305,7 @@ def test_truncate_outputs_and_foreign_file(tmp_path, scene_params):
 
 def test_live_run_file_readable_from_another_process(tmp_path, scene_params):
     scene, params = scene_params
-    code = ("import sys; from taichi_shock.io.hdf5 import read_run; "
+    code = ("import sys; from taichi_shock.io.run_reader import read_run; "
             "r = read_run(sys.argv[1]); print(len(r.samples), r.snapshot_steps)")
     with HDF5Writer(tmp_path, scene, params) as w:
         w.append_sample(5, 0.5, np.zeros((3, 3)), np.zeros((3, 3)), np.zeros(3))

@@ -19,7 +19,7 @@ import taichi_shock.physics.forces  # noqa: F401
 import taichi_shock.running.runner  # noqa: F401
 import taichi_shock.running.simulation  # noqa: F401
 from taichi_shock.io.checkpoint import list_checkpoints
-from taichi_shock.io.hdf5 import read_run
+from taichi_shock.io.run_reader import read_run
 
 STEPS = 300
 CHECKPOINT_EVERY = 60

@@ -75,7 +75,7 @@ def test_summary_and_json_line(tiny_run):
         assert np.all(led["inserted"][:n] - led["deleted"][:n] == led["active"][:n])
     assert (out / "scene.toml").exists()
     # each particle's force components in the outputs, for diagnosis
-    from taichi_shock.io.hdf5 import read_snapshot
+    from taichi_shock.io.run_reader import read_snapshot
 
     snap = read_snapshot(out / "run.h5")
     for k in ("f_qs", "f_pg", "f_iu", "f_contact"):

@@ -42,7 +42,7 @@ from taichi_shock.analysis.three_gamma import (
     ks_distance,
     load_table,
 )
-from taichi_shock.io.hdf5 import read_samples_group
+from taichi_shock.io.run_reader import read_samples_group
 
 
 class RunFileError(ValueError):
@@ -286,7 +286,7 @@ def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw
         from taichi_shock.analysis.plots import write_figures
 
         stats["figures"] = write_figures(stats, Path(out_dir) if out_dir else run_dir)
-        from taichi_shock.io.hdf5 import read_run
+        from taichi_shock.io.run_reader import read_run
 
         gas = read_run(path, snapshots="none", samples=False).gas
         if gas and len(gas["step"]):  # a coupled-gas run: the gas profiles

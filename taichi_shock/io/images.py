@@ -147,14 +147,8 @@ def register(subparsers) -> None:
 
 
 def cmd_render(args) -> int:
-    from taichi_shock.io.hdf5 import (
-        RunFileError,
-        domain_of,
-        list_snapshots,
-        read_run,
-        read_snapshot,
-        run_file_path,
-    )
+    from taichi_shock.io.hdf5 import RunFileError, run_file_path
+    from taichi_shock.io.run_reader import domain_of, list_snapshots, read_run, read_snapshot
 
     if not args.bin_d > 0:
         print(f"taichi-shock render: --bin must be > 0, got {args.bin_d}", file=sys.stderr)
