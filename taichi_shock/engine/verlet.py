@@ -22,7 +22,6 @@ from taichi_shock.engine.criterion import RebuildCriterion
 from taichi_shock.engine.geometry import Box
 from taichi_shock.engine.schedule import PooledRebuild, pool_workers, resolve_schedule
 
-
 GPU_MIN_CHUNKS = 4 * 132 * 64
 """Chunks (one GPU thread each in the drift's bounds and the check) a list keeps at least
 when the capacity allows: 4 x the SM count x the warps an SM holds, on an H100 (132 SMs, 64
