@@ -108,21 +108,61 @@ def test_hard_spheres_tend_to_the_poisson_voronoi_limit():
         rows[0.1]["delta"] - dp)
 
 
-def test_fitted_table_reproduces_the_measured_variance_at_every_phi():
-    """var(phi_v) of the fitted 3Gamma (eq 39 now, from the table's delta and m) against the
-    variance measured directly on the same hard-sphere samples. Tolerance: 3 combined
-    jackknife errors plus 2 % - the 3Gamma is a three-parameter model fitted to the whole
-    shape by likelihood, not to the variance, and is not exact in its tails."""
+def test_fitted_table_reproduces_the_measured_mean_and_variance_at_every_phi():
+    """The shipped parameters give, by eq 39, the mean and the variance of phi_v measured
+    directly on the hard-sphere samples they were fitted from, within 1 % at every tabulated
+    phi (the fit matches the variance by construction; the mean comes within 0.1 %)."""
     t = load_table()
     for r in t.rows:
         g = t.distribution(r["phi"])
         assert g.delta == pytest.approx(r["delta"], rel=1e-12)
         assert g.mean == pytest.approx(mean_free_volume(r["phi"]), rel=1e-12)
         assert g.phi_v_var == pytest.approx(r["var_phi_v_fit"], rel=1e-8)
-        err = math.hypot(r["var_phi_v_sample_err"], r["var_phi_v_fit_err"])
-        tol = 3 * err + 0.02 * r["var_phi_v_sample"]
-        assert abs(g.phi_v_var - r["var_phi_v_sample"]) < tol, r["phi"]
-        assert g.phi_v_mean == pytest.approx(r["mean_phi_v_sample"], rel=2e-3)
+        assert g.phi_v_var == pytest.approx(r["var_phi_v_sample"], rel=0.01), r["phi"]
+        assert g.phi_v_mean == pytest.approx(r["mean_phi_v_sample"], rel=0.01), r["phi"]
+        assert g.phi_v_mean == pytest.approx(r["mean_phi_v_sample"], rel=1e-3), r["phi"]
+
+
+def test_moment_fit_matches_the_variance_and_finds_the_shape():
+    """fit_three_gamma_moments on a sample of a known 3Gamma: the variance of phi_v is the
+    sample's to rounding, delta and m come back near the truth, from the free volumes and
+    from their percentiles alone."""
+    from taichi_shock.analysis.three_gamma import fit_three_gamma_moments
+
+    rng = np.random.default_rng(11)
+    true = ThreeGamma.at_phi(0.75, 20.0, 0.4)
+    x = true.rvs(40_000, rng)
+    var = float(np.var(1.0 / (x + FCC_VOLUME)))
+    for kw in ({"x": x}, {"quantiles": np.quantile(x / x.mean(), np.arange(1, 100) / 100)}):
+        f = fit_three_gamma_moments(float(x.mean()), var, **kw)
+        assert f.dist.phi_v_var == pytest.approx(var, rel=1e-8)
+        assert f.dist.delta == pytest.approx(0.75, abs=0.15)
+        assert f.dist.m == pytest.approx(20.0, rel=0.05)
+        assert not f.on_bound
+
+
+def test_independent_sampling_agrees_with_the_table():
+    """Fresh hard spheres (another seed and size than the table's) at phi = 0.1: var(phi_v)
+    within 4 jackknife errors + 3 % of the table; and the stored independent check (larger,
+    docs/analysis.md) within 10 % at every phi it covers."""
+    rng = np.random.default_rng(2024)
+    pos, box = hs.random_configuration(400, 0.1, rng)
+    mc = hs.HardSphereMC(pos, box, rng, step=0.3)
+    mc.run(100, adapt=True)
+    mc.run(100)
+    samples = []
+    for _ in range(8):
+        mc.run(10)
+        samples.append(1.0 / (hs.voronoi_volumes(mc.pos, mc.box) / hs.SPHERE_VOLUME))
+    per = np.array([np.var(s) for s in samples])
+    var = float(np.var(np.concatenate(samples)))
+    err = float(per.std(ddof=1) / np.sqrt(len(per)))
+    table = load_table().distribution(0.1).phi_v_var
+    assert abs(var - table) < 4 * err + 0.03 * table
+    chk = load_table().data["independent_check"]
+    assert len(chk["rows"]) >= 3 and chk["seed"] != load_table().data["generator"]["seed"]
+    for r in chk["rows"]:
+        assert abs(r["var_phi_v_sample"] / r["var_phi_v_table"] - 1) < 0.10, r["phi"]
 
 
 def test_fitted_cdf_matches_the_samples():

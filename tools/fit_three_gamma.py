@@ -40,7 +40,9 @@ from taichi_shock.analysis.three_gamma import (
     FCC_VOLUME,
     ThreeGamma,
     fit_three_gamma,
+    fit_three_gamma_moments,
     ks_distance,
+    load_table,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -75,14 +77,14 @@ def fit_row(phi: float, x_per_sample: list[np.ndarray], n_blocks: int) -> dict:
                                                                 strict=True)]
     x = np.concatenate(blocks)
     mean = float(np.mean(x))  # = 1/phi - 3 sqrt2/pi to rounding: the cells tile the box
-    fit = fit_three_gamma(x, mean=mean)
-    dist = fit.dist
+    fit = fit_three_gamma(x, mean=mean)  # unconstrained likelihood: its errors and shape
+    phiv_all = 1.0 / (x + FCC_VOLUME)
+    dist = fit_three_gamma_moments(mean, float(np.var(phiv_all)), x=x).dist
 
     def fpar(v):
         f = fit_three_gamma(v, mean=float(np.mean(v))).dist
         return np.array([f.delta, f.m, f.phi_v_var])
 
-    full = fpar(x)
     loo = np.array([fpar(np.concatenate(blocks[:i] + blocks[i + 1:])) for i in range(nb)])
     perr = np.sqrt((nb - 1) / nb * np.sum((loo - loo.mean(axis=0)) ** 2, axis=0))
 
@@ -93,12 +95,14 @@ def fit_row(phi: float, x_per_sample: list[np.ndarray], n_blocks: int) -> dict:
     q = np.quantile(y, np.arange(1, 100) / 100.0)
     return {
         "phi": phi,
+        "fit": MOMENTS_FIT,
+        "delta_ml": fit.dist.delta, "m_ml": fit.dist.m,
         "delta": dist.delta, "delta_err": float(perr[0]),
         "m": dist.m, "m_err": float(perr[1]),
         "alpha": dist.alpha,
         "mean_vf": mean, "mean_vf_exact": float(1.0 / phi - FCC_VOLUME),
         "var_phi_v_sample": var_s, "var_phi_v_sample_err": var_s_err,
-        "var_phi_v_fit": float(full[2]), "var_phi_v_fit_err": float(perr[2]),
+        "var_phi_v_fit": dist.phi_v_var, "var_phi_v_fit_err": float(perr[2]),
         "mean_phi_v_sample": mean_s, "mean_phi_v_sample_err": mean_s_err,
         "mean_phi_v_fit": dist.phi_v_mean,
         "ks": ks_distance(x, dist),
@@ -106,6 +110,70 @@ def fit_row(phi: float, x_per_sample: list[np.ndarray], n_blocks: int) -> dict:
         "fit_on_bound": fit.on_bound,
         "quantiles_x_over_mean": [float(v) for v in q],
     }
+
+
+MOMENTS_FIT = ("alpha by the mean free volume (eq 36), var(phi_v) of eq 39 equal to the "
+               "sample's, delta by maximum likelihood along that constraint (m follows)")
+
+
+def refit_summary_row(row: dict) -> dict:
+    """Refit one stored row from its summary alone: the sample's mean free volume and
+    var(phi_v) exactly, delta by the multinomial likelihood of the 99 stored percentiles
+    of x/<x> (100 bins of 1 %). The unconstrained maximum-likelihood parameters are kept
+    as delta_ml, m_ml; delta_err, m_err are their jackknife errors."""
+    r = dict(row)
+    if "delta_ml" not in r:
+        r["delta_ml"], r["m_ml"] = r["delta"], r["m"]
+    fit = fit_three_gamma_moments(r["mean_vf"], r["var_phi_v_sample"],
+                                  quantiles=np.array(r["quantiles_x_over_mean"]))
+    g = fit.dist
+    r.update({"fit": MOMENTS_FIT + " (percentile likelihood)", "delta": g.delta, "m": g.m,
+              "alpha": g.alpha, "var_phi_v_fit": g.phi_v_var, "mean_phi_v_fit": g.phi_v_mean,
+              "fit_on_bound": fit.on_bound})
+    unit = ThreeGamma.from_mean(g.delta, g.m, 1.0)
+    q = np.array(r["quantiles_x_over_mean"])
+    if "ks_ml" not in r:
+        r["ks_ml"] = r["ks"]  # KS of the unconstrained fit over all the sample's cells
+    # the refitted cdf against the sample at its 99 percentiles: KS at 1 % resolution
+    r["ks"] = float(np.max(np.abs(unit.cdf(q) - np.arange(1, 100) / 100)))
+    return r
+
+
+def independent_check(args) -> dict:
+    """New hard-sphere configurations (another seed and N, the same chain) at a few phi: the
+    sample var(phi_v) with its jackknife error against the shipped table's."""
+    rng = np.random.default_rng(args.seed)
+    table = load_table()
+    rows = []
+    mc = None
+    t0 = time.time()
+    for phi in sorted(args.phis):
+        if mc is None:
+            pos, box = hs.random_configuration(args.n, min(phi, 0.05), rng)
+            mc = hs.HardSphereMC(pos, box, rng, step=0.3)
+        xs, checks = sample_phi(mc, phi, args, rng)
+        phiv = [1.0 / (x + FCC_VOLUME) for x in xs]
+        nb = min(args.blocks, len(phiv))
+        edges = np.linspace(0, len(phiv), nb + 1).astype(int)
+        blocks = [np.concatenate(phiv[a:b]) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+        var_s, var_e = jackknife(blocks, lambda v: float(np.var(v)))
+        mean_s, mean_e = jackknife(blocks, lambda v: float(np.mean(v)))
+        g = table.distribution(phi)
+        rows.append({"phi": phi, "var_phi_v_sample": var_s, "var_phi_v_sample_err": var_e,
+                     "mean_phi_v_sample": mean_s, "mean_phi_v_sample_err": mean_e,
+                     "var_phi_v_table": g.phi_v_var, "mean_phi_v_table": g.phi_v_mean,
+                     "z": (var_s - g.phi_v_var) / var_e,
+                     "solid_fraction_max": checks["solid_fraction_max"],
+                     "g_contact": checks["g_contact"], "g_contact_cs": checks["g_contact_cs"],
+                     "seconds": checks["seconds"]})
+        log(f"check phi = {phi}: var(phi_v) {var_s:.4e} +- {var_e:.1e}, table "
+            f"{g.phi_v_var:.4e} ({rows[-1]['z']:+.1f} sigma) [{checks['seconds']:.0f} s]")
+    return {"description": f"N = {args.n}, {args.samples} samples per phi, seed {args.seed}, "
+                           f"{args.equil} equilibration sweeps below phi = 0.4, "
+                           f"{args.spacing} between samples; "
+                           f"{time.time() - t0:.0f} s of sampling",
+            "n_particles": args.n, "samples_per_phi": args.samples, "seed": args.seed,
+            "rows": rows}
 
 
 def equilibrium_ok(row: dict) -> bool:
@@ -230,7 +298,33 @@ def main(argv=None) -> int:
                     help="refit the volumes saved in --work, no new sampling")
     ap.add_argument("--summary", action="store_true",
                     help="print the table in --out as Markdown and exit")
+    ap.add_argument("--refit-summary", action="store_true",
+                    help="refit every row of --out from its stored percentiles and sample "
+                         "moments (no volumes needed) and rewrite it")
+    ap.add_argument("--check", action="store_true",
+                    help="independent sampling at --phis (use another --seed and --n); "
+                         "stored as independent_check in --out")
     args = ap.parse_args(argv)
+    if args.refit_summary:
+        data = json.loads(args.out.read_text())
+        data["rows"] = [refit_summary_row(r) for r in data["rows"]]
+        data["description"] = ("3Gamma parameters of the Voronoi free volume V_f/V_p (paper "
+                               "eq 35) of equilibrium hard-sphere fluids: " + MOMENTS_FIT
+                               + "; generated by tools/fit_three_gamma.py")
+        data["generator"]["refit_summary"] = _dt.datetime.now(_dt.timezone.utc).isoformat(
+            timespec="seconds")
+        args.out.write_text(json.dumps(data, indent=1) + "\n")
+        for r in data["rows"]:
+            log(f"phi = {r['phi']}: delta {r['delta_ml']:.3f} -> {r['delta']:.3f}, m "
+                f"{r['m_ml']:.2f} -> {r['m']:.2f}; mean phi_v "
+                f"{r['mean_phi_v_fit'] / r['mean_phi_v_sample'] - 1:+.1e}, var "
+                f"{r['var_phi_v_fit'] / r['var_phi_v_sample'] - 1:+.1e}")
+        return 0
+    if args.check:
+        data = json.loads(args.out.read_text())
+        data["independent_check"] = independent_check(args)
+        args.out.write_text(json.dumps(data, indent=1) + "\n")
+        return 0
     if args.summary:
         print(summary_markdown(json.loads(args.out.read_text())))
         return 0

@@ -1,175 +1,410 @@
 #!/usr/bin/env python3
-"""Reproduction report: the paper's case-level numbers from analysed runs of this code.
+"""The paper's reproduction: compact statistics of runs, every figure, numbers.json, the report.
 
-    python tools/reproduce.py runs/repro/case1_reduced_e0.4 runs/repro/case1_reduced_e0.7 ... \
-        --out docs/reproduction --markdown docs/reproduction/table.md
+    python tools/reproduce.py export RUN_DIR... [--data docs/reproduction/data]
+    python tools/reproduce.py figures [--data DIR] [--out docs/reproduction]
+    python tools/reproduce.py report  [--data DIR] [--out docs/reproduction] \
+        [--markdown docs/reproduction.md]
 
-Each RUN_DIR must hold run.h5 with /statistics (``taichi-shock run`` analyses at the end;
-``taichi-shock analyze RUN_DIR`` does it again). For each run it prints and tabulates: e, the
-relaxation length (where the slip <v_x> - u1 falls to 5 % of its value behind the shock),
-<phi> far downstream against phie, the peak granular temperature and its location, the T_x
-share at the peak, the downstream Voronoi variance, the largest plane-average deviation of
-phi from the ensemble mean downstream (with the Poisson counting noise of a slab of that many
-particles, and the rms deviation in excess of it), the upstream 3Gamma KS distance, and the
-drift of the particle count over the samples (last quarter against first). It writes figures
-across e (Figs 15, 16, 21, 25 types) to --out. Reads run files with h5py only (no Taichi).
+``export`` reduces each run folder (run.h5 with /samples) to ``<name>.npz`` + ``<name>.json``
+(taichi_shock.analysis.reproduction; well under 1 MB per run). ``figures`` redraws every figure
+of the report from those files alone (no run.h5 needed) and writes ``numbers.json`` (one
+object per run); ``report`` does the same and writes the Markdown report with its tables
+filled from the numbers. Missing runs are listed, never fatal.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import math
+import sys
 from pathlib import Path
 
-import h5py
-import numpy as np
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from taichi_shock.analysis import reproduction as rp  # noqa: E402
+
+DEFAULT_DATA = ROOT / "docs" / "reproduction" / "data"
+DEFAULT_OUT = ROOT / "docs" / "reproduction"
+DEFAULT_REPORT = ROOT / "docs" / "reproduction.md"
+FIGURE_TYPES = [
+    ("phi_xz", "Figs 4-6", "Voronoi phi on the x-z plane (mean over y, 1 d bins), last sample, "
+                           "e = 1, 0.7, 0.4"),
+    ("averages", "Figs 7-9", "ensemble averages of phi and v_x for every e, with one plane "
+                             "average (e = 0.7, last sample)"),
+    ("voronoi_histograms", "Figs 10-12", "Voronoi volume histograms upstream and downstream "
+                                         "against the 3Gamma at each window's <phi>"),
+    ("temperature_scaled", "Figs 14, 20, 23", "T / T_peak against x / x_peak (paper's T)"),
+    ("peak_temperature", "Figs 15, 21, 25", "peak T and its location against e"),
+    ("voronoi_variance", "Figs 16, 22", "var(phi_v) scaled by its upstream value, with the "
+                                        "3Gamma at the local <phi>"),
+    ("velocity", "Figs 17, 19, 23", "<v_x> and the slip's relaxation for every e"),
+    ("temperature_components", "Figs 18, 24", "T_x, T_y, T_z and their shares (paper's T)"),
+    ("temperature_definitions", "section III C", "the paper's T against the spline's"),
+]
 
 
-def run_numbers(run_dir: Path) -> dict:
-    path = Path(run_dir) / "run.h5"
-    with h5py.File(path, "r") as f:
-        st = f["statistics"]
-        a = dict(st.attrs)
-        centre = st["slab_centre"][...]
-        phi = st["phi"][...]
-        phi_plane = st["phi_plane"][...]
-        vx = st["velocity_mean"][...][:, 0]
-        shares = st["T_shares"][...]
-        st_T = st["T"][...]
-        var_scaled = st["phi_v_var_scaled"][...]
-        var = st["phi_v_var"][...]
-        sh = dict(f["shock"].attrs)
-        e = float(f["scene"].attrs.get("particles.restitution", np.nan))
-        name = str(f["scene"].attrs.get("name", Path(run_dir).name))
-        timings = dict(f["timings"].attrs) if "timings" in f else {}
-        width = float(f["domain"].attrs["width"])
-        lg = f["ledger"]
-        nl = int(lg.attrs["count"])
-        led_step, led_active = lg["step"][:nl], lg["active"][:nl]
-    u1 = float(sh.get("gas_u1", sh.get("ue_u0", np.nan)))
-    phie = float(sh["phie"])
-    down = centre > 0
-    # relaxation length: slip relative to its first downstream slab value
-    slip = vx - u1
-    first = np.argmax(down)
-    rel = slip / slip[first]
-    below = np.nonzero(down & (rel < 0.05))[0]
-    x_relax = float(centre[below[0]]) if len(below) else float("nan")
-    i_peak = int(np.nanargmin(np.abs(centre - a["x_peak"])))
-    T = st_T
-    x_peak = float(a["x_peak"])
-    if 0 < i_peak < len(T) - 1 and np.all(np.isfinite(T[i_peak - 1:i_peak + 2])):
-        # vertex of the parabola through the peak slab and its neighbours (sub-slab location)
-        y0, y1, y2 = T[i_peak - 1:i_peak + 2]
-        h = centre[i_peak + 1] - centre[i_peak]
-        den = y0 - 2 * y1 + y2
-        if den < 0:
-            x_peak = float(centre[i_peak] + 0.5 * h * (y0 - y2) / den)
-    d0, d1 = a["downstream_window"]
-    win = (centre >= d0) & (centre < d1)
-    ip = int(a["plane_sample"])
-    rel = (phi_plane - phi[None, :]) / phi[None, :]  # (samples, slabs)
-    far = down & (centre > 10)
-    # counting noise of a plane average: a slab holds N = phi w A / V_p particles on average,
-    # and a Poisson count has relative sd 1/sqrt(N) (an upper bound for an equilibrium fluid,
-    # whose S(0) < 1; a clustering granular gas can exceed it)
-    n_slab = phi * float(a["slab_width"]) * width**2 / (np.pi / 6.0)
-    noise_rms = float(np.sqrt(np.nanmean(1.0 / n_slab[far])))
-    dev_rms = float(np.sqrt(np.nanmean(rel[:, far] ** 2)))
-    # stationarity during sampling: the active count (ledger rows, one per sample) in the last
-    # quarter of the samples against the first quarter
-    act = led_active[led_step > 0].astype(float)
-    q = max(1, len(act) // 4)
-    drift = float((act[-q:].mean() - act[:q].mean()) / act.mean()) if len(act) else float("nan")
-    return {
-        "run": name, "e": e, "x_relax_d": x_relax, "count_drift_sampling": drift,
-        "phi_downstream": float(a["phi_downstream"]), "phie": phie,
-        "T_peak": float(a["T_peak"]), "x_peak_d": x_peak,
-        "Tx_share_at_peak": float(shares[i_peak, 0]),
-        "Tx_share_downstream_range": [float(np.nanmin(shares[down, 0])),
-                                      float(np.nanmax(shares[down, 0]))],
-        "phi_v_var_downstream": float(np.nanmean(var[win])),
-        "phi_v_var_scaled_downstream": float(np.nanmean(var_scaled[win])),
-        "plane_dev_max_downstream": float(np.nanmax(np.abs(rel[ip, far]))),
-        "plane_dev_rms_downstream": dev_rms,
-        "plane_noise_rms_downstream": noise_rms,
-        "plane_excess_rms_downstream": float(np.sqrt(max(dev_rms**2 - noise_rms**2, 0.0))),
-        "ks_upstream": float(a.get("ks_upstream", np.nan)),
-        "n_samples": int(a["n_samples"]),
-        "wall_s": float(timings.get("wall_s", np.nan)) if timings else float("nan"),
-    }
+def cmd_export(args) -> int:
+    rc = 0
+    for run in args.runs:
+        try:
+            npz, js = rp.export_run(Path(run), Path(args.data))
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"{run}: {exc}", file=sys.stderr)
+            rc = 1
+            continue
+        size = npz.stat().st_size + js.stat().st_size
+        print(f"{run} -> {npz.name}, {js.name} ({size / 1024:.0f} KiB)")
+    return rc
 
 
-def _case(row: dict) -> str:
-    return row["run"].rsplit("_e", 1)[0]
-
-
-def figures(rows: list[dict], out: Path) -> list[Path]:
-    """Across e, one line per case (scene name without its _e suffix)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _figures(args) -> tuple[list, list[dict], list[Path]]:
+    runs = rp.load_all(Path(args.data))
+    out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    cases = sorted({_case(r) for r in rows})
-    panels = [("T_peak", "peak T / a0^2", "peak_temperature_vs_e.png"),
-              ("x_peak_d", "x of peak T / d", "peak_location_vs_e.png"),
-              ("phi_v_var_scaled_downstream", "downstream var(phi_v) / upstream",
-               "voronoi_variance_vs_e.png"),
-              ("Tx_share_at_peak", "T_x / 3T at the peak", "tx_share_vs_e.png")]
-    paths = []
-    for key, label, name in panels:
-        fig, ax = plt.subplots(figsize=(4.8, 3.6))
-        for c in cases:
-            rs = sorted((r for r in rows if _case(r) == c), key=lambda r: r["e"])
-            ax.plot([r["e"] for r in rs], [r[key] for r in rs], "o-", label=c)
-        ax.set_xlabel("e")
-        ax.set_ylabel(label)
-        if key in ("T_peak", "phi_v_var_scaled_downstream"):
-            ax.set_yscale("log")
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out / name
-        fig.savefig(p, dpi=110)
-        paths.append(p)
-        plt.close(fig)
-    return paths
+    rows = rp.write_numbers(runs, out / "numbers.json")
+    figs = rp.write_figures(runs, out, particle=not args.no_particle)
+    print(f"{len(runs)} runs in {args.data}; wrote {out / 'numbers.json'}")
+    for p in figs:
+        print(f"  wrote {p}")
+    missing = rp.missing_runs(runs, "full")
+    if missing:
+        print(f"  full-size runs without compact data ({len(missing)}): {' '.join(missing)}")
+    return runs, rows, figs
 
 
-def markdown(rows: list[dict]) -> str:
-    head = ("| run | e | relax. length (d) | <phi> downstream / phie | peak T (a0^2) | x peak (d) "
-            "| T_x share at peak | var(phi_v) downstream (scaled) | plane dev. max / rms "
-            "| Poisson noise rms / excess rms | KS up | count drift while sampling |")
-    lines = [head, "|" + "---|" * 12]
-    for r in sorted(rows, key=lambda r: (r["run"], r["e"])):
-        lines.append(
-            f"| {r['run']} | {r['e']:.1f} | {r['x_relax_d']:.0f} | {r['phi_downstream']:.3f} / "
-            f"{r['phie']:.4f} | {r['T_peak']:.3g} | {r['x_peak_d']:.1f} | "
-            f"{r['Tx_share_at_peak']:.2f} | {r['phi_v_var_downstream']:.3g} "
-            f"({r['phi_v_var_scaled_downstream']:.2f}) | {r['plane_dev_max_downstream']:.1%} / "
-            f"{r['plane_dev_rms_downstream']:.1%} | {r['plane_noise_rms_downstream']:.1%} / "
-            f"{r['plane_excess_rms_downstream']:.1%} | {r['ks_upstream']:.3f} | "
-            f"{r['count_drift_sampling']:+.1%} |")
-    return "\n".join(lines) + "\n"
+def cmd_figures(args) -> int:
+    _figures(args)
+    return 0
 
 
-def main() -> None:
+def cmd_report(args) -> int:
+    runs, rows, figs = _figures(args)
+    md = Path(args.markdown)
+    md.parent.mkdir(parents=True, exist_ok=True)
+    md.write_text(report(runs, rows, figs, Path(args.out), md.parent))
+    print(f"  wrote {md}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# the report
+
+
+def _fmt(v, spec=".3g", none="-"):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return none
+    return format(v, spec)
+
+
+def _trend(rows: list[dict], key: str) -> float | None:
+    """Sign of the rank correlation of ``key`` with e (None with fewer than 3 runs)."""
+    pts = [(r["e"], r[key]) for r in rows if r.get(key) is not None]
+    if len(pts) < 3:
+        return None
+    import numpy as np
+    from scipy import stats
+
+    e, v = np.array(pts).T
+    return float(stats.spearmanr(e, v).statistic)
+
+
+def _rows_of(rows: list[dict], case: int) -> tuple[str | None, list[dict]]:
+    """The rows of a case: full size where any exist, else reduced."""
+    for size in ("full", "reduced"):
+        rs = sorted((r for r in rows if r["case"] == case and r["size"] == size),
+                    key=lambda r: r["e"])
+        if rs:
+            return size, rs
+    return None, []
+
+
+PAPER_RELAX = {1: 50.0, 2: 200.0, 3: 400.0}
+
+
+def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tuple[str, str, str]]:
+    """(paper, this code, verdict with reason) for the paper's statements about ``case``."""
+    out = []
+    es = ", ".join(f"{r['e']:g}" for r in rs)
+
+    # relaxation length
+    lens = [r["relaxation_length_d"] for r in rs]
+    fin = [v for v in lens if v is not None]
+    paper = PAPER_RELAX[case]
+    code = f"{', '.join(_fmt(v, '.0f', 'not reached') for v in lens)} d (e = {es})"
+    if not fin:
+        v = "not resolved: the slip stays above 5 % inside the domain"
+    elif all(abs(v / paper - 1) <= 0.3 for v in fin) and len(fin) == len(lens):
+        v = ("agrees (within 30 %; a little shorter is expected: averaging (1 - phi_v)^-3.7 "
+             "over fluctuating phi_v strengthens the drag)")
+    else:
+        v = "disagrees: more than 30 % from the paper's length"
+    out.append((f"relaxation length (5 % of the slip) about {paper:.0f} d", code, v))
+
+    # phi tends to phie
+    ph = [r["phi_downstream"] for r in rs]
+    phie = rs[0]["phie"]
+    code = f"{', '.join(_fmt(v, '.3f') for v in ph)} against phi_e = {phie:.4f}"
+    dev = max(abs(v / phie - 1) for v in ph if v is not None)
+    v = ("agrees (within 2 %)" if dev <= 0.02 else
+         f"disagrees: {dev:.0%} below phi_e (the domain ends inside the relaxation zone)"
+         if lens and any(x is None for x in lens) else f"disagrees: {dev:.0%} off phi_e")
+    out.append(("<phi> tends to phi_e for every e", code, v))
+
+    # upstream histogram
+    ks = [r["ks_upstream"] for r in rs if r["ks_upstream"] is not None]
+    if ks:
+        v = "agrees (KS < 0.02)" if max(ks) < 0.02 else (
+            "not resolved: KS above 0.02 (too few upstream cells for the comparison)")
+        out.append(("upstream Voronoi histogram matches 3Gamma at phi0",
+                    f"KS {min(ks):.3f} to {max(ks):.3f}", v))
+
+    # downstream variance rises as e falls
+    t = _trend(rs, "var_phi_v_downstream")
+    code = ", ".join(_fmt(r["var_phi_v_downstream"], ".3g") for r in rs) + f" (e = {es})"
+    v = ("not resolved: fewer than three e" if t is None else
+         "agrees" if t < -0.5 else "disagrees: no fall with e")
+    out.append(("downstream var(phi_v) rises as e falls (Figs 16, 22)", code, v))
+
+    # plane deviation
+    dv = [r["plane_deviation_rms"] for r in rs if r["plane_deviation_rms"] is not None]
+    nz = [r["plane_noise_rms"] for r in rs if r["plane_noise_rms"] is not None]
+    if dv:
+        code = (f"{min(dv):.1%} to {max(dv):.1%} rms (counting noise of a slab "
+                f"{_fmt(max(nz) if nz else None, '.1%')})")
+        if case == 1:
+            v = "agrees (below 5 %)" if max(dv) < 0.05 else (
+                "disagrees: not much less than 10 %" + (
+                    "; the reduced cross-section's counting noise alone is "
+                    f"{max(nz):.1%}" if nz and rs[0]["size"] == "reduced" else ""))
+            paper_s = "plane-averaged phi deviates much less than 10 % (case 1)"
+        else:
+            v = "agrees (5-20 %)" if 0.05 <= max(dv) <= 0.2 else (
+                "disagrees: outside 5-20 %" + (
+                    f"; the reduced cross-section's counting noise alone is {max(nz):.1%}"
+                    if nz and rs[0]["size"] == "reduced" else ""))
+            paper_s = "plane-averaged phi deviates about 10 % from the ensemble mean"
+        out.append((paper_s, code, v))
+
+    # temperature
+    code_T = ", ".join(_fmt(r["peak_T"], ".3g") for r in rs) + f" a0^2 (e = {es})"
+    t = _trend(rs, "peak_T")
+    if case == 1:
+        v = ("not resolved: fewer than three e" if t is None else
+             "agrees" if t > 0.5 else "disagrees: no rise with e")
+        out.append(("peak T rises with e (Fig 15)", code_T, v))
+        xs = [r["peak_T_x_d"] for r in rs if r["peak_T_x_d"] is not None]
+        t = _trend(rs, "peak_T_x_d")
+        code = ", ".join(_fmt(x, ".1f") for x in xs) + " d"
+        if t is None or (xs and max(xs) - min(xs) < 2.5):
+            v = "not resolved: the locations differ by less than half a slab (5 d)"
+        else:
+            v = "agrees" if t < -0.5 else "disagrees: the peak does not move toward the shock"
+        out.append(("... and its location moves toward the shock", code, v))
+        sh = [r["tx_share_at_peak"] for r in rs if r["tx_share_at_peak"] is not None]
+        if sh:
+            ok = min(sh) >= 0.51 and max(sh) <= 0.87
+            out.append(("T_x carries 56-82 % of the fluctuation energy",
+                        f"{min(sh):.0%} to {max(sh):.0%} at the peak",
+                        "agrees (within 5 points)" if ok else "disagrees: outside 51-87 %"))
+    if case == 3:
+        pts = [(r["e"], r["peak_T"]) for r in rs if r["peak_T"] is not None]
+        if len(pts) >= 4:
+            e_min = min(pts, key=lambda p: p[1])[0]
+            interior = pts[0][0] < e_min < pts[-1][0]
+            v = (f"agrees (lowest at e = {e_min:g})" if interior and 0.5 <= e_min <= 0.7 else
+                 f"disagrees: lowest at e = {e_min:g}")
+        else:
+            v = "not resolved: fewer than four e"
+        out.append(("peak T has a minimum near e = 0.6", code_T, v))
+    if case == 2:
+        _, c1 = _rows_of(all_rows, 1)
+        r1 = {round(r["e"], 2): r["peak_T"] for r in c1 if r["peak_T"]}
+        ratios = [r1[round(r["e"], 2)] / r["peak_T"] for r in rs
+                  if r["peak_T"] and round(r["e"], 2) in r1]
+        if ratios:
+            ok = 2.5 <= min(ratios) and max(ratios) <= 4.5
+            out.append(("peak T 3 to 4 times smaller than case 1's",
+                        f"case 1 / case 2: {min(ratios):.2f} to {max(ratios):.2f}",
+                        "agrees" if ok else "disagrees: outside 2.5-4.5"))
+        else:
+            out.append(("peak T 3 to 4 times smaller than case 1's", "-",
+                        "not resolved: no case 1 run at the same e"))
+    return out
+
+
+def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path) -> str:
+    import os
+
+    from taichi_shock.analysis.three_gamma import load_table
+
+    def rel(p: Path) -> str:
+        return os.path.relpath(Path(p).resolve(), md_dir.resolve())
+
+    fignames = {Path(p).name for p in figs}
+    L = ["# Reproducing Stewart, Balachandar & McGrath (2018) with taichi_shock", "",
+         "This report is generated by `python tools/reproduce.py report` from the compact "
+         "statistics in `docs/reproduction/data/` (one `<run>.npz` + `<run>.json` per run, "
+         "written by `python tools/reproduce.py export RUN_DIR...`); its tables come from "
+         "`docs/reproduction/numbers.json`, which the same command writes. Nothing here needs "
+         "the run files themselves.", ""]
+    L += ["## The runs", ""]
+    if rows:
+        L += ["| run | case | size | e | samples | particles at the end | wall time | machine |",
+              "|---|---|---|---|---|---|---|---|"]
+        for c, r in zip(runs, rows, strict=True):
+            m = c.meta["run"]
+            thr = f", {m.get('cpu_threads')} threads" if m.get("cpu_threads") else ""
+            L.append(f"| {r['name']} | {r['case']} | {r['size']} | {r['e']:g} | {r['samples']} "
+                     f"| {_fmt(m.get('active'), 'd')} | {_fmt(r['wall_s'], '.0f')} s | "
+                     f"{m.get('arch')}{thr}, {r['machine']} |")
+        L.append("")
+    else:
+        L += ["No run has compact data yet.", ""]
+    missing = rp.missing_runs(runs, "full")
+    L += [f"**Pending: {len(missing)} of the 21 full-size runs** (cases 1-3 x e = 0.4 ... 1.0)"
+          + (": " + ", ".join(f"`{m}`" for m in missing) if missing else "") + ".", "",
+          "They are made, exported and reported with", "", "```bash",
+          "taichi-shock sweep scenes/case1_full_e*.toml scenes/case2_full_e*.toml "
+          "scenes/case3_full_e*.toml --out runs/full",
+          "python tools/reproduce.py export runs/full/case*_full_e*/",
+          "python tools/reproduce.py report", "```", "",
+          "(`taichi-shock sweep` resumes unfinished runs and skips finished ones; "
+          "`--threads-per-run N` sets the CPU threads of each.)", ""]
+
+    # per case
+    for case in (1, 2, 3):
+        size, rs = _rows_of(rows, case)
+        L += [f"## Case {case}", ""]
+        if not rs:
+            L += ["No run of this case has compact data: every statement is pending.", ""]
+            continue
+        e_list = ", ".join(f"{r['e']:g}" for r in rs)
+        L += [f"From the {size}-size runs (e = {e_list})"
+              + ("; the full-size runs are pending." if size == "reduced" else "."), ""]
+        L += ["| e | samples | relax. length (d) | <phi> down / phi_e | peak T (a0^2) | "
+              "x peak (d) | T_x share at peak | var(phi_v) down (scaled) | plane dev. rms "
+              "(noise) | KS up / down |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in rs:
+            L.append(
+                f"| {r['e']:g} | {r['samples']} | {_fmt(r['relaxation_length_d'], '.0f')} | "
+                f"{_fmt(r['phi_downstream'], '.3f')} / {r['phie']:.4f} | "
+                f"{_fmt(r['peak_T'], '.3g')} | {_fmt(r['peak_T_x_d'], '.1f')} | "
+                f"{_fmt(r['tx_share_at_peak'], '.2f')} | "
+                f"{_fmt(r['var_phi_v_downstream'], '.3g')} "
+                f"({_fmt(r['var_phi_v_downstream_scaled'], '.2f')}) | "
+                f"{_fmt(r['plane_deviation_rms'], '.1%')} ({_fmt(r['plane_noise_rms'], '.1%')})"
+                f" | {_fmt(r['ks_upstream'], '.3f')} / {_fmt(r['ks_downstream'], '.3f')} |")
+        L += ["", "| the paper | this code | agrees? |", "|---|---|---|"]
+        for p, c, v in statement_rows(case, rs, rows):
+            L.append(f"| {p} | {c} | {v} |")
+        L.append("")
+        unrelaxed = [r for r in rs if not r["three_gamma_relaxed_downstream"]]
+        if unrelaxed:
+            L += ["The downstream 3Gamma of these runs is interpolated from table rows that are "
+                  "not fully relaxed (phi >= "
+                  f"{load_table().unrelaxed_from:g}, see below): its curve and KS distance are "
+                  "less certain than the upstream ones.", ""]
+        prefix = f"case{case}_{size}"
+        for key, figref, what in FIGURE_TYPES:
+            name = f"{prefix}_{key}.png"
+            if name in fignames:
+                L += [f"**{figref}** ({what}):", "", f"![{figref}]({rel(fig_dir / name)})", ""]
+
+    # the two temperature definitions
+    L += ["## Granular temperature: the paper's definition and the spline", "",
+          "The paper (section III C) detrends v_x by an interpolating polynomial fitted to the "
+          "ensemble-averaged <v_x>(x); here it is the quadratic through each slab's <v_x> and its "
+          "two neighbours', evaluated at each particle's x (T_y, T_z about the slab means). The "
+          "project's default detrends by a least-squares cubic spline with 1 d knots "
+          "(docs/analysis.md, section 2). Every figure and number above uses the paper's "
+          "definition; the spline's is stored beside it. Where they differ: at the shock, where "
+          "<v_x> falls within about 1 d, the slab-scale polynomial cannot follow the drop and "
+          "counts part of it as temperature; elsewhere the two agree to the sampling noise.", ""]
+    if runs:
+        L += ["| run | peak T paper / spline | largest difference downstream (at x) |",
+              "|---|---|---|"]
+        for c, r in zip(runs, rows, strict=True):
+            d = rp.temperature_definition_difference(c)
+            L.append(f"| {r['name']} | {_fmt(r['peak_T'], '.4g')} / "
+                     f"{_fmt(r['peak_T_spline'], '.4g')} ({_fmt(d['peak_rel'], '+.1%')}) | "
+                     f"{_fmt(d['max_rel'], '+.1%')} (x = {_fmt(d['x_max_rel'], '.1f')} d) |")
+        L.append("")
+    else:
+        L += ["No run data yet to measure the difference on.", ""]
+
+    # 3Gamma
+    t = load_table()
+    dm = max(abs(r["mean_phi_v_fit"] / r["mean_phi_v_sample"] - 1) for r in t.rows)
+    dv = max(abs(r["var_phi_v_fit"] / r["var_phi_v_sample"] - 1) for r in t.rows)
+    bad = [r["phi"] for r in t.rows if not r.get("equilibrium_ok", True)]
+    L += ["## The 3Gamma reference", "",
+          f"`taichi_shock/data/three_gamma_fit.json` ({len(t.rows)} volume fractions of "
+          "equilibrium hard spheres, docs/analysis.md section 4): the fitted 3Gamma reproduces "
+          f"the samples' mean of phi_v within {dm:.2%} and their variance within {dv:.1e} "
+          "(relative) at every tabulated phi. "
+          + (f"Rows {', '.join(f'{p:g}' for p in bad)} are flagged as not fully relaxed "
+             "(g(d+) above Carnahan-Starling); case 1's phi_e = 0.5648 lies between them." if bad
+             else "")]
+    chk = t.data.get("independent_check")
+    if chk:
+        L += ["", f"Independent check ({chk['description']}):", "",
+              "| phi | var(phi_v) new samples | table | difference / the new samples' jackknife error |",
+              "|---|---|---|---|"]
+        for r in chk["rows"]:
+            L.append(f"| {r['phi']:g} | {r['var_phi_v_sample']:.4e} +- "
+                     f"{r['var_phi_v_sample_err']:.1e} | {r['var_phi_v_table']:.4e} | "
+                     f"{r['z']:+.1f} |")
+    L += ["", f"![3Gamma reference]({rel(fig_dir / 'three_gamma_variance.png')})", "",
+          "The paper's 3Gamma curve (from Kumar & Kumaran's fit) scaled by its value at phi = 0.1 "
+          "peaks at 2.00 near phi = 0.28 and is 0.545 at 0.55; the sampled table gives "
+          f"{t.var_phi_v([0.28])[0] / t.var_phi_v([0.1])[0]:.2f} at 0.28 and "
+          f"{t.var_phi_v([0.55])[0] / t.var_phi_v([0.1])[0]:.2f} at 0.55: agrees near the peak, "
+          "disagrees at high phi, where the table follows direct sampling (docs/analysis.md "
+          "section 5).", ""]
+
+    L += ["## Figures that need no run", ""]
+    if "isolated_particle.png" in fignames:
+        L += ["**Fig 3** (one isolated particle through the shock, case 1: "
+              "`taichi-shock particle --case 1`):", "",
+              f"![Fig 3]({rel(fig_dir / 'isolated_particle.png')})", ""]
+    L += ["**Fig 13** (the 3Gamma averaged over one wavelength of a sinusoidal phi at each case's "
+          "phi_e; case 1's amplitude is limited by the table's phi <= 0.57):", "",
+          f"![Fig 13]({rel(fig_dir / 'wave_model.png')})", "",
+          "## Table III", "",
+          "`taichi-shock shock --phi0 0.1 --delta 1` (and 0.05/1, 0.1/0) reproduces Table III to "
+          "every printed digit (`tests/test_shock.py`), with case 1's phi_e = 0.5648 (the "
+          "table's 0.5658 is a typo: phi0 u0/ue = 0.1/0.17706 = 0.5648).", "",
+          "## What is left", ""]
+    if missing:
+        L.append(f"- The {len(missing)} pending full-size runs listed above; with them this report "
+                 "fills every case's table from full-size data.")
+    L.append("- Statements marked *not resolved* need more samples or a longer domain; "
+             "the reason is in each row.")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="analysed run folders")
-    ap.add_argument("--out", default="docs/reproduction", help="figure folder")
-    ap.add_argument("--markdown", help="write the table here")
-    ap.add_argument("--json", help="write the numbers here")
-    args = ap.parse_args()
-    rows = [run_numbers(Path(r)) for r in args.runs]
-    print(markdown(rows))
-    for p in figures(rows, Path(args.out)):
-        print(f"wrote {p}")
-    if args.markdown:
-        Path(args.markdown).write_text(markdown(rows))
-    if args.json:
-        Path(args.json).write_text(json.dumps(rows, indent=2))
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("export", help="compact statistics of run folders")
+    p.add_argument("runs", nargs="+", help="run folders holding run.h5")
+    p.add_argument("--data", default=str(DEFAULT_DATA), help="where the compact files go")
+    p.set_defaults(func=cmd_export)
+    for name, func, hlp in (("figures", cmd_figures, "every figure and numbers.json"),
+                            ("report", cmd_report, "figures, numbers.json and the report")):
+        p = sub.add_parser(name, help=hlp)
+        p.add_argument("--data", default=str(DEFAULT_DATA), help="compact statistics folder")
+        p.add_argument("--out", default=str(DEFAULT_OUT), help="figure and numbers folder")
+        p.add_argument("--no-particle", action="store_true",
+                       help="skip Fig 3 (it runs taichi-shock particle)")
+        if name == "report":
+            p.add_argument("--markdown", default=str(DEFAULT_REPORT), help="the report file")
+        p.set_defaults(func=func)
+    args = ap.parse_args(argv)
+    return int(args.func(args) or 0)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

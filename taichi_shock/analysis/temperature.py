@@ -149,3 +149,69 @@ def temperature_peak(temperature: np.ndarray, centres: np.ndarray,
         return float("nan"), float("nan")
     i = int(np.nanargmax(t))
     return float(temperature[i]), float(centres[i])
+
+
+def slab_polynomial_mean(centres: np.ndarray, mean: np.ndarray):
+    """The paper's detrending (section III C): an interpolating polynomial through the
+    ensemble-averaged <v_x> at the slab centres, slab by slab: in each slab the quadratic
+    through its own centre value and its two neighbours' (one-sided at the ends, linear where
+    only two slabs have data). Returns a callable (x, slab index) -> mean v_x."""
+    c = np.asarray(centres, dtype=float)
+    m = np.asarray(mean, dtype=float)
+    ok = np.nonzero(np.isfinite(m))[0]
+    n = len(c)
+    coef = np.full((n, 3), np.nan)  # a + b (x - c_i) + q (x - c_i)^2 in slab i
+    for i in range(n):
+        if ok.size == 0:
+            break
+        j = int(np.clip(np.searchsorted(ok, i), 0, ok.size - 1))
+        lo = int(np.clip(j - 1, 0, max(ok.size - 3, 0)))
+        pts = ok[lo:lo + 3]
+        x0 = c[pts] - c[i]
+        deg = min(2, len(pts) - 1)
+        p = np.polyfit(x0, m[pts], deg)  # exact through the points (interpolating)
+        coef[i, :] = np.concatenate([np.zeros(2 - deg), p])[::-1]
+
+    def fit(x, slab):
+        x = np.asarray(x, dtype=float)
+        slab = np.asarray(slab)
+        dx = x - c[slab]
+        a, b, q = coef[slab, 0], coef[slab, 1], coef[slab, 2]
+        return a + b * dx + q * dx * dx
+
+    return fit
+
+
+def paper_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs) -> GranularTemperature:
+    """Granular temperature as the paper defines it (eqs 31-32, section III C): T_1 about an
+    interpolating polynomial fitted slab by slab to the ensemble-averaged <v_x>(x)
+    (:func:`slab_polynomial_mean`), evaluated at each particle's x; T_2 and T_3 about the slab
+    ensemble means of v_y and v_z. The project's default, :func:`granular_temperature`,
+    detrends all three by a 1 d-knot spline instead; the two differ where <v_x> changes
+    within a slab faster than a quadratic through the slab means follows (at the shock)."""
+    x = np.asarray(x, dtype=float)
+    vel = np.asarray(velocity, dtype=float)
+    s = slabs.index(x)
+    ok = s >= 0
+    x, vel, s = x[ok], vel[ok], s[ok]
+    cnt = np.bincount(s, minlength=slabs.n)
+    means = [_ratio(np.bincount(s, weights=vel[:, j], minlength=slabs.n), cnt) for j in range(3)]
+    poly = slab_polynomial_mean(slabs.centres, means[0])
+    comps = np.empty((slabs.n, 3))
+    fits = []
+    for j in range(3):
+        if j == 0:
+            mean_i = poly(x, s)
+
+            def fit(q, p=poly):
+                q = np.asarray(q, dtype=float)
+                return p(q, np.clip(slabs.index(q), 0, slabs.n - 1))
+        else:
+            mean_i = means[j][s]
+
+            def fit(q, m=means[j]):
+                return m[np.clip(slabs.index(np.asarray(q, float)), 0, slabs.n - 1)]
+        fits.append(fit)
+        comps[:, j] = _ratio(np.bincount(s, weights=(vel[:, j] - mean_i) ** 2,
+                                         minlength=slabs.n), cnt)
+    return GranularTemperature(comps, cnt, tuple(fits))

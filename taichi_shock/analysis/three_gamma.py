@@ -209,6 +209,119 @@ def fit_three_gamma(x: np.ndarray, mean: float | None = None) -> Fit:
                float(-best.fun * keep.sum()), bool(on_bound))
 
 
+def _binned_loglike(dist: ThreeGamma, edges: np.ndarray, weights: np.ndarray) -> float:
+    """Multinomial log-likelihood per datum of binned data: ``weights`` (summing to 1) of the
+    bins between consecutive ``edges`` (0 and inf at the ends)."""
+    p = np.diff(dist.cdf(edges))
+    p[-1] = 1.0 - dist.cdf(edges[-2])
+    if np.any(p <= 0):
+        return -np.inf
+    return float(np.sum(weights * np.log(p)))
+
+
+def _exact_loglike(dist: ThreeGamma, x: np.ndarray) -> float:
+    return float(np.mean(dist.logpdf(x)))
+
+
+def _phi_v_mean_var_fast(dist: ThreeGamma, nodes: int = 800) -> tuple[float, float]:
+    """<phi_v> and var(phi_v) (eq 39) by the trapezoid rule in s = ln(T/k), T = alpha x^delta
+    Gamma(k) distributed: the integrand is analytic and decays exponentially both ways, so the
+    rule converges exponentially (1e-10 relative against the adaptive quadrature for
+    0.5 < k < 1e3). Falls back to :meth:`ThreeGamma.phi_v_moment` where the nodes do not
+    carry the whole density."""
+    k = dist.k
+    sw = 50.0
+    lo = -sw / k - 1.5 * math.sqrt(2 * sw / k)
+    hi = math.log1p(1.5 * math.sqrt(2 * sw / k) + sw / k)
+    for n in (nodes, 8 * nodes):
+        s = np.linspace(lo, hi, n)
+        w = np.exp(k * math.log(k) + k * s - k * np.exp(s) - special.gammaln(k)) * (s[1] - s[0])
+        if abs(w.sum() - 1.0) <= 1e-10:
+            break
+    else:
+        m1 = dist.phi_v_moment(1)
+        return m1, dist.phi_v_moment(2) - m1 * m1
+    p = 1.0 / ((k * np.exp(s) / dist.alpha) ** (1.0 / dist.delta) + FCC_VOLUME)
+    m1 = float(np.sum(w * p))
+    return m1, float(np.sum(w * p * p)) - m1 * m1
+
+
+def m_for_variance(delta: float, var_phi_v: float, mean: float) -> float | None:
+    """The m at which the 3Gamma of mean free volume ``mean`` (alpha by eq 36) has the variance
+    ``var_phi_v`` of phi_v (eq 39); None if no m in the fit's bounds reaches it. At fixed delta
+    a larger m narrows the distribution, so var(phi_v) falls monotonically with m."""
+    lo, hi = math.log(1.0), math.log(300.0)  # hard spheres and Poisson cells: m of 5 to 25
+
+    def g(lnm):
+        dist = ThreeGamma.from_mean(delta, math.exp(lnm), mean)
+        return _phi_v_mean_var_fast(dist)[1] / var_phi_v - 1.0
+
+    g_lo, g_hi = g(lo), g(hi)
+    if g_lo * g_hi > 0:
+        return None
+    return math.exp(optimize.brentq(g, lo, hi, xtol=1e-12, rtol=1e-12, maxiter=200))
+
+
+@dataclass(frozen=True)
+class ConstrainedFit:
+    dist: ThreeGamma
+    loglike: float
+    """log-likelihood per datum (exact, or multinomial over the quantile bins)."""
+    on_bound: bool = False
+
+
+def fit_three_gamma_moments(mean: float, var_phi_v: float, x: np.ndarray | None = None,
+                            quantiles: np.ndarray | None = None) -> ConstrainedFit:
+    """3Gamma that reproduces a sample's mean free volume (alpha by eq 36) and its variance of
+    phi_v (eq 39) exactly; the remaining freedom (delta, with m then fixed by the variance) by
+    maximum likelihood along that curve.
+
+    The likelihood is the exact one of the free volumes ``x`` (V_f/V_p), or, from a summary,
+    the multinomial one of the equal-probability bins between ``quantiles`` of x/<x> (the
+    stored 99 percentiles: 100 bins of 1 % each). eq 39's <phi_v> is then left free; it comes
+    within a few 1e-4 of the sample's (the table's check).
+    """
+    if (x is None) == (quantiles is None):
+        raise ValueError("give the free volumes x or the quantiles of x/<x>, not both")
+    mean = float(mean)
+    if x is not None:
+        xs = np.asarray(x, dtype=float).ravel()
+        xs = xs[xs > 0]
+
+        def loglike(dist):
+            return _exact_loglike(dist, xs)
+    else:
+        q = np.asarray(quantiles, dtype=float) * mean
+        edges = np.concatenate([[0.0], q, [np.inf]])
+        weights = np.full(len(q) + 1, 1.0 / (len(q) + 1))
+
+        def loglike(dist):
+            return _binned_loglike(dist, edges, weights)
+
+    def profile(lnd):
+        d = math.exp(lnd)
+        m = m_for_variance(d, var_phi_v, mean)
+        if m is None:
+            return 1e300, None
+        dist = ThreeGamma.from_mean(d, m, mean)
+        ll = loglike(dist)
+        return (-ll if np.isfinite(ll) else 1e300), dist
+
+    lo, hi = math.log(0.25), math.log(4.0)
+    grid = np.linspace(lo, hi, 21)
+    vals = [profile(t)[0] for t in grid]
+    i = int(np.argmin(vals))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]
+    res = optimize.minimize_scalar(lambda t: profile(t)[0], bounds=(a, b), method="bounded",
+                                   options={"xatol": 1e-7})
+    best = res.x if res.fun <= vals[i] else grid[i]
+    nll, dist = profile(best)
+    if dist is None:
+        raise RuntimeError("no 3Gamma reproduces this variance of phi_v")
+    on_bound = min(abs(best - lo), abs(best - hi)) < 1e-4
+    return ConstrainedFit(dist, float(-nll), bool(on_bound))
+
+
 def ks_distance(x: np.ndarray, dist: ThreeGamma) -> float:
     """Kolmogorov-Smirnov distance between the sample's cdf and the 3Gamma's."""
     xs = np.sort(np.asarray(x, dtype=float))

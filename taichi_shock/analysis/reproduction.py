@@ -1,0 +1,641 @@
+"""The paper's reproduction from compact per-run statistics (docs/reproduction.md).
+
+A run folder (``run.h5``, gigabytes for a full-size run) is reduced to two small files that
+outlive it (:func:`export_run`):
+
+    <name>.npz    the profiles: slabs, <phi> and its plane averages (eq 27), <v> and the
+                  plane averages of v_x, <phi_v> and its variance (eqs 29-30) with the 3Gamma
+                  curve, the granular temperature by the paper's definition (T_1 about a
+                  slab-by-slab interpolating polynomial of <v_x>) and by the project's spline,
+                  components and shares, the Voronoi volume histograms upstream and
+                  downstream with the 3Gamma, the x-z field of phi_v of the last sample
+                  (Figs 4-6), the particle count per slab and sample
+    <name>.json   the scalars: case, e, size, samples, the shock states, the windows, the
+                  KS distances, the wall time and machine of the run, the array list
+
+Everything the report shows is computed from these files alone (:func:`load_compact`,
+:func:`run_numbers`, :func:`write_figures`): ``python tools/reproduce.py export RUN...``,
+``python tools/reproduce.py figures``, ``python tools/reproduce.py report``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "taichi_shock-compact-statistics"
+VERSION = 1
+E_VALUES = (0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
+SLICE_E = (1.0, 0.7, 0.4)
+"""The restitution coefficients of the paper's slices (Figs 4-6) and histograms (Figs 10-12)."""
+CASES = {1: (0.1, 1.0), 2: (0.05, 1.0), 3: (0.1, 0.0)}
+"""case -> (phi0, delta) of Table III."""
+FULL_WIDTH_D = 30.0
+RELAX_FRACTION = 0.05
+PLANE_DEVIATION_FROM_D = 10.0
+XZ_BIN_D = 1.0
+
+PROFILE_KEYS = ("slab_edges", "slab_centre", "slab_volume", "phi", "phi_harmonic",
+                "velocity_mean", "vx_fit", "phi_v_mean", "phi_v_var", "phi_v_var_scaled",
+                "phi_v_var_3gamma", "phi_v_var_3gamma_scaled", "T", "T_components",
+                "T_shares")
+PER_SAMPLE_KEYS = ("phi_plane", "vx_plane")
+"""(samples, slabs) arrays, stored as float32 (their own noise is far above 1e-7)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# the case of a run, from its physics (not its name)
+
+
+def case_of(phi0: float, delta: float) -> int | None:
+    for c, (p, d) in CASES.items():
+        if abs(phi0 - p) < 1e-9 and abs(delta - d) < 1e-9:
+            return c
+    return None
+
+
+def size_of(width_d: float) -> str:
+    return "full" if width_d >= FULL_WIDTH_D - 1e-9 else "reduced"
+
+
+# ---------------------------------------------------------------------------------------------
+# export
+
+
+def compact_statistics(run_dir: Path) -> tuple[dict, dict]:
+    """(arrays, scalars) of one run folder, from its ``/samples`` (the analysis of
+    ``taichi-shock analyze``, plus the paper's temperature and the x-z slice)."""
+    import h5py
+
+    from taichi_shock.analysis.averages import Slabs
+    from taichi_shock.analysis.run_analysis import compute_statistics, read_samples
+    from taichi_shock.analysis.temperature import paper_temperature, temperature_peak
+    from taichi_shock.analysis.three_gamma import load_table
+    from taichi_shock.io.fields import phi_xz_field
+
+    run_dir = Path(run_dir)
+    path = run_dir / "run.h5"
+    s = read_samples(path)
+    st = compute_statistics(s)
+    a = dict(st.pop("attrs"))
+    arrays = {k: np.asarray(st[k], dtype=np.float64) for k in PROFILE_KEYS}
+    for k in PER_SAMPLE_KEYS:
+        arrays[k] = np.asarray(st[k], dtype=np.float32)
+    arrays["count"] = np.asarray(st["count"], dtype=np.int32)
+    for k in list(st):
+        if k.startswith("hist_"):
+            arrays[k] = np.asarray(st[k], dtype=np.float64)
+    slabs = Slabs(np.asarray(st["slab_edges"]), s.width * s.width)
+    tp = paper_temperature(s.position[:, 0], s.velocity, slabs)
+    arrays["T_paper"] = tp.total
+    arrays["T_paper_components"] = tp.components
+    arrays["T_paper_shares"] = tp.shares
+    tpk, xpk = temperature_peak(tp.total, slabs.centres)
+    # the x-z slice of the last sample (Figs 4-6: phi_v averaged over y in 1 d bins)
+    last = slice(int(s.offset[-2]), int(s.offset[-1]))
+    dom = {"x_in": s.x_in, "x_out": s.x_out, "width": s.width}
+    field = phi_xz_field(s.position[last], s.phi_v[last], dom, XZ_BIN_D)
+    arrays["phi_xz"] = field.phi.astype(np.float32)
+    arrays["phi_xz_x_edges"] = field.x_edges
+    arrays["phi_xz_z_edges"] = field.z_edges
+
+    with h5py.File(path, "r") as f:
+        shock = {k: _plain(v) for k, v in f["shock"].attrs.items()} if "shock" in f else {}
+        scene = {k: _plain(v) for k, v in f["scene"].attrs.items()
+                 if k not in ("toml", "source_text")} if "scene" in f else {}
+        if "ledger" in f:
+            lg = f["ledger"]
+            nl = int(lg.attrs["count"])
+            led_step, led_active = lg["step"][:nl], lg["active"][:nl]
+        else:
+            led_step = led_active = np.zeros(0)
+    summary = {}
+    if (run_dir / "summary.json").is_file():
+        summary = json.loads((run_dir / "summary.json").read_text())
+    act = np.asarray(led_active[np.asarray(led_step) > 0], dtype=float)
+    q = max(1, len(act) // 4)
+    drift = float((act[-q:].mean() - act[:q].mean()) / act.mean()) if len(act) else math.nan
+
+    phi0 = float(shock.get("phi0", scene.get("gas.phi0", math.nan)))
+    delta = float(shock.get("delta", scene.get("gas.delta", math.nan)))
+    table = load_table()
+    meta = {
+        "format": FORMAT, "version": VERSION,
+        "name": str(scene.get("name", run_dir.name)),
+        "case": case_of(phi0, delta), "size": size_of(s.width),
+        "e": float(scene.get("particles.restitution", math.nan)),
+        "phi0": phi0, "delta": delta,
+        "phie": float(shock.get("phie", math.nan)),
+        "u0": float(shock.get("gas_u0", 1.0)),
+        "u1": float(shock.get("gas_u1", shock.get("ue_u0", math.nan))),
+        "x_in": s.x_in, "x_out": s.x_out, "width_d": s.width,
+        "samples": int(s.n_samples), "particle_rows": int(len(s.phi_v)),
+        "slice_step": int(s.step[-1]), "slice_time": float(s.time[-1]),
+        "statistics": {k: _plain(v) for k, v in a.items()},
+        "T_paper_peak": tpk, "T_paper_x_peak": xpk,
+        "three_gamma_relaxed_upstream": bool(table.relaxed(min(a["phi_upstream"],
+                                                               table.phi_max))),
+        "three_gamma_relaxed_downstream": bool(table.relaxed(min(a["phi_downstream"],
+                                                                 table.phi_max))),
+        "three_gamma_unrelaxed_from": table.unrelaxed_from,
+        "count_drift_sampling": drift,
+        "run": {k: summary.get(k) for k in ("status", "steps", "warmup_steps", "stationary",
+                                            "active", "inserted", "deleted", "wall_s", "arch",
+                                            "precision", "cpu_threads", "taichi_compile",
+                                            "voronoi_backend", "dt_s")},
+        "machine": summary.get("machine") or f"{platform.platform()}, {os.cpu_count()} CPUs",
+        "scene": scene,
+    }
+    return arrays, meta
+
+
+def _plain(v):
+    """HDF5 attribute -> JSON value."""
+    if isinstance(v, bytes):
+        return v.decode()
+    if isinstance(v, np.ndarray):
+        return [_plain(x) for x in v.tolist()]
+    if isinstance(v, (np.bool_, bool)):
+        return bool(v)
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def export_run(run_dir: Path, out_dir: Path) -> tuple[Path, Path]:
+    """Write ``<name>.npz`` and ``<name>.json`` of one run folder into ``out_dir``."""
+    arrays, meta = compact_statistics(Path(run_dir))
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    meta["arrays"] = sorted(arrays)
+    npz = out / f"{meta['name']}.npz"
+    js = out / f"{meta['name']}.json"
+    np.savez_compressed(npz, **arrays)
+    js.write_text(json.dumps(meta, indent=1, allow_nan=True) + "\n")
+    return npz, js
+
+
+# ---------------------------------------------------------------------------------------------
+# reading back
+
+
+@dataclass
+class Compact:
+    meta: dict
+    arrays: dict
+
+    def __getitem__(self, key):
+        return self.arrays[key]
+
+    @property
+    def label(self) -> str:
+        return f"e = {self.meta['e']:g}"
+
+
+def load_compact(json_path: Path) -> Compact:
+    json_path = Path(json_path)
+    meta = json.loads(json_path.read_text())
+    if meta.get("format") != FORMAT:
+        raise ValueError(f"{json_path}: not a compact statistics file")
+    with np.load(json_path.with_suffix(".npz"), allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    return Compact(meta, arrays)
+
+
+def load_all(data_dir: Path) -> list[Compact]:
+    runs = []
+    for p in sorted(Path(data_dir).glob("*.json")):
+        try:
+            c = load_compact(p)
+        except (ValueError, OSError, KeyError):
+            continue
+        runs.append(c)
+    return sorted(runs, key=lambda c: (c.meta["case"] or 0, c.meta["size"], c.meta["e"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# the numbers of one run
+
+
+def relaxation_length(centre: np.ndarray, vx: np.ndarray, u1: float,
+                      fraction: float = RELAX_FRACTION) -> float:
+    """First slab centre behind the shock where the slip <v_x> - u1 has fallen below
+    ``fraction`` of its value in the first slab behind the shock (NaN: not inside)."""
+    down = centre > 0
+    if not down.any():
+        return math.nan
+    first = int(np.argmax(down))
+    rel = (vx - u1) / (vx[first] - u1)
+    below = np.nonzero(down & (rel < fraction))[0]
+    return float(centre[below[0]]) if len(below) else math.nan
+
+
+def sub_slab_peak(T: np.ndarray, centre: np.ndarray, x_min: float = 0.0) -> tuple[float, float]:
+    """(T_peak, x_peak): the largest slab value downstream of the shock, located by the vertex
+    of the parabola through the peak slab and its neighbours."""
+    t = np.where(centre >= x_min, T, np.nan)
+    if not np.isfinite(t).any():
+        return math.nan, math.nan
+    i = int(np.nanargmax(t))
+    x_peak = float(centre[i])
+    if 0 < i < len(T) - 1 and np.all(np.isfinite(T[i - 1:i + 2])):
+        y0, y1, y2 = T[i - 1:i + 2]
+        den = y0 - 2 * y1 + y2
+        if den < 0:
+            x_peak = float(centre[i] + 0.5 * (centre[i + 1] - centre[i]) * (y0 - y2) / den)
+    return float(T[i]), x_peak
+
+
+def run_numbers(c: Compact) -> dict:
+    """The report's numbers of one run, from its compact files alone."""
+    m, a = c.meta, c.meta["statistics"]
+    centre = c["slab_centre"]
+    phi = c["phi"]
+    down = centre > 0
+    d0, d1 = a["downstream_window"]
+    win = (centre >= d0) & (centre < d1)
+    far = down & (centre > PLANE_DEVIATION_FROM_D)
+    rel = (c["phi_plane"].astype(float) - phi[None, :]) / phi[None, :]
+    dev_rms = float(np.sqrt(np.nanmean(rel[:, far] ** 2))) if far.any() else math.nan
+    n_slab = phi * float(a["slab_width"]) * m["width_d"] ** 2 / (math.pi / 6.0)
+    noise = float(np.sqrt(np.nanmean(1.0 / n_slab[far]))) if far.any() else math.nan
+    t_peak, x_peak = sub_slab_peak(c["T_paper"], centre)
+    ts_peak, xs_peak = sub_slab_peak(c["T"], centre)
+    i_peak = int(np.nanargmin(np.abs(centre - x_peak))) if math.isfinite(x_peak) else None
+    shares = c["T_paper_shares"]
+
+    def f(v):
+        return None if v is None or not math.isfinite(v) else float(v)
+
+    return {
+        "case": m["case"], "e": m["e"], "size": m["size"], "samples": m["samples"],
+        "name": m["name"],
+        "relaxation_length_d": f(relaxation_length(centre, c["velocity_mean"][:, 0], m["u1"])),
+        "phi_downstream": f(a["phi_downstream"]), "phie": f(m["phie"]),
+        "peak_T": f(t_peak), "peak_T_x_d": f(x_peak),
+        "tx_share_at_peak": f(shares[i_peak, 0]) if i_peak is not None else None,
+        "peak_T_spline": f(ts_peak), "peak_T_x_d_spline": f(xs_peak),
+        "var_phi_v_downstream": f(float(np.nanmean(c["phi_v_var"][win]))) if win.any() else None,
+        "var_phi_v_downstream_scaled":
+            f(float(np.nanmean(c["phi_v_var_scaled"][win]))) if win.any() else None,
+        "plane_deviation_rms": f(dev_rms),
+        "plane_deviation_max_last": f(float(np.nanmax(np.abs(rel[-1, far])))) if far.any()
+        else None,
+        "plane_noise_rms": f(noise),
+        "ks_upstream": f(a.get("ks_upstream", math.nan)),
+        "ks_downstream": f(a.get("ks_downstream", math.nan)),
+        "three_gamma_relaxed_downstream": m["three_gamma_relaxed_downstream"],
+        "count_drift_sampling": f(m["count_drift_sampling"]),
+        "wall_s": f(m["run"].get("wall_s") or math.nan),
+        "machine": m["machine"], "cpu_threads": m["run"].get("cpu_threads"),
+        "arch": m["run"].get("arch"),
+    }
+
+
+def temperature_definition_difference(c: Compact) -> dict:
+    """Where the paper's T (polynomial detrending of T_1) and the spline's differ: the largest
+    relative difference downstream of the shock and where, and the difference at the peak."""
+    centre = c["slab_centre"]
+    tp, ts = c["T_paper"], c["T"]
+    down = (centre > 0) & np.isfinite(tp) & np.isfinite(ts) & (ts > 0)
+    if not down.any():
+        return {"max_rel": None, "x_max_rel": None, "peak_rel": None}
+    rel = tp[down] / ts[down] - 1.0
+    i = int(np.argmax(np.abs(rel)))
+    p_paper, _ = sub_slab_peak(tp, centre)
+    p_spline, _ = sub_slab_peak(ts, centre)
+    return {"max_rel": float(rel[i]), "x_max_rel": float(centre[down][i]),
+            "peak_rel": float(p_paper / p_spline - 1.0) if p_spline else None}
+
+
+def write_numbers(runs: list[Compact], path: Path) -> list[dict]:
+    rows = [run_numbers(c) for c in runs]
+    Path(path).write_text(json.dumps(rows, indent=1) + "\n")
+    return rows
+
+
+def missing_runs(runs: list[Compact], size: str = "full") -> list[str]:
+    """Scene names of the paper's 21 runs (cases 1-3 x E_VALUES) of ``size`` with no compact
+    file."""
+    have = {(c.meta["case"], round(c.meta["e"], 3)) for c in runs if c.meta["size"] == size}
+    return [f"case{k}_{size}_e{e:.1f}" for k in CASES for e in E_VALUES
+            if (k, round(e, 3)) not in have]
+
+
+# ---------------------------------------------------------------------------------------------
+# figures
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _pick(runs: list[Compact], targets=SLICE_E) -> list[Compact]:
+    """For each target e, the run nearest to it (each run at most once), in target order."""
+    out, used = [], set()
+    for t in targets:
+        cands = [c for c in runs if id(c) not in used]
+        if not cands:
+            break
+        c = min(cands, key=lambda c: abs(c.meta["e"] - t))
+        if abs(c.meta["e"] - t) < 0.051:
+            out.append(c)
+            used.add(id(c))
+    return out
+
+
+def _colour(e: float):
+    import matplotlib
+
+    return matplotlib.colormaps["viridis"]((e - 0.4) / 0.6 * 0.9)
+
+
+def case_figures(runs: list[Compact], prefix: str, out: Path) -> list[Path]:
+    """Every per-case figure of section IV from the compact files of one case and size."""
+    plt = _plt()
+    written = []
+    runs = sorted(runs, key=lambda c: c.meta["e"])
+
+    def save(fig, name):
+        p = out / f"{prefix}_{name}.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        written.append(p)
+
+    def shock(ax):
+        ax.axvline(0.0, color="g", lw=0.8)
+
+    # Figs 4-6: x-z slices of phi_v at e = 1, 0.7, 0.4
+    sl = _pick(runs)
+    if sl:
+        w = sl[0].meta["x_out"] - sl[0].meta["x_in"]
+        h = sl[0].meta["width_d"]
+        fig, axs = plt.subplots(len(sl), 1, squeeze=False,
+                                figsize=(10, 0.6 + len(sl) * max(1.2, 9.0 * h / w + 0.5)))
+        for ax, c in zip(axs[:, 0], sl, strict=True):
+            mesh = ax.pcolormesh(c["phi_xz_x_edges"], c["phi_xz_z_edges"],
+                                 np.ma.masked_invalid(c["phi_xz"]), cmap="inferno", vmin=0,
+                                 vmax=0.6, shading="flat")
+            shock(ax)
+            ax.set_aspect("equal")
+            ax.set_ylabel("z / d")
+            ax.set_title(f"{c.label}, t = {c.meta['slice_time']:.4g} d/a0 (last sample)",
+                         fontsize=8)
+        axs[-1, 0].set_xlabel("x / d")
+        fig.colorbar(mesh, ax=axs[:, 0].tolist(), label=r"$\phi_V$ (mean over y)",
+                     fraction=0.03, pad=0.01)
+        p = out / f"{prefix}_phi_xz.png"
+        fig.savefig(p, dpi=100)
+        plt.close(fig)
+        written.append(p)
+
+    # Figs 7-9: ensemble against plane averages of phi and v_x
+    ref = _pick(runs, (0.7,)) or runs[-1:]
+    ref = ref[0]
+    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
+    for c in runs:
+        axs[0].plot(c["slab_centre"], c["phi"], "-", color=_colour(c.meta["e"]), lw=1.2,
+                    label=rf"$\langle\phi\rangle$, {c.label}")
+        axs[1].plot(c["slab_centre"], c["velocity_mean"][:, 0], "-", color=_colour(c.meta["e"]),
+                    lw=1.2, label=rf"$\langle v_x\rangle$, {c.label}")
+    axs[0].plot(ref["slab_centre"], ref["phi_plane"][-1], "ko", ms=3,
+                label=rf"plane average, {ref.label}, last sample")
+    axs[1].plot(ref["slab_centre"], ref["vx_plane"][-1], "ko", ms=3,
+                label=rf"plane average, {ref.label}, last sample")
+    axs[0].axhline(ref.meta["phie"], color="0.5", ls=":", lw=0.8, label=r"$\phi_e$")
+    axs[1].axhline(ref.meta["u1"], color="0.5", ls=":", lw=0.8, label=r"$u_e$")
+    for ax, lab in zip(axs, (r"$\phi$", r"$v_x / a_0$"), strict=True):
+        shock(ax)
+        ax.set_xlabel("x / d")
+        ax.set_ylabel(lab)
+        ax.legend(fontsize=6)
+    save(fig, "averages")
+
+    # Figs 10-12: Voronoi histograms upstream and downstream against 3Gamma, three e
+    hs = [c for c in _pick(runs) if "hist_upstream_edges" in c.arrays]
+    if hs:
+        fig, axs = plt.subplots(2, len(hs), figsize=(3.6 * len(hs), 6), squeeze=False)
+        for j, c in enumerate(hs):
+            for i, n in enumerate(("upstream", "downstream")):
+                ax = axs[i, j]
+                if f"hist_{n}_edges" not in c.arrays:
+                    ax.set_axis_off()
+                    continue
+                e = c[f"hist_{n}_edges"]
+                xc = 0.5 * (e[1:] + e[:-1])
+                ax.bar(xc, c[f"hist_{n}_density"], width=np.diff(e), color="C2", alpha=0.6,
+                       label="DEM")
+                ax.plot(xc, c[f"hist_{n}_3gamma"], "C0-", label=r"3$\Gamma$")
+                st = c.meta["statistics"]
+                note = ""
+                if n == "downstream" and not c.meta["three_gamma_relaxed_downstream"]:
+                    note = r" (3$\Gamma$ rows not fully relaxed)"
+                ax.set_title(f"{c.label}, {n}, <phi> = {st[f'phi_{n}']:.3f}\n"
+                             f"KS = {st.get(f'ks_{n}', float('nan')):.3f}{note}", fontsize=7)
+                ax.set_xlabel(r"$V / V_p$")
+                ax.legend(fontsize=7)
+        save(fig, "voronoi_histograms")
+
+    # Figs 14, 20, 23: scaled temperature; Figs 15, 21, 25: peak T and its location vs e
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    peaks = []
+    for c in runs:
+        tp, xp = sub_slab_peak(c["T_paper"], c["slab_centre"])
+        peaks.append((c.meta["e"], tp, xp))
+        if math.isfinite(tp) and tp > 0 and xp:
+            ax.plot(c["slab_centre"] / xp, c["T_paper"] / tp, ".-", ms=3,
+                    color=_colour(c.meta["e"]), label=c.label)
+    ax.set_xlabel(r"$x / x_{peak}$")
+    ax.set_ylabel(r"$T / T_{peak}$")
+    ax.set_xlim(left=-1)
+    ax.legend(fontsize=7)
+    save(fig, "temperature_scaled")
+
+    fig, axs = plt.subplots(1, 2, figsize=(9, 3.6))
+    es = [p[0] for p in peaks]
+    axs[0].plot(es, [p[1] for p in peaks], "ko-")
+    axs[0].set_ylabel(r"peak $T / a_0^2$")
+    axs[1].plot(es, [p[2] for p in peaks], "ko-")
+    axs[1].set_ylabel(r"$x_{peak} / d$")
+    for ax in axs:
+        ax.set_xlabel("e")
+    save(fig, "peak_temperature")
+
+    # Figs 16, 22: Voronoi variance profiles with the 3Gamma curve
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for c in runs:
+        ax.plot(c["slab_centre"], c["phi_v_var_scaled"], ".-", ms=3, color=_colour(c.meta["e"]),
+                label=c.label)
+    ax.plot(ref["slab_centre"], ref["phi_v_var_3gamma_scaled"], "k--",
+            label=r"3$\Gamma$ at the local $\langle\phi\rangle$")
+    shock(ax)
+    ax.set_xlabel("x / d")
+    ax.set_ylabel(r"$\langle\phi_v'^2\rangle$ / upstream value")
+    ax.legend(fontsize=7)
+    save(fig, "voronoi_variance")
+
+    # Figs 17, 19, 23: mean velocity relaxation for all e
+    fig, axs = plt.subplots(1, 2, figsize=(11, 3.8))
+    for c in runs:
+        xc, vx = c["slab_centre"], c["velocity_mean"][:, 0]
+        axs[0].plot(xc, vx, "-", color=_colour(c.meta["e"]), label=c.label)
+        down = xc > 0
+        if down.any():
+            first = int(np.argmax(down))
+            slip = (vx - c.meta["u1"]) / (vx[first] - c.meta["u1"])
+            axs[1].semilogy(xc[down], np.abs(slip[down]), "-", color=_colour(c.meta["e"]),
+                            label=c.label)
+    axs[0].axhline(ref.meta["u1"], color="0.5", ls=":", lw=0.8)
+    axs[1].axhline(RELAX_FRACTION, color="0.5", ls=":", lw=0.8, label="5 %")
+    shock(axs[0])
+    axs[0].set_ylabel(r"$\langle v_x\rangle / a_0$")
+    axs[1].set_ylabel(r"slip $(\langle v_x\rangle - u_e)$ / its value behind the shock")
+    for ax in axs:
+        ax.set_xlabel("x / d")
+        ax.legend(fontsize=7)
+    save(fig, "velocity")
+
+    # Figs 18, 24: temperature components and their shares
+    fig, axs = plt.subplots(2, 3, figsize=(12, 6), sharex=True)
+    for c in runs:
+        for j in range(3):
+            axs[0, j].plot(c["slab_centre"], c["T_paper_components"][:, j], "-",
+                           color=_colour(c.meta["e"]), label=c.label)
+            axs[1, j].plot(c["slab_centre"], c["T_paper_shares"][:, j], "-",
+                           color=_colour(c.meta["e"]), label=c.label)
+    for j, lab in enumerate("xyz"):
+        axs[0, j].set_ylabel(rf"$T_{lab} / a_0^2$")
+        axs[1, j].set_ylabel(rf"$T_{lab} / 3T$")
+        axs[1, j].set_ylim(0, 1)
+        axs[1, j].set_xlabel("x / d")
+        for i in range(2):
+            shock(axs[i, j])
+    axs[0, 0].legend(fontsize=7)
+    save(fig, "temperature_components")
+
+    # the two temperature definitions
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    for c in runs:
+        ax.plot(c["slab_centre"], c["T_paper"], "-", color=_colour(c.meta["e"]),
+                label=f"{c.label}, paper (polynomial)")
+        ax.plot(c["slab_centre"], c["T"], ":", color=_colour(c.meta["e"]),
+                label=f"{c.label}, spline")
+    shock(ax)
+    ax.set_xlabel("x / d")
+    ax.set_ylabel(r"$T / a_0^2$")
+    ax.legend(fontsize=6)
+    save(fig, "temperature_definitions")
+    return written
+
+
+def wave_model_figure(path: Path) -> Path:
+    """Fig. 13: the 3Gamma averaged over one wavelength at each case's phi_e, several A."""
+    from taichi_shock.analysis.three_gamma import FCC_VOLUME, load_table, wave_average_pdf
+
+    plt = _plt()
+    table = load_table()
+    panels = [(0.5648, (0.0, 0.002, 0.004)), (0.2564, (0.0, 0.05, 0.1, 0.2)),
+              (0.3063, (0.0, 0.05, 0.1, 0.2))]
+    fig, axs = plt.subplots(1, 3, figsize=(13, 3.8))
+    for k, (ax, (phi, amps)) in enumerate(zip(axs, panels, strict=True)):
+        hi = float(table.distribution(phi).ppf(0.9995)) * 2.0
+        x = np.linspace(1e-6, hi, 800)
+        for a in amps:
+            ax.plot(x + FCC_VOLUME, wave_average_pdf(x, phi, a, table), label=f"A = {a:g}")
+        ax.set_title(rf"case {k + 1}: $\phi_e$ = {phi:g}", fontsize=9)
+        ax.set_xlabel(r"$V / V_p$")
+        ax.legend(fontsize=7)
+    axs[0].set_ylabel("pdf")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def three_gamma_figure(path: Path) -> Path:
+    """The 3Gamma reference: var(phi_v) of the hard-sphere samples and of the table."""
+    from taichi_shock.analysis.three_gamma import load_table
+
+    plt = _plt()
+    t = load_table()
+    ph = np.linspace(0.005, t.phi_max, 80)
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    ax.plot(ph, t.var_phi_v(ph), "k-", label=r"3$\Gamma$ table (interpolated)")
+    rows = t.rows
+    ok = [r for r in rows if r.get("equilibrium_ok", True)]
+    bad = [r for r in rows if not r.get("equilibrium_ok", True)]
+    ax.errorbar([r["phi"] for r in ok], [r["var_phi_v_sample"] for r in ok],
+                yerr=[r["var_phi_v_sample_err"] for r in ok], fmt="o", ms=4, color="C0",
+                label="hard-sphere samples")
+    if bad:
+        ax.plot([r["phi"] for r in bad], [r["var_phi_v_sample"] for r in bad], "o", ms=4,
+                mfc="none", color="C3", label="samples not fully relaxed")
+    chk = t.data.get("independent_check", {}).get("rows", [])
+    if chk:
+        ax.errorbar([r["phi"] for r in chk], [r["var_phi_v_sample"] for r in chk],
+                    yerr=[r["var_phi_v_sample_err"] for r in chk], fmt="s", ms=4, color="C1",
+                    label="independent check (other seed, other N)")
+    ax.set_xlabel(r"$\phi$")
+    ax.set_ylabel(r"var($\phi_v$)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def isolated_particle_figure(path: Path, work: Path) -> Path | None:
+    """Fig. 3: ``taichi-shock particle --case 1`` (one isolated particle through the shock);
+    returns None where the command cannot run here."""
+    import shutil
+    import subprocess
+    import sys
+
+    work = Path(work)
+    r = subprocess.run([sys.executable, "-m", "taichi_shock.cli", "particle", "--case", "1",
+                        "--out", str(work), "--arch", "cpu"], capture_output=True, text=True)
+    src = work / "force_history.png"
+    if r.returncode != 0 or not src.is_file():
+        return None
+    shutil.copyfile(src, path)
+    return Path(path)
+
+
+def write_figures(runs: list[Compact], out: Path, particle: bool = True) -> list[Path]:
+    """Every figure of the report into ``out``: per case and size from the compact files,
+    plus Fig. 3 (``particle``), Fig. 13 and the 3Gamma reference (no run data needed)."""
+    import tempfile
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    written = []
+    groups: dict = {}
+    for c in runs:
+        groups.setdefault((c.meta["case"], c.meta["size"]), []).append(c)
+    for (case, size), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] or 0, kv[0][1])):
+        prefix = f"case{case}_{size}" if case else f"other_{size}"
+        written += case_figures(rs, prefix, out)
+    written.append(wave_model_figure(out / "wave_model.png"))
+    written.append(three_gamma_figure(out / "three_gamma_variance.png"))
+    if particle:
+        with tempfile.TemporaryDirectory() as tmp:
+            p = isolated_particle_figure(out / "isolated_particle.png", Path(tmp))
+        if p is not None:
+            written.append(p)
+    return written

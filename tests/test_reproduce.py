@@ -1,0 +1,165 @@
+"""The reproduction pipeline: a tiny run exported to compact statistics, every figure, the
+numbers and the report regenerated from the compact files alone; the paper's T_1."""
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_shock.analysis import reproduction as rp
+from taichi_shock.analysis.averages import Slabs
+from taichi_shock.analysis.temperature import granular_temperature, paper_temperature
+
+ROOT = Path(__file__).resolve().parents[1]
+
+TINY = """
+[scene]
+name = "tiny_e0.7"
+[domain]
+upstream_d = 8.0
+downstream_d = 12.0
+width_d = 5.0
+[inflow]
+batch_width_d = 3.0
+mc_sweeps = 10
+[particles]
+restitution = 0.7
+[numerics]
+steps = 200
+warmup_flow_throughs = 0.0
+[voronoi]
+interval = 20
+[output]
+stats_interval = 40
+snapshot_interval = 0
+checkpoint_interval = 0
+progress = false
+"""
+
+NUMBER_KEYS = ("case", "e", "size", "samples", "relaxation_length_d", "phi_downstream",
+               "peak_T", "peak_T_x_d", "tx_share_at_peak", "var_phi_v_downstream",
+               "plane_deviation_rms")
+
+
+@pytest.fixture(scope="module")
+def compact(tmp_path_factory):
+    """A tiny run, exported; the run folder is removed so that nothing can read it later."""
+    import taichi_shock as ts
+
+    d = tmp_path_factory.mktemp("repro")
+    scene = ts.loads_scene(TINY)
+    run = d / "run"
+    ts.run_scene(scene, run, arch="cpu", progress=False, analyze=False)
+    data = d / "data"
+    npz, js = rp.export_run(run, data)
+    shutil.rmtree(run)
+    return data, npz, js
+
+
+def test_export_is_compact_and_complete(compact):
+    data, npz, js = compact
+    assert npz.stat().st_size + js.stat().st_size < 1_000_000
+    c = rp.load_compact(js)
+    assert c.meta["case"] == 1 and c.meta["size"] == "reduced" and c.meta["e"] == 0.7
+    assert c.meta["samples"] == 5
+    for k in ("phi", "phi_plane", "velocity_mean", "vx_plane", "T", "T_components",
+              "T_paper", "T_paper_components", "T_paper_shares", "phi_v_var",
+              "phi_v_var_3gamma_scaled", "hist_upstream_density", "hist_downstream_3gamma",
+              "phi_xz", "phi_xz_x_edges", "count"):
+        assert k in c.arrays, k
+    n = len(c["slab_centre"])
+    assert c["phi_plane"].shape == (5, n) and c["T_paper_components"].shape == (n, 3)
+    assert c["phi_xz"].shape == (len(c["phi_xz_z_edges"]) - 1, len(c["phi_xz_x_edges"]) - 1)
+    # no particle samples in the compact files
+    assert not any(k in c.arrays for k in ("position", "velocity", "phi_v"))
+
+
+def test_figures_numbers_and_report_from_compact_data_alone(compact, tmp_path):
+    data, npz, js = compact
+    # a second run at another e, so the multi-e figures have two lines
+    meta = json.loads(js.read_text())
+    meta["e"], meta["name"] = 1.0, "tiny_e1.0"
+    (data / "tiny_e1.0.json").write_text(json.dumps(meta))
+    shutil.copyfile(npz, data / "tiny_e1.0.npz")
+    out = tmp_path / "figs"
+    md = tmp_path / "report.md"
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "reproduce.py"), "report",
+                        "--data", str(data), "--out", str(out), "--markdown", str(md),
+                        "--no-particle"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    rows = json.loads((out / "numbers.json").read_text())
+    assert len(rows) == 2 and {row["e"] for row in rows} == {0.7, 1.0}
+    for row in rows:
+        for k in NUMBER_KEYS:
+            assert k in row, k
+        assert row["size"] == "reduced" and row["case"] == 1 and row["samples"] == 5
+    for kind in ("phi_xz", "averages", "voronoi_histograms", "temperature_scaled",
+                 "peak_temperature", "voronoi_variance", "velocity", "temperature_components",
+                 "temperature_definitions"):
+        assert (out / f"case1_reduced_{kind}.png").stat().st_size > 1000, kind
+    assert (out / "wave_model.png").is_file() and (out / "three_gamma_variance.png").is_file()
+    text = md.read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert len(links) >= 11
+    for link in links:
+        assert (md.parent / link).is_file(), link
+    assert "case2_full_e0.4" in text  # the pending runs are listed
+    assert "21 of the 21" in text
+
+
+def test_missing_runs_and_case_from_physics():
+    assert rp.case_of(0.05, 1.0) == 2 and rp.case_of(0.1, 0.0) == 3 and rp.case_of(0.2, 1) is None
+    assert rp.size_of(30.0) == "full" and rp.size_of(10.0) == "reduced"
+    assert len(rp.missing_runs([], "full")) == 21
+
+
+def _synthetic(profile, n=600_000, seed=3):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-20.0, 80.0, n)
+    T = np.array([4e-4, 1e-4, 2e-4])
+    v = np.stack([profile(x), np.zeros(n), np.zeros(n)], axis=1)
+    v += rng.normal(size=(n, 3)) * np.sqrt(T)
+    return x, v, T, Slabs.uniform(-20.0, 80.0, 100.0)
+
+
+def test_paper_temperature_recovers_a_known_temperature():
+    """T_1 about the slab-by-slab interpolating polynomial of <v_x>: a mean profile that varies
+    across a slab as much as behind the shock leaves the Maxwellian's T; the slab-constant mean
+    would add (slope w)^2/12."""
+    def profile(x):
+        return 0.5 - 0.3 * np.tanh(x / 12.0)
+    x, v, T, slabs = _synthetic(profile)
+    tp = paper_temperature(x, v, slabs)
+    cnt = tp.counts
+    for j in range(3):
+        err = T[j] * np.sqrt(2.0 / cnt)  # sd of a variance estimate
+        assert np.all(np.abs(tp.components[:, j] - T[j]) < 4 * err + 0.01 * T[j]), j
+    naive = granular_temperature(x, v, slabs, smooth=False)
+    slope = 0.3 / 12.0  # at x = 0
+    i0 = int(np.argmin(np.abs(slabs.centres - 2.5)))
+    excess = naive.components[i0, 0] - T[0]
+    assert excess == pytest.approx((slope * 5.0) ** 2 / 12.0, rel=0.3)
+    assert abs(tp.components[i0, 0] - T[0]) < 0.1 * excess
+    # the shares sum to 1
+    assert np.allclose(np.nansum(tp.shares, axis=1), 1.0)
+
+
+def test_paper_and_spline_temperature_differ_at_a_sharp_drop():
+    """A drop of <v_x> within 1 d inside a slab: the spline with 1 d knots follows it, the
+    quadratic through the slab means does not and counts part of it as temperature."""
+    def profile(x):
+        return 0.2 + 0.8 * np.exp(-np.clip(x, 0.0, None) / 15.0) - 0.05 * np.tanh(
+            (x - 2.0) / 0.4)
+    x, v, T, slabs = _synthetic(profile)
+    tp = paper_temperature(x, v, slabs)
+    ts = granular_temperature(x, v, slabs)
+    i = int(np.argmin(np.abs(slabs.centres - 2.5)))
+    assert tp.components[i, 0] > 1.5 * T[0]
+    assert tp.components[i, 0] - T[0] > 3 * abs(ts.components[i, 0] - T[0])
+    far = slabs.centres > 20
+    assert np.allclose(tp.components[far, 0], ts.components[far, 0], rtol=0.05)
