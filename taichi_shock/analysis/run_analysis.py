@@ -286,9 +286,12 @@ def analyze(run_dir: Path, out_dir: Path | None = None, plots: bool = True, **kw
         from taichi_shock.analysis.plots import write_figures
 
         stats["figures"] = write_figures(stats, Path(out_dir) if out_dir else run_dir)
-        from taichi_shock.io.run_reader import read_run
+        import h5py
 
-        gas = read_run(path, snapshots="none", samples=False).gas
+        from taichi_shock.io.run_reader import read_gas_group
+
+        with h5py.File(path, "r") as f:
+            gas = read_gas_group(f["gas"]) if "gas" in f else None
         if gas and len(gas["step"]):  # a coupled-gas run: the gas profiles
             from taichi_shock.analysis.plots import gas_profiles_figure
 
