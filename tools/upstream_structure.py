@@ -120,9 +120,9 @@ def from_run(args) -> dict:
         off = smp["offset"][:]
         pos = smp["position"][:]
         sc = f["/scene"].attrs["toml"]
-    import tomllib
+    from taichi_shock.running.scene import loads_scene
 
-    phi0 = float(tomllib.loads(sc).get("gas", {}).get("phi0", 0.1))
+    phi0 = loads_scene(sc).gas.phi0
     x_hi = -1.0  # the shock acts on particles with x > -1/2; keep clear of it
     edges_x = np.arange(x_in, x_hi - SLAB + 1e-9 + SLAB, SLAB)
     edges_x = edges_x[edges_x <= x_hi + 1e-9]
