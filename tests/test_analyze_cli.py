@@ -14,6 +14,7 @@ import sys
 import h5py
 import numpy as np
 import pytest
+from scipy.integrate import trapezoid
 
 from taichi_shock.cli import main
 from taichi_shock.domain.voronoi.host import HostVoronoi
@@ -34,7 +35,7 @@ def vx_profile(x):
 def draw_sample(rng):
     vol = WIDTH * WIDTH
     grid = np.linspace(X_IN, X_OUT, 2001)
-    n = rng.poisson(np.trapezoid(phi_profile(grid), grid) * vol / (math.pi / 6))
+    n = rng.poisson(trapezoid(phi_profile(grid), grid) * vol / (math.pi / 6))
     xs = []
     while sum(len(a) for a in xs) < n:  # rejection sampling of x from phi(x)
         c = rng.uniform(X_IN, X_OUT, 2 * n)
