@@ -32,6 +32,7 @@ model = "coupled"
 coupling_interval_steps = {INTERVAL}
 coupling_sample_steps = 10
 coupling_slab_d = 2.0
+coupling_steady_tolerance = 1.0
 [numerics]
 steps = {STEPS}
 arch = "cpu"
@@ -191,3 +192,34 @@ def test_coupling_samples_and_window():
     steps = [s for s in range(1, 2 * INTERVAL + 1) if c.sampling(s)]
     assert steps == [40, 50, 60, 100, 110, 120]
     assert c.state_dict()["samples"] == []
+
+
+def test_unsteady_windows_do_not_update_the_gas():
+    """The gas is solved from flux invariants that hold only in a steady state: a window
+    whose particle mass flux varies over the slabs (a bed still forming) is skipped."""
+    from dataclasses import replace
+
+    from taichi_shock.physics.coupled_gas import ParticleFluxes
+    from taichi_shock.physics.units import nondimensionalize
+    from taichi_shock.running.coupling import GasCoupling
+
+    sc = loads_scene(SCENE.replace("coupling_steady_tolerance = 1.0",
+                                   "coupling_steady_tolerance = 0.05"))
+    c = GasCoupling(sc, nondimensionalize(sc))
+    steady = ParticleFluxes.uniform(c.inflow, c.x)
+    forming = replace(steady, mass=steady.mass * np.where(c.x > 0, 0.5, 1.0))
+    assert c.mass_flux_deviation(steady) == pytest.approx(0.0, abs=1e-12)
+    assert c.mass_flux_deviation(forming) == pytest.approx(0.5)
+    before = c.profile.u.copy()
+    c.samples = [forming]
+    assert c.update(INTERVAL) is None
+    assert c.updates == [] and c.skipped == [(INTERVAL, pytest.approx(0.5))]
+    np.testing.assert_array_equal(c.profile.u, before)
+    c.samples = [steady]
+    assert c.update(2 * INTERVAL) is not None and len(c.updates) == 1
+    s = c.summary()
+    assert s["gas_skipped_windows"] == [{"step": INTERVAL,
+                                         "mass_flux_deviation": pytest.approx(0.5)}]
+    c2 = GasCoupling(sc, nondimensionalize(sc))
+    c2.load_state_dict(c.state_dict())
+    assert c2.skipped == c.skipped and len(c2.updates) == 1

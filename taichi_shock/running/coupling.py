@@ -72,8 +72,11 @@ class GasCoupling:
         self.sample_every = int(g.coupling_sample_steps)
         self.settle = int(math.floor(g.coupling_settle_fraction * self.interval))
         self.trigger = Periodic(math.gcd(self.sample_every, self.interval))
+        self.steady_tolerance = float(g.coupling_steady_tolerance)
         self.samples: list[ParticleFluxes] = []
         self.updates: list[GasUpdate] = []
+        self.skipped: list[tuple[int, float]] = []  # (step, mass-flux deviation) of windows
+        # not steady enough to update from
         self.listeners: list[Callable[[GasCoupling, int], None]] = []
         self.table = table
         if table is not None:
@@ -116,10 +119,22 @@ class GasCoupling:
         if step % self.interval == 0:
             self.update(step)
 
-    def update(self, step: int) -> float:
-        """Average the window's samples, update the fixed point, upload, tell listeners."""
+    def mass_flux_deviation(self, fluxes: ParticleFluxes) -> float:
+        """Largest relative deviation of the particles' mean mass flux over the slabs from
+        the inflow's: 0 in a steady state (mass conservation), large while the bed forms."""
+        p_in = self.inflow.particle_mass
+        return float(np.max(np.abs(np.asarray(fluxes.mass) - p_in)) / p_in)
+
+    def update(self, step: int) -> float | None:
+        """Average the window's samples; when they are steady (:meth:`mass_flux_deviation`
+        within ``gas.coupling_steady_tolerance``) update the fixed point, upload and tell
+        listeners and return the residual; else record the window as skipped (None)."""
         fluxes = ParticleFluxes.mean(self.samples)
         self.samples = []
+        dev = self.mass_flux_deviation(fluxes)
+        if self.steady_tolerance < 1.0 and dev > self.steady_tolerance:
+            self.skipped.append((int(step), dev))
+            return None
         r = self.fixed_point.update(fluxes)
         shift = self.fixed_point.shifts[-1] if self.fixed_point.shifts else 0.0
         self.updates.append(GasUpdate(len(self.updates) + 1, int(step), float(r), float(shift)))
@@ -142,6 +157,8 @@ class GasCoupling:
             "gas_outflow": {"u_u0": out["u_u0"], "rho_rho0": out["rho_rho0"],
                             "p_p0": out["p_p0"], "T_T0": out["T_T0"], "x": out["x"]},
             "gas_choked_slabs": int(np.count_nonzero(self.profile.choked)),
+            "gas_skipped_windows": [{"step": s, "mass_flux_deviation": d}
+                                    for s, d in self.skipped],
         }
 
     # ---------------------------------------------------------------- checkpoints
@@ -149,6 +166,7 @@ class GasCoupling:
         return {"fixed_point": self.fixed_point.to_dict(),
                 "samples": [s.to_dict() for s in self.samples],
                 "updates": [[u.iteration, u.step, u.residual, u.shift] for u in self.updates],
+                "skipped": [[s, d] for s, d in self.skipped],
                 "interval": self.interval}
 
     def load_state_dict(self, d: dict) -> None:
@@ -159,6 +177,7 @@ class GasCoupling:
         self.samples = [ParticleFluxes.from_dict(s) for s in d["samples"]]
         self.updates = [GasUpdate(int(i), int(s), float(r), float(sh))
                         for i, s, r, sh in d["updates"]]
+        self.skipped = [(int(s), float(dv)) for s, dv in d.get("skipped", [])]
         if self.table is not None:
             self.table.upload(self.profile)
 

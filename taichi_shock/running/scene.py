@@ -101,6 +101,7 @@ class GasConfig:
     coupling_relaxation: float
     coupling_tolerance: float
     coupling_slab_d: float
+    coupling_steady_tolerance: float
 
     @property
     def coupled(self) -> bool:

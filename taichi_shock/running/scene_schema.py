@@ -145,6 +145,11 @@ SCHEMA: dict[str, list[Key]] = {
         _k("coupling_slab_d", F, 5.0, "Coupled gas: width of the slabs on which particle "
            "fluxes are averaged and the gas is solved; upstream_d and downstream_d must be "
            "multiples of it (x = 0 is a slab edge).", "d", lo=0.5, hi=100),
+        _k("coupling_steady_tolerance", F, 0.05, "Coupled gas: a window updates the gas only "
+           "when the particles' mean mass flux is the same at every slab within this relative "
+           "deviation (the flux invariants the gas is solved from hold only in a steady "
+           "state); other windows are skipped and counted. 1 turns the gate off.", "-",
+           lo=0, lo_open=True, hi=1),
     ],
     "forces": [
         _k("quasi_steady", bool, True, "Quasi-steady drag (Faxen, Rowe, Wen-Yu; eq 18)."),
