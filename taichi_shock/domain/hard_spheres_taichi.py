@@ -68,6 +68,31 @@ def _grid_cell(q: ti.template(), i, x0, ox, oy, oz, length, w, xper, sx, sy, nx,
     return ux, uy, uz, ix, iy, iz
 
 
+@ti.func
+def _proposal(q: ti.template(), i, dx, dy, dz, lx, ly, lz, sx, sy, length, w, xper, x_lo,
+              x_hi):
+    """A move of particle i by (dx, dy, dz): whether it stays in its cell (local coordinates
+    lx, ly, lz in a cell of sx x sy x sy) and in the slab, and its new position, wrapped into
+    the periodic axes (a value that rounds onto the upper end goes to 0)."""
+    nlx, nly, nlz = lx + dx, ly + dy, lz + dz
+    ok = nlx >= 0 and nlx < sx and nly >= 0 and nly < sy and nlz >= 0 and nlz < sy
+    px, py, pz = q[i, 0] + dx, q[i, 1] + dy, q[i, 2] + dz
+    if xper == 1:
+        px -= length * ti.floor(px / length)
+        if px >= length:
+            px = 0.0
+    elif px < x_lo or px >= x_hi:
+        ok = False
+    if ok:
+        py -= w * ti.floor(py / w)
+        if py >= w:
+            py = 0.0
+        pz -= w * ti.floor(pz / w)
+        if pz >= w:
+            pz = 0.0
+    return ok, px, py, pz
+
+
 @ti.kernel
 def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
             order: ti.types.ndarray(dtype=ti.i32, ndim=2),
@@ -123,22 +148,9 @@ def _sweeps(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
                     dy = (2.0 * u[s, k, 1] - 1.0) * step
                     dz = (2.0 * u[s, k, 2] - 1.0) * step
                 tried += 1
-                nlx, nly, nlz = lx + dx, ly + dy, lz + dz
-                ok = nlx >= 0 and nlx < sx and nly >= 0 and nly < sy and nlz >= 0 and nlz < sy
-                px, py, pz = q[i, 0] + dx, q[i, 1] + dy, q[i, 2] + dz
-                if xper == 1:
-                    px -= length * ti.floor(px / length)
-                    if px >= length:
-                        px = 0.0
-                elif px < x_lo or px >= x_hi:
-                    ok = False
+                ok, px, py, pz = _proposal(q, i, dx, dy, dz, lx, ly, lz, sx, sy, length, w,
+                                           xper, x_lo, x_hi)
                 if ok:
-                    py -= w * ti.floor(py / w)
-                    if py >= w:
-                        py = 0.0
-                    pz -= w * ti.floor(pz / w)
-                    if pz >= w:
-                        pz = 0.0
                     for a, b, cc in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
                         jx = ix + a
                         if xper == 1:
@@ -333,22 +345,9 @@ def _par_colour(q: ti.types.ndarray(dtype=F64, ndim=2), n_free: ti.i32,
                 dy = (2.0 * r2 - 1.0) * step
                 dz = (2.0 * r3 - 1.0) * step
             ti.atomic_add(counts[0], 1)
-            nlx, nly, nlz = lx + dx, ly + dy, lz + dz
-            ok = nlx >= 0 and nlx < sx and nly >= 0 and nly < sy and nlz >= 0 and nlz < sy
-            px, py, pz = q[i, 0] + dx, q[i, 1] + dy, q[i, 2] + dz
-            if xper == 1:
-                px -= length * ti.floor(px / length)
-                if px >= length:
-                    px = 0.0
-            elif px < x_lo or px >= x_hi:
-                ok = False
+            ok, px, py, pz = _proposal(q, i, dx, dy, dz, lx, ly, lz, sx, sy, length, w, xper,
+                                       x_lo, x_hi)
             if ok:
-                py -= w * ti.floor(py / w)
-                if py >= w:
-                    py = 0.0
-                pz -= w * ti.floor(pz / w)
-                if pz >= w:
-                    pz = 0.0
                 for a, b, cc in ti.static(ti.ndrange((-1, 2), (-1, 2), (-1, 2))):
                     jx = ix + a
                     if xper == 1:
