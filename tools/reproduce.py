@@ -350,7 +350,8 @@ def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path
     chk = t.data.get("independent_check")
     if chk:
         L += ["", f"Independent check ({chk['description']}):", "",
-              "| phi | var(phi_v) new samples | table | difference / the new samples' jackknife error |",
+              "| phi | var(phi_v) new samples | table "
+              "| difference / the new samples' jackknife error |",
               "|---|---|---|---|"]
         for r in chk["rows"]:
             L.append(f"| {r['phi']:g} | {r['var_phi_v_sample']:.4e} +- "
