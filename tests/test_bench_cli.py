@@ -244,10 +244,28 @@ def test_bench_scene_times_the_shock_step_by_phase(capsys):
     assert r["steps"] == 20 and r["particles_mean"] > 100 and r["arch"] == "cpu"
     assert set(r["phases"]) == {"dem", "gas", "boundaries", "voronoi", "observers", "other"}
     assert sum(v["s"] for v in r["phases"].values()) == pytest.approx(r["wall_s"])
-    assert r["phases"]["dem"]["s"] > 0 and r["phases"]["gas"]["s"] > 0
+    # the gas laws run in the DEM phase's force pass
+    assert r["gas_in_dem_phase"] and r["phases"]["gas"]["s"] == 0.0
+    assert r["phases"]["dem"]["s"] > 0
     # the DEM phase is a part of the step: its own rate is the higher one
     assert r["dem_particle_steps_per_s"] > r["particle_steps_per_s"] > 0
     assert r["voronoi_fallback"] is None and "not formed" in r["bed"]
+
+
+def test_bench_scene_variants_side_by_side(capsys):
+    """``--variants``: each form of the step on the same bed, interleaved rounds; ratios to
+    the first, and the gas laws' cost in the fused pass (fused - no-gas)."""
+    assert main(["bench", "--scene", str(DEFAULT_SCENE), "--variants", "fused", "reference",
+                 "no-gas", "--steps", "5", "--rounds", "2", "--warmup", "2", "--arch", "cpu",
+                 "--json"]) == 0
+    r = _json_out(capsys)
+    assert list(r["variants"]) == ["fused", "reference", "no-gas"] and r["rounds"] == 2
+    assert r["variants"]["fused"]["ratio_to_fused"] == 1.0
+    for v in r["variants"].values():
+        assert len(v["rounds_ms"]) == 2 and v["ms_per_step"] > 0 and v["particles_mean"] > 100
+    assert "gas_ms_per_step_in_fused_pass" in r
+    assert main(["bench", "--scene", str(DEFAULT_SCENE), "--variants", "fast"]) == 2
+    assert "--variants: unknown fast" in capsys.readouterr().err
 
 
 def test_bench_scene_rejects_bad_options(capsys):

@@ -391,3 +391,35 @@ def test_history_follows_particles_through_compaction(arch, params):
     np.testing.assert_array_equal(ref["pid"], comp["pid"])
     for key in ("iu_history", "iu_psi", "f_iu", "f_qs", "force"):
         np.testing.assert_array_equal(ref[key], comp[key], err_msg=key)
+
+
+def test_rowe_power_is_pow_to_a_few_ulp(cpu64):
+    """Re^0.687 from the tables (physics/forces/rowe_power.py) against NumPy's power over
+    the whole range it serves, [2^-80, 2^11): within 4 units of 2^-53 relative; below the
+    range 0 (there 0.15 Re^0.687 < 2^-56, under the rounding of 1 + it); 0 -> 0, and a
+    non-finite Re stays non-finite (the fallback to pow)."""
+    import taichi as ti
+
+    from taichi_shock.physics.forces.rowe_power import E_MIN, EXPONENT, rowe_power
+
+    rng = np.random.default_rng(11)
+    x = np.concatenate([np.exp2(rng.uniform(E_MIN, 11, 100_000)),
+                        [1.0, 2.0, 999.999, 2047.9, 2.0**E_MIN, np.nextafter(2.0**E_MIN, 0)],
+                        [0.0, 1e-30, np.inf, np.nan]])
+    src = ti.field(ti.f64, len(x))
+    out = ti.field(ti.f64, len(x))
+    src.from_numpy(x)
+
+    @ti.kernel
+    def run():
+        for i in range(src.shape[0]):
+            out[i] = rowe_power(src[i])
+
+    run()
+    got = out.to_numpy()
+    ref = x**EXPONENT
+    body = slice(0, len(x) - 5)
+    assert np.abs(got[body] / ref[body] - 1.0).max() <= 4 * 2.0**-53
+    assert got[-5] == 0.0 and ref[-5] < 2.0**-56 / 0.15  # just below the range
+    assert got[-4] == 0.0 and got[-3] == 0.0
+    assert np.isinf(got[-2]) and np.isnan(got[-1])

@@ -193,6 +193,11 @@ def register(subparsers) -> None:
                    "checkpoint of a run of the scene (a formed bed)")
     g.add_argument("--form-steps", type=int, default=0, metavar="K", help="with --scene and "
                    "no --checkpoint: steps run before the warm-up (0)")
+    g.add_argument("--variants", nargs="+", metavar="V", help="with --scene: time these "
+                   "forms of the step side by side, rounds interleaved (fused, reference, "
+                   "no-gas; the gas laws' cost in the fused pass is fused - no-gas)")
+    g.add_argument("--rounds", type=int, default=5, help="with --variants: interleaved "
+                   "rounds of --steps steps each (5)")
     p.set_defaults(func=cmd_bench)
 
 
@@ -276,6 +281,15 @@ def cmd_bench_scene(args: argparse.Namespace) -> int:
         bad.append(f"--checkpoint: no such file: {args.checkpoint}")
     if args.steps < 1:
         bad.append(f"--steps must be >= 1, got {args.steps}")
+    if args.rounds < 1:
+        bad.append(f"--rounds must be >= 1, got {args.rounds}")
+    if args.variants:
+        from taichi_shock.benchmarks.shock_bench import VARIANTS
+
+        unknown = [v for v in args.variants if v not in VARIANTS]
+        if unknown:
+            bad.append(f"--variants: unknown {' '.join(unknown)}; allowed: "
+                       f"{', '.join(VARIANTS)}")
     if args.warmup < 0 or args.form_steps < 0:
         bad.append("--warmup and --form-steps must be >= 0")
     if args.threads is not None and args.threads < 1:
@@ -290,14 +304,23 @@ def cmd_bench_scene(args: argparse.Namespace) -> int:
         for message in bad:
             print(f"taichi-shock bench: {message}", file=sys.stderr)
         return 2
+    from taichi_shock.benchmarks.shock_bench import bench_variants, format_variants
+
+    common = dict(steps=args.steps, warmup=args.warmup, form_steps=args.form_steps,
+                  arch=None if args.arch == "auto" else args.arch, threads=args.threads,
+                  precision=args.precision)
     try:
-        r = bench_scene(scene, args.checkpoint, steps=args.steps, warmup=args.warmup,
-                        form_steps=args.form_steps,
-                        arch=None if args.arch == "auto" else args.arch,
-                        threads=args.threads, precision=args.precision)
+        if args.variants:
+            r = bench_variants(scene, args.checkpoint, tuple(args.variants),
+                               rounds=args.rounds, **common)
+        else:
+            r = bench_scene(scene, args.checkpoint, **common)
     except (RuntimeError, ValueError, OSError) as exc:
         print(f"taichi-shock bench: {exc}", file=sys.stderr)
         return 1
+    if args.variants:
+        print(json.dumps(r) if args.json else format_variants(r))
+        return 0
     r.pop("state")
     print(json.dumps(r) if args.json else format_result(r))
     return 0

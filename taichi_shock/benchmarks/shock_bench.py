@@ -90,9 +90,98 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
         "voronoi_backend": getattr(sim.voronoi.backend, "name", "?"),
         "voronoi_fallback": getattr(sim.voronoi.backend, "fallback_reason", None),
         "phases": phases,
+        "gas_in_dem_phase": bool(sim.fused and sim.gas is not None),
         "dt": sim.params.dt,
         "state": sim,
     }
+
+
+VARIANTS = {
+    "fused": "the shock step as runs take it (gas laws in the contact pass, kicks fused)",
+    "reference": "Simulation(fused=False): gas forces in a launch of their own, every "
+                 "half-kick its own pass",
+    "no-gas": "the fused step with the gas forces switched off (the DEM part alone)",
+}
+"""The steps :func:`bench_variants` sets side by side."""
+
+
+def bench_variants(scene: Scene, checkpoint: str | Path | None = None,
+                   variants: tuple[str, ...] = ("fused", "reference", "no-gas"),
+                   steps: int = 100, rounds: int = 5, warmup: int = 20, form_steps: int = 0,
+                   arch: str | None = None, threads: int | None = None,
+                   precision: str | None = None) -> dict:
+    """The shock step in several ``variants`` (:data:`VARIANTS`), each a Simulation of its
+    own on the same bed, timed in ``rounds`` interleaved rounds of ``steps`` steps (so
+    every variant sees the same spells of a noisy machine); medians per variant, ratios to
+    the first, and the gas laws' marginal cost in the fused pass (fused - no-gas) when both
+    are given. The variants drift apart (the no-gas bed feels no drag), so keep ``steps x
+    rounds`` short against the bed's relaxation (hundreds of steps)."""
+    import dataclasses
+    import statistics
+
+    from taichi_shock.running.simulation import Simulation
+
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad or not variants:
+        raise ValueError(f"variants must be some of {tuple(VARIANTS)}, got {variants!r}")
+    sims = {}
+    for v in variants:
+        sc = scene
+        if v == "no-gas":
+            sc = dataclasses.replace(scene, forces=dataclasses.replace(
+                scene.forces, quasi_steady=False, pressure_gradient=False,
+                inviscid_unsteady=False))
+        sim = Simulation(sc, arch=arch, threads=threads, precision=precision, health=True,
+                         fused=v != "reference")
+        bed = load_bed(sim, checkpoint, form_steps)
+        sim.run(warmup)
+        sims[v] = sim
+    import taichi as ti
+
+    times = {v: [] for v in variants}
+    forces = {v: [] for v in variants}  # the DEM and gas phases: the force passes and kicks
+    parts = {v: [] for v in variants}
+    for _ in range(int(rounds)):
+        for v, sim in sims.items():
+            ps0 = sim.particle_steps
+            f0 = sim.timer.seconds["dem"] + sim.timer.seconds["gas"]
+            ti.sync()
+            t0 = time.perf_counter()
+            sim.run(steps)
+            ti.sync()
+            times[v].append((time.perf_counter() - t0) / steps)
+            forces[v].append((sim.timer.seconds["dem"] + sim.timer.seconds["gas"] - f0) / steps)
+            parts[v].append((sim.particle_steps - ps0) / steps)
+    first = variants[0]
+    med = {v: statistics.median(t) for v, t in times.items()}
+    fmed = {v: statistics.median(t) for v, t in forces.items()}
+    out = {"scene": scene.name, "bed": bed, "arch": next(iter(sims.values())).arch,
+           "steps_per_round": steps, "rounds": rounds,
+           "variants": {v: {"ms_per_step": 1e3 * med[v],
+                            "dem_gas_ms_per_step": 1e3 * fmed[v],
+                            "particles_mean": statistics.mean(parts[v]),
+                            "ratio_to_" + first: med[v] / med[first],
+                            "dem_gas_ratio_to_" + first: fmed[v] / fmed[first],
+                            "rounds_ms": [1e3 * t for t in times[v]]} for v in variants}}
+    if "fused" in med and "no-gas" in med:
+        out["gas_ms_per_step_in_fused_pass"] = 1e3 * (fmed["fused"] - fmed["no-gas"])
+    return out
+
+
+def format_variants(r: dict) -> str:
+    lines = [f"bench --scene {r['scene']} --variants: bed {r['bed']}, arch {r['arch']}, "
+             f"{r['rounds']} interleaved rounds of {r['steps_per_round']} steps (medians)"]
+    lines.append("  variant     step ms  ratio   DEM+gas ms  ratio   particles")
+    for v, d in r["variants"].items():
+        ratio = next(val for key, val in d.items() if key.startswith("ratio_to_"))
+        fratio = next(val for key, val in d.items() if key.startswith("dem_gas_ratio_to_"))
+        lines.append(f"  {v:<10} {d['ms_per_step']:8.3f}  x{ratio:.3f}  "
+                     f"{d['dem_gas_ms_per_step']:9.3f}  x{fratio:.3f}  "
+                     f"{d['particles_mean']:9.0f}   {VARIANTS[v]}")
+    if "gas_ms_per_step_in_fused_pass" in r:
+        lines.append(f"  gas laws in the fused pass: {r['gas_ms_per_step_in_fused_pass']:.3f}"
+                     " ms/step (DEM+gas phases, fused - no-gas)")
+    return "\n".join(lines)
 
 
 def format_result(r: dict) -> str:
@@ -104,6 +193,10 @@ def format_result(r: dict) -> str:
              f"{r['list_builds']} list builds; Voronoi backend {r['voronoi_backend']}",
              "  phase        ms/step   ns/particle-step   share"]
     for ph, v in r["phases"].items():
+        if ph == "gas" and r.get("gas_in_dem_phase"):
+            lines.append("  gas         (in the DEM phase's force pass; --variants fused "
+                         "no-gas gives its cost)")
+            continue
         lines.append(f"  {ph:<11} {v['ms_per_step']:>8.3f} {v['ns_per_particle_step']:>12.2f}"
                      f"      {100 * v['share']:5.1f} %")
     return "\n".join(lines)

@@ -12,6 +12,7 @@ import sys
 import taichi as ti
 
 _current: dict[str, object] = {}
+_after_init: list = []  # callables run after every (re)initialisation (after_init)
 _affinity_before: set[int] | None = None  # the calling thread's CPUs before init pinned it
 
 
@@ -205,7 +206,19 @@ def init_taichi(arch: str = "auto", precision: str = "f64", threads: int | None 
         ti.init(**kwargs)
     _current.clear()
     _current.update(key)
+    for fn in _after_init:
+        fn()
     return concrete
+
+
+def after_init(fn) -> None:
+    """Run ``fn()`` after every initialisation of Taichi by :func:`init_taichi` (and now,
+    when Taichi is initialised already): for fields the kernels read as globals, such as
+    the drag's power table (:mod:`taichi_shock.physics.forces.rowe_power`), which a reset
+    invalidates."""
+    _after_init.append(fn)
+    if _current:
+        fn()
 
 
 def current() -> dict[str, object]:

@@ -18,8 +18,14 @@ class ContactForces:
     """
 
     def __init__(self, state, nlist, contact: HertzContact, contact_distance: float = 1.0,
-                 track_overlap: bool = False):
+                 track_overlap: bool = False, extra=None):
         self.state = state
+        # per-particle forces added in the same pass after the contacts: an object with a
+        # ``particle(state, i)`` ti.func and a ``sync()`` (the gas forces,
+        # FusedGasForces.in_pass); the pass then also counts the active slots
+        self.extra = extra
+        self.has_extra = extra is not None
+        self.active_count = ti.field(ti.i32, ())
         self.nl = nlist
         self.rc = float(contact_distance)
         self.coefficients = ti.field(state.dtype, 2)  # (kn, gn): runtime, no recompiling
@@ -94,15 +100,32 @@ class ContactForces:
                     f = self.row_force(i, self.state.position[i], self.state.position,
                                        self.state.velocity, csr)
                 self.store(i, f)
+                if ti.static(self.has_extra):
+                    if self.state.active[i] == 1:
+                        self.active_count[None] += 1
+                        self.extra.particle(self.state, i)
+
+    def compute(self, n: int, n_act: int, csr) -> None:
+        """state.force = contact forces (+ the ``extra`` forces)."""
+        if self.extra is not None:
+            self.extra.sync()
+        self._compute(n, n_act, csr)
+
+    def check_and_compute(self, n: int, n_act: int, csr) -> int:
+        """Rebuild criterion, then the forces unless it fired; returns the flag."""
+        if self.extra is not None:
+            self.extra.sync()
+        return self._check_and_compute(n, n_act, csr)
 
     @ti.kernel
-    def compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()):
+    def _compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()):
+        self.active_count[None] = 0
         self.compute_func(n, n_act, csr, False)
 
     @ti.kernel
-    def check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
-        """Rebuild criterion, then the forces unless it fired; returns the flag."""
+    def _check_and_compute(self, n: ti.i32, n_act: ti.i32, csr: ti.template()) -> ti.i32:
         self.nl.flag[None] = 0
+        self.active_count[None] = 0
         self.nl.check_func(0, 0)
         self.compute_func(n, n_act, csr, True)
         return self.nl.flag[None]

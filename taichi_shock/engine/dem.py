@@ -43,7 +43,7 @@ class DEMEngine(PooledSteps):
 
     def __init__(self, state, contact: HertzContact, box: Box, dt: float, skin: float = 0.1,
                  contact_distance: float = 1.0, max_neighbors: int = 16, slab_cells: int = 4,
-                 track_overlap: bool = False, schedule: str = "auto"):
+                 track_overlap: bool = False, schedule: str = "auto", extra_forces=None):
         self.schedule = resolve_schedule(schedule)
         self.state = state
         self.contact = contact
@@ -53,8 +53,11 @@ class DEMEngine(PooledSteps):
         self.nlist = VerletList(state, box, cutoff=contact_distance, skin=skin,
                                 max_neighbors=max_neighbors, slab_cells=slab_cells,
                                 schedule=self.schedule)
+        # extra_forces: per-particle forces summed in the contact pass after the contacts
+        # (the shock run's gas forces, FusedGasForces.in_pass); compute_forces() then
+        # returns the active count that pass made
         self.forces = ContactForces(state, self.nlist, contact, contact_distance,
-                                    track_overlap=track_overlap)
+                                    track_overlap=track_overlap, extra=extra_forces)
         self.integrator = VelocityVerlet(state, box)
         self._valid = False
         self._n_built = -1
@@ -83,12 +86,14 @@ class DEMEngine(PooledSteps):
         self.forces.set_contact(contact)
 
     # ------------------------------------------------------------------ step parts
-    def first_half(self) -> None:
-        """v += dt/2 f; x += dt v; wrap periodic axes."""
+    def first_half(self, kicks: int = 1) -> None:
+        """v += dt/2 f; x += dt v; wrap periodic axes. ``kicks=2``: the previous step's
+        second half-kick first, in the same pass (v += dt/2 f twice, the same two additions
+        as :meth:`second_half` then this)."""
         if self._list_current():
-            self.integrator.kick_drift_tracked(self.nlist, 0.5 * self.dt, self.dt)
+            self.integrator.kick_drift_tracked(self.nlist, 0.5 * self.dt, self.dt, kicks)
         else:
-            self.integrator.kick_drift(self.state.n, 0.5 * self.dt, self.dt)
+            self.integrator.kick_drift(self.state.n, 0.5 * self.dt, self.dt, kicks)
             self._valid = False
 
     def invalidate(self) -> None:
@@ -105,16 +110,21 @@ class DEMEngine(PooledSteps):
             self.invalidate()
         return removed
 
-    def compute_forces(self) -> None:
+    def compute_forces(self) -> int | None:
         """Rebuild the list if needed, then ``state.force = contact forces`` (and
-        ``state.f_contact`` when the state keeps components)."""
+        ``state.f_contact`` when the state keeps components), plus the extra forces in the
+        same pass. Returns the active slots that pass counted (None without extra forces)."""
         nl = self.nlist
+        fired = True
         if self._list_current():
             # criterion and forces in one launch; the forces are skipped if it fired
-            if not self.forces.check_and_compute(self.state.n, nl.n_active, nl.csr):
-                return
-        self._rebuild()
-        self.forces.compute(self.state.n, nl.n_active, nl.csr)
+            fired = bool(self.forces.check_and_compute(self.state.n, nl.n_active, nl.csr))
+        if fired:
+            self._rebuild()
+            self.forces.compute(self.state.n, nl.n_active, nl.csr)
+        if self.forces.extra is None:
+            return None
+        return int(self.forces.active_count[None])
 
     def second_half(self) -> None:
         """v += dt/2 f."""
@@ -151,6 +161,9 @@ class DEMEngine(PooledSteps):
         forces and half kick when its criterion did not fire; otherwise the host does."""
         if steps <= 0:
             return
+        if self.forces.extra is not None:
+            raise RuntimeError("DEMEngine.run() is pure DEM: its fused passes leave out the "
+                               "extra forces; step through Simulation instead")
         nl = self.nlist
         workers = self._pool_workers()
         left = steps - 1

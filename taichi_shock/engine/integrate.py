@@ -55,12 +55,22 @@ class VelocityVerlet:
         if self.state.active[i] == 1:
             self.state.velocity[i] += h * self.state.force[i]
 
+    @ti.func
+    def kicked(self, i, h: ti.template(), kicks: ti.template()):
+        """Slot i's velocity after ``kicks`` (1 or 2) kicks v += h f, one addition each."""
+        v = self.state.velocity[i] + h * self.state.force[i]
+        if ti.static(kicks == 2):
+            v = v + h * self.state.force[i]
+        return v
+
     @ti.kernel
-    def kick_drift(self, n: ti.i32, h: ti.template(), dt: ti.template()):
-        """v += h f; x += dt v; wrap. No displacement tracking (the list is invalid anyway)."""
+    def kick_drift(self, n: ti.i32, h: ti.template(), dt: ti.template(),
+                   kicks: ti.template()):
+        """v += h f (``kicks`` times); x += dt v; wrap. No displacement tracking (the list is
+        invalid anyway)."""
         for i in range(n):
             if self.state.active[i] == 1:
-                v = self.state.velocity[i] + h * self.state.force[i]
+                v = self.kicked(i, h, kicks)
                 self.state.velocity[i] = v
                 self.state.position[i] = self.wrap(self.state.position[i] + dt * v)
 
@@ -72,7 +82,7 @@ class VelocityVerlet:
 
     @ti.func
     def kick_drift_tracked_func(self, nl: ti.template(), h: ti.template(), dt: ti.template(),
-                                skip_if_flagged: ti.template()):
+                                skip_if_flagged: ti.template(), kicks: ti.template() = 1):
         """As :meth:`kick_drift` over the sorted active slots, and accumulate the displacement
         bounds of each slab of ``nl`` (a :class:`~taichi_shock.engine.verlet.VerletList`).
         With ``skip_if_flagged`` nothing moves once ``nl.flag`` is set."""
@@ -81,10 +91,11 @@ class VelocityVerlet:
             if ti.static(skip_if_flagged):
                 go = nl.flag[None] == 0
             if go:
-                self.kick_drift_chunk(nl, h, dt, c)
+                self.kick_drift_chunk(nl, h, dt, c, kicks)
 
     @ti.func
-    def kick_drift_chunk(self, nl: ti.template(), h: ti.template(), dt: ti.template(), c):
+    def kick_drift_chunk(self, nl: ti.template(), h: ti.template(), dt: ti.template(), c,
+                         kicks: ti.template() = 1):
         """:meth:`kick_drift_tracked_func` for chunk ``c`` alone (one thread): its bounds
         into the list's chunk-bound set 0 (also the start of ``DEMEngine.run``'s pooled
         launch)."""
@@ -93,7 +104,7 @@ class VelocityVerlet:
         m2 = ti.cast(0.0, self.state.dtype)
         for i in range(nl.chunk_start[c], nl.chunk_start[c + 1]):
             if self.state.active[i] == 1:
-                v = self.state.velocity[i] + h * self.state.force[i]
+                v = self.kicked(i, h, kicks)
                 self.state.velocity[i] = v
                 x = self.wrap(self.state.position[i] + dt * v)
                 self.state.position[i] = x
@@ -101,8 +112,9 @@ class VelocityVerlet:
         nl.track_chunk(c, lo, hi, m2, 0)
 
     @ti.kernel
-    def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template()):
-        self.kick_drift_tracked_func(nl, h, dt, False)
+    def kick_drift_tracked(self, nl: ti.template(), h: ti.template(), dt: ti.template(),
+                           kicks: ti.template()):
+        self.kick_drift_tracked_func(nl, h, dt, False, kicks)
 
     @ti.func
     def force_kick_drift_func(self, nl: ti.template(), forces: ti.template(), csr: ti.template(),

@@ -380,9 +380,12 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
             while sim.step_count < total:
                 if stop_after is not None and sim.step_count - start_step >= stop_after:
                     break
-                sim.step()
+                # a step may leave its last half-kick to the next one's first pass; the
+                # observers' steps (samples, snapshots, checkpoints) never do
+                sim.step(settle=False)
                 monitor.record(sim.step_count, sim.ledger.active)
                 bar(sim)
+            sim.settle()
             if sim.step_count >= total:
                 sim.check_health()  # before the final snapshot
         except SimulationHealthError as exc:

@@ -8,17 +8,24 @@ open boundaries and the observers; the order of one step lives in :meth:`Simulat
 
 One step (velocity Verlet as LIGGGHTS ``nve/sphere``, see docs/architecture.md):
 
-1. half kick + drift, wrap y and z                    (DEMEngine.first_half)
+1. half kick + drift, wrap y and z (the previous step's second half kick first when it was
+   left to this pass)                                  (DEMEngine.first_half)
 2. outflow removal, inflow insertion, compaction       (OutflowRemover, InflowInserter)
-3. neighbour check, contact forces                     (DEMEngine.compute_forces)
-4. gas forces + inviscid-unsteady history              (GasForces.apply, one launch)
-5. ledger check (every step; the active count comes from the gas kernel of step 4 when there
-   are gas forces, else from ``state.n_active``); half kick   (DEMEngine.second_half)
+3. neighbour check, contact forces, then in the same pass the gas forces and the
+   inviscid-unsteady history                           (DEMEngine.compute_forces with the
+                                                        gas laws of FusedGasForces.particle)
+4. ledger check (every step; the active count comes from the pass of step 3 when there
+   are gas forces, else from ``state.n_active``)
+5. half kick (DEMEngine.second_half), or left to the next step's first pass when nothing
+   reads velocities at this step (``step(settle=False)``, as ``run`` does; ``settle()``)
 6. health check (every ``HealthCheck.EVERY`` steps and on every step an observer runs:
    non-finite positions or velocities, or a contact overlap beyond
    ``numerics.max_overlap_d``, raise :class:`~taichi_shock.engine.health.SimulationHealthError`
    before any observer sees the state; :mod:`taichi_shock.engine.health`)
 7. observers on their triggers (Voronoi refresh first, then samplers/writers)
+
+``fused=False`` keeps the reference: the gas forces in a launch of their own
+(``GasForces.apply``) and both half kicks as passes of their own, every step.
 
 Particle storage grows when an insertion would overflow it (by :data:`GROWTH`, at least to
 what is needed): the state is copied into a larger :class:`ParticleState` and the engines
@@ -84,6 +91,9 @@ class Observer:
     name: str
     trigger: Trigger
     fn: Callable[[Simulation], None]
+    positions_only: bool = False
+    """The observer reads positions only (the Voronoi refresh): a step it runs on may leave
+    its second half-kick to the next step's first pass (:meth:`Simulation.step`)."""
 
 
 class Simulation:
@@ -98,14 +108,16 @@ class Simulation:
     default, the phases' seconds are then launch times there). ``schedule``: the DEM
     engine's launches (:func:`~taichi_shock.engine.schedule.resolve_schedule`: "auto",
     "plain" — on the CPU exactly the launches a GPU takes — or "pooled").
-    ``inflow_backend``: the inflow's Monte Carlo
+    ``fused`` (default True): the gas laws in the contact pass and a step's last half kick
+    in the next step's first pass; False: the step-by-step reference (the same results to
+    rounding, ``tests/test_fused_step.py``). ``inflow_backend``: the inflow's Monte Carlo
     (:data:`~taichi_shock.domain.hard_spheres.MC_BACKENDS`; "auto": the serial "taichi"
     kernel on the CPU, the parallel "taichi-parallel" checkerboard on a GPU)."""
 
     def __init__(self, scene: Scene, *, arch: str | None = None, precision: str | None = None,
                  threads: int | None = None, capacity: int | None = None, cpus=None,
                  health: bool = True, profile: bool = False, schedule: str = "auto",
-                 inflow_backend: str = "auto"):
+                 inflow_backend: str = "auto", fused: bool = True):
         import taichi as ti
 
         from taichi_shock.domain.inflow import InflowInserter
@@ -130,6 +142,8 @@ class Simulation:
                        periodic=(False, True, True))
         self._health_on = bool(health)
         self.schedule = schedule
+        self.fused = bool(fused)
+        self._kick_pending = False  # the last step's second half-kick is left to the next
         self.max_overlap_d = scene.numerics.max_overlap_d
         self.capacity_grown = 0  # times the storage grew
         self.coupling = None  # the two-way coupled gas (running/coupling.py), if the scene's
@@ -162,7 +176,8 @@ class Simulation:
         self.time = 0.0
         self.last_voronoi_step = -1
         self._voronoi_exact = False
-        self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi)
+        self.add_observer("voronoi", Periodic(scene.voronoi.interval), Simulation.refresh_voronoi,
+                          positions_only=True)
         if self.coupling is not None:
             self.add_observer("gas_coupling", self.coupling.trigger, self.coupling)
         self._initialised = False
@@ -178,13 +193,16 @@ class Simulation:
         from taichi_shock.physics.forces import GasForces
 
         p, scene = self.params, self.scene
-        # the contact pass keeps its running maximum overlap for the health check
-        self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
-                             skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on,
-                             schedule=self.schedule)
         table = self.coupling.table if self.coupling is not None else None
         self.gas = (GasForces(self.state, p, scene.forces, table=table) if scene.forces.any
                     else None)
+        # fused: the gas laws run in the contact pass, after each particle's contacts
+        extra = (self.gas.fused.in_pass(self.state.dtype)
+                 if self.fused and self.gas is not None else None)
+        # the contact pass keeps its running maximum overlap for the health check
+        self.dem = DEMEngine(self.state, p.contact, self.box, p.dt,
+                             skin=scene.numerics.neighbor_skin_d, track_overlap=self._health_on,
+                             schedule=self.schedule, extra_forces=extra)
         self.health = (HealthCheck(self.state, self.dem.forces.max_overlap_seen)
                        if self._health_on else None)
 
@@ -236,45 +254,70 @@ class Simulation:
         self._initialised = True
         self.check_health()
 
-    def add_observer(self, name: str, trigger: Trigger, fn: Callable[[Simulation], None]) -> None:
-        self.observers.append(Observer(name, trigger, fn))
+    def add_observer(self, name: str, trigger: Trigger, fn: Callable[[Simulation], None],
+                     positions_only: bool = False) -> None:
+        """Call ``fn(sim)`` after every step ``trigger`` fires on (the state settled: every
+        half-kick done, unless ``positions_only`` says it reads positions only)."""
+        self.observers.append(Observer(name, trigger, fn, positions_only))
 
     # ---------------------------------------------------------------- the step
     def compute_forces(self) -> int | None:
-        """Contact then gas forces. Returns the active count the gas kernel made from the
-        ``active`` flags (for the ledger check), None without gas forces."""
+        """Contact then gas forces (fused: the gas laws in the contact pass). Returns the
+        active count the gas laws' pass made from the ``active`` flags (for the ledger
+        check), None without gas forces."""
         with self.timer("dem"):
-            self.dem.compute_forces()
-        if self.gas is None:
-            return None
+            active = self.dem.compute_forces()
+        if self.gas is None or self.fused:
+            return active
         with self.timer("gas"):
             return self.gas.apply()
 
-    def step(self) -> None:
-        """Advance one time step. The order of operations is documented in the module."""
+    def step(self, settle: bool = True) -> None:
+        """Advance one time step. The order of operations is documented in the module.
+
+        ``settle=False`` (what :meth:`run` and the runner do between host events) may leave
+        the step's second half-kick to the next step, which does it in its first pass with
+        the same two additions (``v += dt/2 f`` twice): one pass over the particles fewer a
+        step. It never does so on a step the health check or an observer that reads more
+        than positions runs on; :meth:`settle` does the kick left (``snapshot`` and
+        ``state_dict`` call it)."""
         if not self._initialised:
             self.initialise()
         with self.timer("dem"):
-            self.dem.first_half()
+            self.dem.first_half(2 if self._kick_pending else 1)
+        self._kick_pending = False
         with self.timer("boundaries"):
             self.update_boundaries(check=False)
         active = self.compute_forces()
         with self.timer("boundaries"):
             # The ledger check of this step, on the slots as the boundaries (and a rebuild's
-            # sort) left them; the count comes from the gas kernel when there is one.
+            # sort) left them; the count comes from the gas laws' pass when there are any.
             self.ledger.check(self.state, active)
-        with self.timer("dem"):
-            self.dem.second_half()
-        self.step_count += 1
+        k = self.step_count + 1
+        due = [obs for obs in self.observers if obs.trigger(k)]
+        health = self.health is not None and (k % self._health_every() == 0 or bool(due))
+        if settle or not self.fused or health or not all(o.positions_only for o in due):
+            with self.timer("dem"):
+                self.dem.second_half()
+        else:
+            self._kick_pending = True
+        self.step_count = k
         self.particle_steps += self.state.n
         self.time += self.params.dt
-        if self.health is not None and self._health_due():
+        if health:
             with self.timer("dem"):
                 self.check_health()
-        for obs in self.observers:
-            if obs.trigger(self.step_count):
-                with self.timer("voronoi" if obs.name == "voronoi" else "observers"):
-                    obs.fn(self)
+        for obs in due:
+            with self.timer("voronoi" if obs.name == "voronoi" else "observers"):
+                obs.fn(self)
+
+    def settle(self) -> None:
+        """Do a second half-kick that :meth:`step` left to the next step (velocities at the
+        full step); nothing when none is left."""
+        if self._kick_pending:
+            with self.timer("dem"):
+                self.dem.second_half()
+            self._kick_pending = False
 
     def update_boundaries(self, check: bool = True) -> None:
         """Step 2; ``check=False`` leaves the ledger check to the caller (step() makes it
@@ -292,11 +335,11 @@ class Simulation:
             self.ledger.check(self.state)
 
     # ---------------------------------------------------------------- health
-    def _health_due(self) -> bool:
+    @staticmethod
+    def _health_every() -> int:
         from taichi_shock.engine.health import HealthCheck
 
-        k = self.step_count
-        return k % HealthCheck.EVERY == 0 or any(o.trigger(k) for o in self.observers)
+        return HealthCheck.EVERY
 
     def check_health(self):
         """Run the health check now (:mod:`taichi_shock.engine.health`); raise
@@ -389,15 +432,20 @@ class Simulation:
         """Advance ``steps`` steps; ``callback(sim)`` after each (e.g. a progress bar)."""
         if not self._initialised:
             self.initialise()
-        for _ in range(int(steps)):
-            self.step()
-            if callback is not None:
-                callback(self)
+        steps = int(steps)
+        try:
+            for i in range(steps):
+                self.step(settle=i == steps - 1)
+                if callback is not None:
+                    callback(self)
+        finally:
+            self.settle()
 
     # ---------------------------------------------------------------- views
     def snapshot(self, fields: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
         """NumPy copies of the active particles' fields (engine units): all of them, or
         only ``fields`` (e.g. ``("position", "velocity", "phi_v")``)."""
+        self.settle()
         return self.state.to_numpy(only_active=True, fields=fields)
 
     def in_domain(self, arrays: dict[str, np.ndarray]) -> np.ndarray:
@@ -445,6 +493,7 @@ class Simulation:
     # ---------------------------------------------------------------- checkpoints
     def state_dict(self) -> tuple[dict[str, np.ndarray], dict]:
         """Everything needed to continue bit for bit: arrays and JSON-able metadata."""
+        self.settle()
         self.state.compact()
         arrays = self.state.to_numpy(only_active=False)
         meta = {

@@ -58,6 +58,80 @@ class FusedGasForces:
         self._mode = UNSET_PHI_MODES.index(unset_phi_v)
         self.factors = kernel_step_factors(gas.kernel_rate, self.dt)
         self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
+        self._args = None  # the in-pass form's arguments (a field), made by in_pass()
+        self._frozen = table is None
+        self._args_for = None
+
+    # ------------------------------------------------------------ in another kernel's pass
+    ARGS = ("u0", "u1", "rho0", "rho1", "p0", "p1", "rho_p", "nu_g", "phi0", "pref",
+            "inv_dt", "er", "ei", "cr", "ci", "ju", "jr", "blend", "post_u", "post_rho", "dp")
+    """The runtime arguments of :meth:`particle`, in the order of its argument field."""
+
+    def in_pass(self, dtype) -> "FusedGasForces":
+        """Make the argument field :meth:`particle` reads (the scalars :meth:`apply` passes
+        as kernel arguments); returns self. Another kernel (the contact pass,
+        :class:`~taichi_shock.engine.contacts.ContactForces`) then calls :meth:`particle`
+        for each slot after storing its contact force, and :meth:`sync` before each launch."""
+        if self._args is None:
+            self._args = ti.field(dtype, len(self.ARGS))
+            self._np_dtype = "float64" if dtype == ti.f64 else "float32"
+        self.sync()
+        return self
+
+    def _arg_values(self) -> list[float]:
+        g = self.gas
+        er, ei, cr, ci = self.factors
+        if self.table is None:
+            ju, jr, blend, post, dp = g.u1, g.rho1, 1, (g.u1, g.rho1), 0.0
+        else:
+            t = self.table
+            ju, jr = t.post if t.blend else (g.u0, g.rho0)
+            blend, post, dp = t.blend, t.post, t.dp
+        return [g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1, g.rho_p, g.nu_g, g.phi0,
+                PREFACTOR / g.rho_p, 1.0 / self.dt, er, ei, cr, ci, ju, jr, float(blend),
+                post[0], post[1], dp]
+
+    def sync(self) -> None:
+        """Copy the arguments to the field when they changed (a coupled gas table upload);
+        a no-op otherwise (no device transfer on most steps)."""
+        key = None if self.table is None else self.table.uploads
+        if self._args is None or self._args_for == (key,):
+            return
+        import numpy as np
+
+        self._args.from_numpy(np.array(self._arg_values(), dtype=self._np_dtype))
+        self._args_for = (key,)
+
+    @ti.func
+    def particle(self, state: ti.template(), i):
+        """The enabled laws for active slot ``i`` (its contact force already in
+        ``state.force[i]``): the per-particle body of :meth:`_apply` (or of
+        :meth:`_apply_coupled`), its scalars read from the argument field."""
+        a = ti.static(self._args)  # the order of ARGS
+        u0, u1, rho0, rho1, p0, p1 = a[0], a[1], a[2], a[3], a[4], a[5]
+        rho_p, nu_g, phi0, pref, inv_dt = a[6], a[7], a[8], a[9], a[10]
+        er, ei, cr, ci = a[11], a[12], a[13], a[14]
+        qs, pg, iu = ti.static(self.enabled)
+        mode = ti.static(self._mode)
+        if ti.static(self._frozen):
+            if ti.static(qs):
+                add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0, mode)
+            if ti.static(pg):
+                add_pressure_gradient(state, i, p0, p1, rho_p)
+            if ti.static(iu):
+                add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei, cr,
+                                      ci)
+        else:
+            ju, jr, blend = a[15], a[16], ti.cast(a[17], ti.i32)
+            post_u, post_rho, dp = a[18], a[19], a[20]
+            if ti.static(qs):
+                add_quasi_steady_coupled(state, i, self.table, u0, u1, rho0, rho_p, nu_g,
+                                         phi0, mode, blend, post_u, post_rho)
+            if ti.static(pg):
+                add_pressure_gradient_coupled(state, i, self.table, rho_p, blend, dp)
+            if ti.static(iu):
+                add_inviscid_unsteady(state, i, u0, ju, rho0, jr, pref, inv_dt, er, ei, cr,
+                                      ci)
 
     def apply(self, state, single_pass: bool = True) -> int:
         """Add the enabled forces; returns the number of active slots in [0, state.n).

@@ -29,6 +29,7 @@ from taichi_shock.physics.forces.gas import (
     surface_slip,
     surface_slip_np,
 )
+from taichi_shock.physics.forces.rowe_power import rowe_power
 
 RE_SWITCH = 1000.0
 """Reynolds number where Rowe's correction switches to the linear (Newton) branch."""
@@ -58,7 +59,7 @@ def rowe_factor(re):
     """Finite-Re correction (Rowe): 1 + 0.15 Re^0.687 below Re = 1000, 0.01833 Re above."""
     f = 0.01833 * re
     if re < RE_SWITCH:
-        f = 1.0 + 0.15 * ti.pow(re, 0.687)
+        f = 1.0 + 0.15 * rowe_power(re)  # re^0.687 from tables, a few ulp from pow
     return f
 
 
