@@ -30,7 +30,9 @@ REDUCED = {1: (20.0, 80.0, 10.0), 2: (20.0, 200.0, 8.0), 3: (20.0, 200.0, 8.0)}
 def scene_text(case: int, e: float, reduced: bool) -> str:
     phi0, delta, down = CASES[case]
     up, width = 50.0, 30.0
-    flow, warm = 4.0, 1.0
+    # four flow-throughs of sampling after the warm-up; cases 2 and 3 relax over most of
+    # their 500 d and warm up for two flow-throughs (docs/reproduction.md)
+    flow, warm = (5.0, 1.0) if case == 1 else (6.0, 2.0)
     if reduced:
         up, down, width = REDUCED[case]
         # cases 2 and 3 relax over most of their 200 d: one flow-through of warm-up left a
