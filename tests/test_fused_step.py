@@ -14,7 +14,6 @@ half-kick a pass of its own), on the CPU in f64:
 
 import numpy as np
 import pytest
-
 from test_coupled_run import SCENE as TINY_COUPLED
 
 from taichi_shock.running.scene import default_scene, loads_scene

@@ -131,6 +131,33 @@ class ContactForces:
         return self.nl.flag[None]
 
     @ti.kernel
+    def particle_virial(self, n_act: ti.i32, csr: ti.template(), out: ti.types.ndarray()):
+        """Each active slot's half of its contacts' virial and power: ``out[i, 0]`` =
+        1/2 sum_j f_ij,x r_ij,x and ``out[i, 1]`` = 1/2 sum_j r_ij,x f_ij . (v_i + v_j)/2
+        over its touching row partners (f_ij on i from j, r_ij = x_i - x_j, minimum image;
+        the forces of the current positions and velocities). Summed over the particles of
+        a slab and divided by its volume they are the contact stress and the contact energy
+        flux of that slab (per-particle attribution, as LAMMPS' stress/atom); no atomics,
+        so the result is the same on any number of threads."""
+        kn = self.coefficients[0]
+        gn = self.coefficients[1]
+        for i in range(n_act):
+            xi = self.state.position[i]
+            vi = self.state.velocity[i]
+            sxx = ti.cast(0.0, ti.f64)
+            pw = ti.cast(0.0, ti.f64)
+            for k in range(self.nl.row_start[i], self.nl.row_start[i + 1]):
+                j = csr[k]
+                rij = self.nl.min_image(xi - self.state.position[j])
+                if rij.dot(rij) < ti.static(self.rc * self.rc):
+                    vj = self.state.velocity[j]
+                    fij, _d = pair_contact_force(rij, vi - vj, ti.static(self.rc), kn, gn)
+                    sxx += ti.cast(fij[0] * rij[0], ti.f64)
+                    pw += ti.cast(rij[0] * fij.dot(0.5 * (vi + vj)), ti.f64)
+            out[i, 0] = 0.5 * sxx
+            out[i, 1] = 0.5 * pw
+
+    @ti.kernel
     def overlap_stats(self, n_act: ti.i32, csr: ti.template()):
         """stats[0] = largest overlap now, stats[1] = number of touching pairs (i < j)."""
         self.stats[0] = 0.0

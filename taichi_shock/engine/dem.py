@@ -25,6 +25,7 @@ launches. The two give the same results bit for bit whenever their criteria fire
 same passes.
 """
 
+import numpy as np
 import taichi as ti
 
 from taichi_shock.engine.contacts import ContactForces
@@ -265,6 +266,21 @@ class DEMEngine(PooledSteps):
         nl = self.nlist
         self.forces.overlap_stats(nl.n_active, nl.csr)
         return self.forces.stats.to_numpy()
+
+    def contact_virial(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, virial) of the active slots: their x positions and
+        :meth:`ContactForces.particle_virial` (shape (n, 2): half the contacts' f_x r_x and
+        their power r_x f . v_mean), from the current positions and velocities."""
+        if not self._list_current():
+            self._rebuild()
+        nl = self.nlist
+        n = nl.n_active
+        out = np.zeros((n, 2), dtype=np.float64)
+        if n:
+            self.forces.particle_virial(n, nl.csr, out)
+        x = self.state.position.to_numpy()[:n, 0].astype(np.float64)
+        active = self.state.active.to_numpy()[:n] == 1
+        return x[active], out[active]
 
     def max_overlap(self) -> float:
         """Largest overlap (in length units, d = 1) among the current contacts."""

@@ -10,7 +10,10 @@ driving the fixed point of :class:`~taichi_shock.physics.coupled_gas.CoupledGas`
   every ``gas.coupling_sample_steps`` steps, the active particles' slab fluxes
   (:func:`~taichi_shock.physics.coupled_gas.particle_slab_fluxes` on slabs of
   ``gas.coupling_slab_d`` from x_in to x_out) are taken from a host snapshot of positions and
-  velocities; the window's last step is always sampled;
+  velocities, and (``gas.coupling_contact_stress``) the slabs' contact stress and contact
+  energy flux from the touching pairs' virial
+  (:func:`~taichi_shock.physics.coupled_gas.slab_contact_fluxes`); the window's last step is
+  always sampled;
 - at the window's last step the samples are averaged (:meth:`ParticleFluxes.mean`),
   ``CoupledGas.update`` relaxes the stored fluxes and solves the gas, and the new profile is
   uploaded to the kernels' :class:`~taichi_shock.physics.forces.gas.GasTable`; listeners
@@ -35,6 +38,7 @@ from taichi_shock.physics.coupled_gas import (
     Inflow,
     ParticleFluxes,
     particle_slab_fluxes,
+    slab_contact_fluxes,
     slab_edges,
 )
 from taichi_shock.running.triggers import Periodic
@@ -73,6 +77,7 @@ class GasCoupling:
         self.settle = int(math.floor(g.coupling_settle_fraction * self.interval))
         self.trigger = Periodic(math.gcd(self.sample_every, self.interval))
         self.steady_tolerance = float(g.coupling_steady_tolerance)
+        self.contact_stress = bool(g.coupling_contact_stress)
         self.samples: list[ParticleFluxes] = []
         self.updates: list[GasUpdate] = []
         self.skipped: list[tuple[int, float]] = []  # (step, mass-flux deviation) of windows
@@ -109,7 +114,12 @@ class GasCoupling:
         a = sim.snapshot(("position", "velocity"))
         pos, vel = a["position"], a["velocity"]
         keep = (pos[:, 0] >= self.x_in) & (pos[:, 0] <= self.x_out)
-        return particle_slab_fluxes(pos[keep], vel[keep], self.edges, self.area, self.rho_p)
+        fl = particle_slab_fluxes(pos[keep], vel[keep], self.edges, self.area, self.rho_p)
+        if self.contact_stress:
+            x, vir = sim.dem.contact_virial()
+            fl.contact_stress, fl.contact_energy_flux = slab_contact_fluxes(
+                x, vir, self.edges, self.area, self.rho_p)
+        return fl
 
     def __call__(self, sim) -> None:
         step = sim.step_count

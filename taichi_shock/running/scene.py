@@ -102,6 +102,7 @@ class GasConfig:
     coupling_tolerance: float
     coupling_slab_d: float
     coupling_steady_tolerance: float
+    coupling_contact_stress: bool
 
     @property
     def coupled(self) -> bool:

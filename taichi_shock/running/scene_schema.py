@@ -145,6 +145,10 @@ SCHEMA: dict[str, list[Key]] = {
         _k("coupling_slab_d", F, 5.0, "Coupled gas: width of the slabs on which particle "
            "fluxes are averaged and the gas is solved; upstream_d and downstream_d must be "
            "multiples of it (x = 0 is a slab edge).", "d", lo=0.5, hi=100),
+        _k("coupling_contact_stress", bool, True, "Coupled gas: the particles' momentum "
+           "and energy fluxes include the contact stress and the contact energy flux of "
+           "each slab (per-particle virial of the touching pairs); false: kinetic fluxes "
+           "only."),
         _k("coupling_steady_tolerance", F, 0.05, "Coupled gas: a window updates the gas only "
            "when the particles' mean mass flux is the same at every slab within this relative "
            "deviation (the flux invariants the gas is solved from hold only in a steady "

@@ -132,6 +132,7 @@ from taichi_shock.physics.coupled_gas.fluxes import (
     Inflow,
     ParticleFluxes,
     particle_slab_fluxes,
+    slab_contact_fluxes,
     slab_edges,
 )
 from taichi_shock.physics.coupled_gas.steady import (
@@ -151,6 +152,7 @@ from taichi_shock.physics.coupled_gas.toy_model import relaxing_particle_fluxes
 
 __all__ = ["CoupledGas", "Equilibrium", "GasProfile", "Inflow", "ParticleFluxes",
            "equilibrium", "gas_roots", "gas_state", "mixture_fluxes", "normal_shock",
-           "particle_slab_fluxes", "ranz_marshall", "relaxing_particle_fluxes", "slab_edges",
+           "particle_slab_fluxes", "ranz_marshall", "relaxing_particle_fluxes",
+           "slab_contact_fluxes", "slab_edges",
            "solve_profile", "thermal_rate", "THERMAL_METHODS", "DEFAULT_PRANDTL",
            "RANZ_MARSHALL"]

@@ -266,3 +266,26 @@ def particle_slab_fluxes(positions, velocities, edges, area: float, rho_p: float
     f = vp / vol_slab
     return ParticleFluxes(0.5 * (edges[:-1] + edges[1:]), phi=count * f, mass=rho_p * f * s1,
                           volume=f * s1, momentum=rho_p * f * s2, kinetic_energy=rho_p * f * s3)
+
+
+def slab_contact_fluxes(x, virial, edges, area: float, rho_p: float,
+                        diameter: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """(contact_stress, contact_energy_flux) per slab from each particle's half of its
+    contacts' virial and power (``virial`` (N, 2), :meth:`DEMEngine.contact_virial
+    <taichi_shock.engine.dem.DEMEngine.contact_virial>`; engine units: force = acceleration
+    of a unit-mass sphere), each particle counting in the slab holding its centre:
+
+        sigma_c,xx = rho_p V_p / V_slab * sum_i 1/2 sum_j f_ij,x r_ij,x     (compressive +)
+        q_c        = rho_p V_p / V_slab * sum_i 1/2 sum_j r_ij,x f_ij . (v_i + v_j)/2
+
+    the units of :func:`particle_slab_fluxes`' momentum and energy fluxes."""
+    x = np.asarray(x, dtype=np.float64).reshape(-1)
+    virial = np.asarray(virial, dtype=np.float64).reshape(-1, 2)
+    edges = np.asarray(edges, dtype=np.float64)
+    nb = len(edges) - 1
+    idx = np.searchsorted(edges, x, side="right") - 1
+    ok = (idx >= 0) & (idx < nb)
+    f = rho_p * math.pi / 6.0 * diameter**3 / (np.diff(edges) * area)
+    stress = np.bincount(idx[ok], weights=virial[ok, 0], minlength=nb)
+    power = np.bincount(idx[ok], weights=virial[ok, 1], minlength=nb)
+    return f * stress, f * power
