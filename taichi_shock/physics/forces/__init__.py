@@ -7,8 +7,11 @@ kernel class that maps it over a :class:`~taichi_shock.engine.state.ParticleStat
 - :mod:`.pressure_gradient`  :class:`PressureGradientForce`  (eqs 10, 19)
 - :mod:`.inviscid_unsteady`  :class:`InviscidUnsteadyForce`  (eqs 15, 16, 20; recursive history)
 - :mod:`.gas`                psi, surface-averaged slips shared by the three
+- :mod:`.rowe_power`         Re^0.687 of Rowe's correction from tables (a third of ``pow``)
 
-:class:`GasForces` is what the simulation calls (step 4 of docs/architecture.md):
+:class:`GasForces` is what the simulation builds (docs/architecture.md, "One step": the
+simulation runs its laws inside the contact pass, ``GasForces.fused.particle``; ``apply`` is
+the same laws as a launch of their own, the reference ``Simulation(fused=False)`` takes):
 
     gas = GasForces(state, params, scene.forces)     # params = nondimensionalize(scene)
     gas.prime()                                      # once, after the initial fill
