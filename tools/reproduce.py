@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from taichi_shock.analysis import reproduction as rp  # noqa: E402
+from taichi_shock.analysis.reproduction_figures import write_figures  # noqa: E402
 
 DEFAULT_DATA = ROOT / "docs" / "reproduction" / "data"
 DEFAULT_OUT = ROOT / "docs" / "reproduction"
@@ -64,7 +65,7 @@ def _figures(args) -> tuple[list, list[dict], list[Path]]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     rows = rp.write_numbers(runs, out / "numbers.json")
-    figs = rp.write_figures(runs, out, particle=not args.no_particle)
+    figs = write_figures(runs, out, particle=not args.no_particle)
     print(f"{len(runs)} runs in {args.data}; wrote {out / 'numbers.json'}")
     for p in figs:
         print(f"  wrote {p}")
