@@ -83,6 +83,16 @@ def test_coupled_run_summary_and_run_file(tmp_path):
     assert gas["u"].shape == (STEPS // INTERVAL, len(gas["x"]))
     np.testing.assert_array_equal(gas["residual"], summary["gas_residuals"])
     assert (out / "gas_profiles.png").is_file()
+    # the compact record that outlives the run folder (tools/reproduce.py export-coupled)
+    from taichi_shock.analysis.reproduction import export_coupled
+
+    js, png = export_coupled(out, tmp_path / "records", command="test")
+    rec = json.loads(js.read_text())
+    assert js.name == "coupled-tiny.json" and png is not None and png.is_file()
+    assert rec["gas_residuals"] == summary["gas_residuals"] and rec["contact_stress"] is True
+    assert rec["gas_profiles"]["step"] == list(gas["step"])
+    np.testing.assert_array_equal(rec["gas_profiles"]["u"], gas["u"])
+    assert rec["table_iii"]["p_p0"] > 1.0 > rec["table_iii"]["u_u0"] > 0.0
 
 
 def test_coupled_resume_is_bitwise(tmp_path):

@@ -60,6 +60,19 @@ def cmd_export(args) -> int:
     return rc
 
 
+def cmd_export_coupled(args) -> int:
+    rc = 0
+    for run in args.runs:
+        try:
+            js, png = rp.export_coupled(Path(run), Path(args.data), command=args.command)
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"{run}: {exc}", file=sys.stderr)
+            rc = 1
+            continue
+        print(f"{run} -> {js.name}" + (f", {png.name}" if png else ""))
+    return rc
+
+
 def _figures(args) -> tuple[list, list[dict], list[Path]]:
     runs = rp.load_all(Path(args.data))
     out = Path(args.out)
@@ -394,6 +407,12 @@ def main(argv=None) -> int:
     p.add_argument("runs", nargs="+", help="run folders holding run.h5")
     p.add_argument("--data", default=str(DEFAULT_DATA), help="where the compact files go")
     p.set_defaults(func=cmd_export)
+    p = sub.add_parser("export-coupled", help="the compact record of coupled-gas runs")
+    p.add_argument("runs", nargs="+", help="coupled run folders")
+    p.add_argument("--data", default=str(DEFAULT_OUT / "coupled"),
+                   help="where the records go (docs/reproduction/coupled)")
+    p.add_argument("--command", help="the command that made the runs, kept in the record")
+    p.set_defaults(func=cmd_export_coupled)
     for name, func, hlp in (("figures", cmd_figures, "every figure and numbers.json"),
                             ("report", cmd_report, "figures, numbers.json and the report")):
         p = sub.add_parser(name, help=hlp)

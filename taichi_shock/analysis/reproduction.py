@@ -186,6 +186,53 @@ def export_run(run_dir: Path, out_dir: Path) -> tuple[Path, Path]:
     return npz, js
 
 
+COUPLED_SUMMARY_KEYS = ("scene", "steps", "gas_model", "gas_residuals", "gas_converged",
+                        "gas_updates", "gas_anchor_shifts_d", "gas_outflow",
+                        "gas_skipped_windows", "wall_s", "arch", "precision", "cpu_threads",
+                        "status")
+
+
+def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> tuple[Path,
+                                                                                     Path | None]:
+    """The compact record of a coupled-gas run (``docs/reproduction/coupled/``):
+    ``<name>.json`` with the summary's gas results, the scene's Table III state, the
+    contact-stress switch and every update's u, rho, p on the slabs (``/gas`` of
+    ``run.h5``), and a copy of the run's ``gas_profiles.png`` as ``<name>_gas_profiles.png``
+    when ``analyze`` drew it. Returns (json, png or None)."""
+    import shutil
+
+    from taichi_shock.io.run_reader import read_run
+    from taichi_shock.physics.units import nondimensionalize
+    from taichi_shock.running.scene import load_scene
+
+    run_dir, out = Path(run_dir), Path(out_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    scene = load_scene(run_dir / "scene.toml")
+    if not scene.gas.coupled:
+        raise ValueError(f"{run_dir}: not a coupled-gas run (gas.model = {scene.gas.model!r})")
+    g = nondimensionalize(scene).gas
+    gas = read_run(run_dir, snapshots="none", samples=False).gas
+    rec = {k: summary[k] for k in COUPLED_SUMMARY_KEYS if k in summary}
+    rec.update({
+        "machine": summary.get("machine") or f"{platform.platform()}, {os.cpu_count()} CPUs",
+        "command": command,
+        "contact_stress": bool(scene.gas.coupling_contact_stress),
+        "table_iii": {"u_u0": g.u1 / g.u0, "rho_rho0": g.rho1 / g.rho0, "p_p0": g.p1 / g.p0},
+        "gas_profiles": {"x": _plain(np.asarray(gas["x"])),
+                         **{k: _plain(np.asarray(gas[k])) for k in ("step", "u", "rho", "p")}},
+    })
+    out.mkdir(parents=True, exist_ok=True)
+    js = out / f"{scene.name}.json"
+    tmp = js.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(rec, indent=1, allow_nan=True) + "\n")
+    os.replace(tmp, js)
+    png = None
+    if (run_dir / "gas_profiles.png").is_file():
+        png = out / f"{scene.name}_gas_profiles.png"
+        shutil.copyfile(run_dir / "gas_profiles.png", png)
+    return js, png
+
+
 # ---------------------------------------------------------------------------------------------
 # reading back
 
