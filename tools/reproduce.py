@@ -248,6 +248,43 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     return out
 
 
+def coupled_section(records: Path, rel) -> list[str]:
+    """Beyond the paper: one row per coupled-gas record (``export-coupled``) against the
+    frozen gas's Table III state, and each record's figure."""
+    import json
+
+    recs = sorted(records.glob("*.json")) if records.is_dir() else []
+    if not recs:
+        return []
+    L = ["## Beyond the paper: the two-way coupled gas", "",
+         "Records in `docs/reproduction/coupled/` (`python tools/reproduce.py export-coupled "
+         "RUN`); the model and its fixed point are in docs/model.md section 10. The outflow "
+         "state is the coupled gas at the last slab centre; the frozen gas jumps straight to "
+         "Table III's.", "",
+         "| scene | contact stress | updates (converged) | last residuals | outflow u/u0 | "
+         "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
+         "|---|---|---|---|---|---|---|---|---|---|"]
+    figs = []
+    for js in recs:
+        r = json.loads(js.read_text())
+        out, t3 = r.get("gas_outflow", {}), r.get("table_iii", {})
+        res = ", ".join(_fmt(v, ".2f") for v in r.get("gas_residuals", [])[-3:])
+        cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
+
+        d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
+                 if out.get(k) and t3.get(k) else "-") for k in ("u_u0", "rho_rho0", "p_p0")}
+        L.append(f"| {r.get('scene')} | {cs} | {r.get('gas_updates')} "
+                 f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {d['u_u0']} | "
+                 f"{d['rho_rho0']} | {d['p_p0']} | {_fmt(t3.get('u_u0'), '.4g')}, "
+                 f"{_fmt(t3.get('rho_rho0'), '.4g')}, {_fmt(t3.get('p_p0'), '.4g')} | "
+                 f"{_fmt(r.get('wall_s'), '.0f')} s | {r.get('machine', '-')} |")
+        png = js.with_name(js.stem + "_gas_profiles.png")
+        if png.is_file():
+            figs += [f"**{r.get('scene')}** (gas and particle velocity, slip, gas density and "
+                     "pressure along x):", "", f"![{r.get('scene')}]({rel(png)})", ""]
+    return L + [""] + figs
+
+
 def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path) -> str:
     import os
 
@@ -390,8 +427,9 @@ def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path
           "## Table III", "",
           "`taichi-shock shock --phi0 0.1 --delta 1` (and 0.05/1, 0.1/0) reproduces Table III to "
           "every printed digit (`tests/test_shock.py`), with case 1's phi_e = 0.5648 (the "
-          "table's 0.5658 is a typo: phi0 u0/ue = 0.1/0.17706 = 0.5648).", "",
-          "## What is left", ""]
+          "table's 0.5658 is a typo: phi0 u0/ue = 0.1/0.17706 = 0.5648).", ""]
+    L += coupled_section(fig_dir / "coupled", rel)
+    L += ["## What is left", ""]
     if missing:
         L.append(f"- The {len(missing)} pending full-size runs listed above; with them this report "
                  "fills every case's table from full-size data.")
