@@ -16,7 +16,7 @@ in that order, so ``force`` ends up as ``((f_contact + f_qs) + f_pg) + f_iu``):
 The coupled gas (:class:`~taichi_shock.physics.forces.gas.GasTable`, ``table``) is a
 compile-time switch too: without a table the kernel compiles exactly the frozen gas's code;
 with one each law reads the local gas state from the table (``add_*_coupled``; the
-inviscid-unsteady law only takes the jump state, :meth:`InviscidUnsteadyForce.jump_state`).
+inviscid-unsteady law only takes the jump state, :func:`.inviscid_unsteady.jump_state`).
 
 Disabled forces are compiled out (``ti.static``). Either way the kernel also counts the active
 slots of ``[0, n)`` and returns that count: the simulation's ledger check uses it instead of a
@@ -29,6 +29,7 @@ from taichi_shock.physics.forces.gas import GasConstants
 from taichi_shock.physics.forces.inviscid_unsteady import (
     PREFACTOR,
     add_inviscid_unsteady,
+    jump_state,
     kernel_step_factors,
 )
 from taichi_shock.physics.forces.pressure_gradient import (
@@ -60,7 +61,7 @@ class FusedGasForces:
         self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
         self._args = None  # the in-pass form's arguments (a field), made by in_pass()
         self._frozen = table is None
-        self._args_for = None
+        self._args_for = -1  # the table uploads the field holds (-1: not written yet)
 
     # ------------------------------------------------------------ in another kernel's pass
     ARGS = ("u0", "u1", "rho0", "rho1", "p0", "p1", "rho_p", "nu_g", "phi0", "pref",
@@ -81,12 +82,9 @@ class FusedGasForces:
     def _arg_values(self) -> list[float]:
         g = self.gas
         er, ei, cr, ci = self.factors
-        if self.table is None:
-            ju, jr, blend, post, dp = g.u1, g.rho1, 1, (g.u1, g.rho1), 0.0
-        else:
-            t = self.table
-            ju, jr = t.post if t.blend else (g.u0, g.rho0)
-            blend, post, dp = t.blend, t.post, t.dp
+        ju, jr = jump_state(g, self.table)
+        t = self.table
+        blend, post, dp = (1, (g.u1, g.rho1), 0.0) if t is None else (t.blend, t.post, t.dp)
         return [g.u0, g.u1, g.rho0, g.rho1, g.p0, g.p1, g.rho_p, g.nu_g, g.phi0,
                 PREFACTOR / g.rho_p, 1.0 / self.dt, er, ei, cr, ci, ju, jr, float(blend),
                 post[0], post[1], dp]
@@ -94,23 +92,30 @@ class FusedGasForces:
     def sync(self) -> None:
         """Copy the arguments to the field when they changed (a coupled gas table upload);
         a no-op otherwise (no device transfer on most steps)."""
-        key = None if self.table is None else self.table.uploads
-        if self._args is None or self._args_for == (key,):
+        uploads = 0 if self.table is None else self.table.uploads
+        if self._args is None or self._args_for == uploads:
             return
         import numpy as np
 
         self._args.from_numpy(np.array(self._arg_values(), dtype=self._np_dtype))
-        self._args_for = (key,)
+        self._args_for = uploads
 
     @ti.func
     def particle(self, state: ti.template(), i):
-        """The enabled laws for active slot ``i`` (its contact force already in
-        ``state.force[i]``): the per-particle body of :meth:`_apply` (or of
-        :meth:`_apply_coupled`), its scalars read from the argument field."""
+        """:meth:`laws` for active slot ``i`` (its contact force already in
+        ``state.force[i]``), its scalars read from the argument field."""
         a = ti.static(self._args)  # the order of ARGS
-        u0, u1, rho0, rho1, p0, p1 = a[0], a[1], a[2], a[3], a[4], a[5]
-        rho_p, nu_g, phi0, pref, inv_dt = a[6], a[7], a[8], a[9], a[10]
-        er, ei, cr, ci = a[11], a[12], a[13], a[14]
+        self.laws(state, i, a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9], a[10],
+                  a[11], a[12], a[13], a[14], a[15], a[16], ti.cast(a[17], ti.i32), a[18],
+                  a[19], a[20])
+
+    @ti.func
+    def laws(self, state: ti.template(), i, u0, u1, rho0, rho1, p0, p1, rho_p, nu_g, phi0,
+             pref, inv_dt, er, ei, cr, ci, ju, jr, blend, post_u, post_rho, dp):
+        """The enabled laws for active slot ``i``, in the order f_qs, f_pg, f_iu: the frozen
+        gas's (which leave the coupled scalars ju ... dp unused) or, with a table, the
+        coupled ones (which leave rho1, p0, p1 unused). The one per-particle body of the
+        single pass of :meth:`_apply` and :meth:`_apply_coupled` and of :meth:`particle`."""
         qs, pg, iu = ti.static(self.enabled)
         mode = ti.static(self._mode)
         if ti.static(self._frozen):
@@ -122,8 +127,6 @@ class FusedGasForces:
                 add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er, ei, cr,
                                       ci)
         else:
-            ju, jr, blend = a[15], a[16], ti.cast(a[17], ti.i32)
-            post_u, post_rho, dp = a[18], a[19], a[20]
             if ti.static(qs):
                 add_quasi_steady_coupled(state, i, self.table, u0, u1, rho0, rho_p, nu_g,
                                          phi0, mode, blend, post_u, post_rho)
@@ -147,8 +150,7 @@ class FusedGasForces:
                                    g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p, 1.0 / self.dt,
                                    er, ei, cr, ci, qs, pg, iu, self._mode, bool(single_pass)))
         t = self.table
-        # the inviscid-unsteady jump state (InviscidUnsteadyForce.jump_state)
-        ju, jr = t.post if t.blend else (g.u0, g.rho0)
+        ju, jr = jump_state(g, t)  # the inviscid-unsteady law's
         return int(self._apply_coupled(state, t, state.n, g.u0, g.u1, g.rho0, ju, jr,
                                        g.rho_p, g.nu_g, g.phi0, PREFACTOR / g.rho_p,
                                        1.0 / self.dt, er, ei, cr, ci, t.blend, t.post[0],
@@ -168,14 +170,8 @@ class FusedGasForces:
             for i in range(n):
                 if state.active[i] == 1:
                     count += 1
-                    if ti.static(qs):
-                        add_quasi_steady_coupled(state, i, table, u0, u1, rho0, rho_p, nu_g,
-                                                 phi0, mode, blend, post_u, post_rho)
-                    if ti.static(pg):
-                        add_pressure_gradient_coupled(state, i, table, rho_p, blend, dp)
-                    if ti.static(iu):
-                        add_inviscid_unsteady(state, i, u0, ju, rho0, jr, pref, inv_dt, er,
-                                              ei, cr, ci)
+                    self.laws(state, i, u0, u1, rho0, 0.0, 0.0, 0.0, rho_p, nu_g, phi0, pref,
+                              inv_dt, er, ei, cr, ci, ju, jr, blend, post_u, post_rho, dp)
         if ti.static(not single and qs):
             for i in range(n):
                 if state.active[i] == 1:
@@ -216,14 +212,8 @@ class FusedGasForces:
             for i in range(n):
                 if state.active[i] == 1:
                     count += 1
-                    if ti.static(qs):
-                        add_quasi_steady(state, i, u0, u1, rho0, rho1, rho_p, nu_g, phi0,
-                                         mode)
-                    if ti.static(pg):
-                        add_pressure_gradient(state, i, p0, p1, rho_p)
-                    if ti.static(iu):
-                        add_inviscid_unsteady(state, i, u0, u1, rho0, rho1, pref, inv_dt, er,
-                                              ei, cr, ci)
+                    self.laws(state, i, u0, u1, rho0, rho1, p0, p1, rho_p, nu_g, phi0, pref,
+                              inv_dt, er, ei, cr, ci, u1, rho1, 1, 0.0, 0.0, 0.0)
         # Otherwise one top-level loop per force: each is its own offloaded task (compiled on
         # its own, exactly as the per-force kernel's loop), all in one launch: bitwise the
         # separate kernels (seen with the single pass: 1-ulp differences in f_pg, f_iu and

@@ -57,6 +57,17 @@ def kernel_step_factors(rate: float, dt: float) -> tuple[float, float, float, fl
     return er, ei, cr, ci
 
 
+def jump_state(gas: GasConstants, table=None) -> tuple[float, float]:
+    """(u, rho) at x = 0+ that A = rho (u - v_x) takes: the frozen gas's (u1, rho1); in the
+    coupled gas (``table``, a GasTable) the post-shock state of a frozen shock, or the
+    inflow state at M_g0 = 1 (no jump: no source)."""
+    if table is None:
+        return gas.u1, gas.rho1
+    if table.blend:
+        return tuple(table.post)
+    return gas.u0, gas.rho0
+
+
 # ----------------------------------------------------------------------------- Taichi
 @ti.func
 def shock_source_increment(psi_old, psi_new):
@@ -110,14 +121,8 @@ class InviscidUnsteadyForce:
         self.table = table  # a GasTable: the coupled gas; None: the paper's frozen gas
 
     def jump_state(self) -> tuple[float, float]:
-        """(u, rho) at x = 0+ that A = rho (u - v_x) takes: the frozen gas's (u1, rho1); in
-        the coupled gas the post-shock state of a frozen shock, or the inflow state at
-        M_g0 = 1 (no jump: no source)."""
-        if self.table is None:
-            return self.gas.u1, self.gas.rho1
-        if self.table.blend:
-            return self.table.post
-        return self.gas.u0, self.gas.rho0
+        """:func:`jump_state` of this force's gas."""
+        return jump_state(self.gas, self.table)
 
     def add_to(self, state) -> None:
         if state.n == 0:
@@ -196,7 +201,7 @@ def convolution_quadrature(t: float, source, rate: float, rho_p: float, t_start:
     return PREFACTOR / rho_p * rate * total
 
 
-__all__ = ["InviscidUnsteadyForce", "advance_history", "advance_history_np",
+__all__ = ["InviscidUnsteadyForce", "jump_state", "advance_history", "advance_history_np",
            "convolution_quadrature", "density_slip_jump", "density_slip_jump_np",
            "inviscid_unsteady_impulse", "kernel_step_factors", "shock_source_increment",
            "shock_source_increment_np", "PREFACTOR"]
