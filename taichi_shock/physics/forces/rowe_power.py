@@ -22,6 +22,7 @@ The tables are fields of the Taichi runtime, made again after every
 """
 
 from decimal import Decimal, localcontext
+from functools import lru_cache
 
 import numpy as np
 import taichi as ti
@@ -40,8 +41,10 @@ _MANT = (1 << 52) - 1
 _ONE = 1023 << 52
 
 
+@lru_cache(maxsize=4)
 def tables(exponent: float = EXPONENT) -> tuple[np.ndarray, np.ndarray]:
-    """(T, A): T[e - E_MIN] = 2^(a e), A[j, k] the Taylor coefficients about c_j."""
+    """(T, A): T[e - E_MIN] = 2^(a e), A[j, k] the Taylor coefficients about c_j (computed
+    once a process, ~40 ms; every Taichi runtime copies them into its fields)."""
     a = Decimal(exponent)  # the binary value pow() takes, not the decimal 0.687
     with localcontext() as ctx:
         ctx.prec = 50
@@ -54,6 +57,8 @@ def tables(exponent: float = EXPONENT) -> tuple[np.ndarray, np.ndarray]:
             for k in range(DEGREE + 1):
                 coef[j, k] = float(ca * binom / c**k)
                 binom = binom * (a - k) / (k + 1)
+    t.flags.writeable = False  # shared by every caller of the cache
+    coef.flags.writeable = False
     return t, coef
 
 
