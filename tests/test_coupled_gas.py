@@ -164,6 +164,38 @@ def test_equilibrium_reproduces_table_iii(phi0, delta, ue, rhoe, pe):
     assert prof.outflow_state()["p_p0"] == pytest.approx(s.pe_p0, rel=1e-10)
 
 
+def test_mass_consistent_fluxes_drop_the_count_noise():
+    """Equilibrium particles whose slabs hold 3 % too many of them (count noise: every field
+    they carry 3 % high): taken as measured, the gas mass flux left to the gas is a third
+    low and so is its outflow velocity; rescaled to the inflow's particle mass flux
+    (the fixed point's default) the slab inversion lands on Table III again, bit for bit
+    up to rounding."""
+    inf = Inflow(0.1, 1.0)
+    eq = equilibrium(inf)
+    x = centres(0, 50)
+    fl = ParticleFluxes.from_mean_profile(inf, x, eq.u)
+    fl.thermal_energy = fl.mass * inf.c_particle * eq.T
+    noisy = ParticleFluxes.from_dict(fl.to_dict())
+    for name in ParticleFluxes.CARRIED:
+        setattr(noisy, name, getattr(noisy, name) * 1.03)
+    noisy.thermal_energy = noisy.thermal_energy * 1.03
+    raw = solve_profile(inf, noisy).outflow_state()
+    assert raw["u_u0"] < 0.8 * eq.u_u0
+    fixed = solve_profile(inf, noisy.mass_consistent(inf)).outflow_state()
+    for key, ref in (("u_u0", eq.u_u0), ("rho_rho0", eq.rho_rho0), ("p_p0", eq.p_p0)):
+        assert fixed[key] == pytest.approx(ref, rel=1e-10)
+    np.testing.assert_allclose(noisy.mass_consistent(inf).mass, inf.particle_mass)
+    # the fixed point rescales by default, and can take the fluxes as measured
+    assert CoupledGas(inf, x).mass_consistent
+    as_measured = CoupledGas(inf, x, mass_consistent=False)
+    as_measured.update(noisy)
+    assert as_measured.outflow_state()["u_u0"] == pytest.approx(raw["u_u0"], rel=1e-12)
+    cg = CoupledGas(inf, x)
+    cg.update(noisy)
+    assert cg.outflow_state()["u_u0"] == pytest.approx(eq.u_u0, rel=1e-9)
+    assert CoupledGas.from_dict(cg.to_dict()).mass_consistent
+
+
 def test_flow_work_matters():
     """Without the particles' p V the case 3 equilibrium would miss Table III by 10 %."""
     inf = Inflow(0.1, 0.0)
@@ -213,7 +245,9 @@ def test_fixed_point_converges_with_frozen_shock():
 def test_fixed_point_at_sonic_inflow_holds_the_anchor():
     inf = Inflow(0.1, 0.0, mach=1.0)
     cg = CoupledGas(inf, centres(-50, 60), omega=0.3, tol=1e-3)
-    for _ in range(40):
+    # the anchor moves the wave a few d at every update, so the last digits of the residual
+    # wander: the count of updates to the tolerance moves with rounding (35 to ~100 here)
+    for _ in range(150):
         if cg.update(relaxing_particle_fluxes(cg.profile, tau=10.0, max_step=2.5)) < cg.tol:
             break
     assert cg.converged

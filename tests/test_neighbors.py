@@ -63,6 +63,26 @@ def test_cell_list_equals_brute_force_wide_and_narrow_periodic_axes(arch):
         assert _list_pairs_by_pid(nl, state) == brute_force_pairs(x, box, 1.1)
 
 
+def test_cell_list_positions_rounding_onto_a_periodic_top_face(arch):
+    """Positions a rounding away from the periodic top faces (whose cell index rounds to
+    the count of cells) stay in the top cells, where the build's image shifts expect
+    them: the same pairs as brute force."""
+    box = Box((-5.0, 0.0, 0.0), (7.3, 6.7, 6.7), (False, True, True))
+    state = ParticleState(700)
+    nl = VerletList(state, box, cutoff=1.0, skin=0.1)
+    assert nl.nc[1] >= 5 and nl.nc[2] >= 5  # image shifts, no per-candidate compare
+    for seed in range(3):
+        rng = np.random.default_rng(40 + seed)
+        x = _config(rng, box, 640 - 20 * seed)
+        for a in (1, 2):
+            x[80 * a:80 * a + 10, a] = np.nextafter(box.upper[a], 0.0)
+            x[80 * a + 10:80 * a + 20, a] = box.upper[a] - rng.uniform(0.0, 1e-15, 10)
+            x[80 * a + 20:80 * a + 30, a] = rng.uniform(box.upper[a] - 1.0, box.upper[a], 10)
+        state.load_numpy({"position": x})
+        nl.rebuild()
+        assert _list_pairs_by_pid(nl, state) == brute_force_pairs(x, box, 1.1)
+
+
 def test_cell_list_periodic_cube_with_holes(arch):
     rng = np.random.default_rng(5)
     box = Box.periodic_cube(5.0)

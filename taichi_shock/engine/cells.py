@@ -101,6 +101,9 @@ class CellSort:
             t = ti.min(ti.max(t, -1.0), ti.static(float(self.nc[a])))
             k = ti.cast(ti.floor(t), ti.i32)
             if ti.static(self.periodic[a]):
+                # a wrapped position that rounds onto the top face stays in the top cell
+                # (where it lies: the build's image shifts assume it)
+                k = ti.min(k, self.nc[a] - 1)
                 k = (k % self.nc[a] + self.nc[a]) % self.nc[a]
             else:
                 k = ti.min(ti.max(k, 0), self.nc[a] - 1)

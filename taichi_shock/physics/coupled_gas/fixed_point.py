@@ -15,12 +15,14 @@ class CoupledGas:
     ``x``: slab centres. The profile starts as the paper's frozen step
     (:meth:`GasProfile.frozen`). ``coupled=False`` keeps that step for good (``update`` returns
     0 and changes nothing). ``anchor``: "half_jump" (default at M_g0 = 1) or None.
+    ``mass_consistent`` (default): each update's fluxes are first rescaled to the inflow's
+    particle mass flux (:meth:`ParticleFluxes.mass_consistent`); False takes them as measured.
     """
 
     def __init__(self, inflow: Inflow, x, omega: float = 0.5, tol: float = 1e-4,
                  coupled: bool = True, anchor: str | None = "half_jump",
                  anchor_fraction: float = 0.5, heat_transfer: bool = True,
-                 thermal_method: str = "lsoda"):
+                 thermal_method: str = "lsoda", mass_consistent: bool = True):
         if not 0.0 < omega <= 1.0:
             raise ValueError(f"omega must be in (0, 1], got {omega!r}")
         if anchor not in (None, "half_jump"):
@@ -37,6 +39,7 @@ class CoupledGas:
             raise ValueError(f"thermal_method must be one of {THERMAL_METHODS}, got "
                              f"{thermal_method!r}")
         self.thermal_method = thermal_method
+        self.mass_consistent = bool(mass_consistent)
         self.profile = GasProfile.frozen(inflow, self.x)
         self.fluxes: ParticleFluxes | None = None
         self.history: list[float] = []
@@ -64,6 +67,8 @@ class CoupledGas:
             return 0.0
         if not np.allclose(particle_fluxes.x, self.x):
             raise ValueError("particle fluxes are not on this profile's slab centres")
+        if self.mass_consistent:
+            particle_fluxes = particle_fluxes.mass_consistent(self.inflow)
         stored = (particle_fluxes if self.fluxes is None
                   else self.fluxes.blend(particle_fluxes, self.omega))
         prof = self._solve(stored)
@@ -107,6 +112,7 @@ class CoupledGas:
                 "tol": self.tol, "coupled": self.coupled, "anchor": self.anchor,
                 "anchor_fraction": self.anchor_fraction, "heat_transfer": self.heat_transfer,
                 "thermal_method": self.thermal_method,
+                "mass_consistent": self.mass_consistent,
                 "profile": self.profile.to_dict(),
                 "fluxes": None if self.fluxes is None else self.fluxes.to_dict(),
                 "history": list(self.history), "shifts": list(self.shifts)}
@@ -116,7 +122,8 @@ class CoupledGas:
         obj = cls(Inflow(**d["inflow"]), d["x"], omega=d["omega"], tol=d["tol"],
                   coupled=d["coupled"], anchor=d["anchor"],
                   anchor_fraction=d["anchor_fraction"], heat_transfer=d["heat_transfer"],
-                  thermal_method=d.get("thermal_method", "lsoda"))
+                  thermal_method=d.get("thermal_method", "lsoda"),
+                  mass_consistent=d.get("mass_consistent", False))
         obj.profile = GasProfile.from_dict(d["profile"])
         obj.fluxes = None if d["fluxes"] is None else ParticleFluxes.from_dict(d["fluxes"])
         obj.history = list(d["history"])

@@ -202,6 +202,27 @@ class ParticleFluxes:
             thermal = self.thermal_energy + omega * (new.thermal_energy - self.thermal_energy)
         return ParticleFluxes(self.x.copy(), thermal_energy=thermal, **out)
 
+    CARRIED = ("phi", "mass", "volume", "momentum", "kinetic_energy", "dissipation")
+    """The fields carried by the particles themselves (a count of particles in a slab scales
+    them all alike; the contact stress and energy flux are the pairs')."""
+
+    def mass_consistent(self, inflow: Inflow) -> ParticleFluxes:
+        """The fluxes rescaled slab by slab to the inflow's particle mass flux: every field
+        the particles carry (:attr:`CARRIED`, and the thermal energy) times P_in / mass.
+
+        In a steady state the particle mass flux is the inflow's at every x, so this keeps
+        each slab's per-unit-mass averages (its mean velocity, its fluctuations) and drops
+        the noise of its particle count. It matters: the gas mass flux is what the mixture
+        leaves to the gas, and at a mass loading P/G ~ 11 a 3 % count excess in a slab would
+        take a third off the gas mass flux there. Slabs without particles are left as they
+        are."""
+        p_in = inflow.particle_mass
+        scale = np.divide(p_in, self.mass, out=np.ones_like(self.mass), where=self.mass > 0)
+        out = {name: getattr(self, name) * (scale if name in self.CARRIED else 1.0)
+               for name in _FLUX_FIELDS}
+        thermal = None if self.thermal_energy is None else self.thermal_energy * scale
+        return ParticleFluxes(self.x.copy(), thermal_energy=thermal, **out)
+
     def shifted(self, shift: float, inflow: Inflow) -> ParticleFluxes:
         """The profile moved by ``-shift`` (value at x is the old value at x + shift); inflow
         values upstream of the grid, the last slab's downstream."""
