@@ -93,6 +93,13 @@ def test_coupled_run_summary_and_run_file(tmp_path):
     assert rec["gas_profiles"]["step"] == list(gas["step"])
     np.testing.assert_array_equal(rec["gas_profiles"]["u"], gas["u"])
     assert rec["table_iii"]["p_p0"] > 1.0 > rec["table_iii"]["u_u0"] > 0.0
+    # with the particles' compact statistics, for the frozen-against-coupled figure
+    from taichi_shock.analysis.reproduction import load_compact
+    from taichi_shock.analysis.reproduction_figures import coupled_comparison_figure
+
+    cp = load_compact(js.parent / rec["statistics"])
+    assert cp.meta["name"] == "coupled-tiny" and cp.meta["samples"] == summary["samples"]
+    assert coupled_comparison_figure(None, cp, rec, tmp_path / "vs.png").is_file()
 
 
 def test_coupled_resume_is_bitwise(tmp_path):

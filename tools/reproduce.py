@@ -24,7 +24,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from taichi_shock.analysis import reproduction as rp  # noqa: E402
-from taichi_shock.analysis.reproduction_figures import write_figures  # noqa: E402
+from taichi_shock.analysis.reproduction_figures import (  # noqa: E402
+    coupled_comparison_figure,
+    write_figures,
+)
 
 DEFAULT_DATA = ROOT / "docs" / "reproduction" / "data"
 DEFAULT_OUT = ROOT / "docs" / "reproduction"
@@ -248,9 +251,52 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     return out
 
 
-def coupled_section(records: Path, rel) -> list[str]:
+def _frozen_peer(runs, coupled):
+    """The frozen run of the coupled run's case and e (full size first), or None."""
+    same = [c for c in runs if c.meta["case"] == coupled.meta["case"]
+            and abs(c.meta["e"] - coupled.meta["e"]) < 1e-9]
+    same.sort(key=lambda c: c.meta["size"] != "full")
+    return same[0] if same else None
+
+
+def coupled_comparison(js: Path, r: dict, runs, rel) -> list[str]:
+    """Frozen against coupled for one record with particle statistics: a table of the
+    numbers and the figure (drawn next to the record)."""
+    stats = js.parent / r["statistics"]
+    if not stats.is_file():
+        return []
+    cp = rp.load_compact(stats)
+    fr = _frozen_peer(runs, cp)
+    png = coupled_comparison_figure(fr, cp, r, js.with_name(js.stem + "_vs_frozen.png"))
+    nc = rp.run_numbers(cp)
+    nf = rp.run_numbers(fr) if fr is not None else {}
+
+    def row(label, key, fmt):
+        return (f"| {label} | {_fmt(nf.get(key), fmt) if nf else '-'} | "
+                f"{_fmt(nc.get(key), fmt)} |")
+    geo = (f"{cp.meta['x_out'] - cp.meta['x_in']:.0f} d x {cp.meta['width_d']:.0f} d x "
+           f"{cp.meta['width_d']:.0f} d")
+    L = [f"**{r.get('scene')}**, frozen against coupled gas "
+         f"(frozen: {fr.meta['name'] if fr else 'no frozen run of this case and e'}; "
+         f"coupled: {geo}, {cp.meta['samples']} samples):", "",
+         "| quantity | frozen gas | coupled gas |", "|---|---|---|",
+         row("relaxation length (d, 5 % of the slip to Table III's u_e left)",
+             "relaxation_length_d", ".0f"),
+         row("<phi> downstream", "phi_downstream", ".3f"),
+         row("peak T (a0^2, the paper's definition)", "peak_T", ".3g"),
+         row("x of the peak T (d)", "peak_T_x_d", ".1f"),
+         row("T_x share at the peak", "tx_share_at_peak", ".2f"),
+         row("var(phi_v) downstream", "var_phi_v_downstream", ".3g"),
+         row("samples", "samples", "d"),
+         row("wall time (s)", "wall_s", ".0f"), "",
+         f"![{r.get('scene')} against the frozen gas]({rel(png)})", ""]
+    return L
+
+
+def coupled_section(records: Path, rel, runs=()) -> list[str]:
     """Beyond the paper: one row per coupled-gas record (``export-coupled``) against the
-    frozen gas's Table III state, and each record's figure."""
+    frozen gas's Table III state, each record's figure, and frozen against coupled where
+    the record has particle statistics."""
     import json
 
     recs = sorted(records.glob("*.json")) if records.is_dir() else []
@@ -281,7 +327,10 @@ def coupled_section(records: Path, rel) -> list[str]:
         png = js.with_name(js.stem + "_gas_profiles.png")
         if png.is_file():
             figs += [f"**{r.get('scene')}** (gas and particle velocity, slip, gas density and "
-                     "pressure along x):", "", f"![{r.get('scene')}]({rel(png)})", ""]
+                     "pressure along x, every update):", "", f"![{r.get('scene')}]({rel(png)})",
+                     ""]
+        if r.get("statistics"):
+            figs += coupled_comparison(js, r, runs, rel)
     return L + [""] + figs
 
 
@@ -428,7 +477,7 @@ def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path
           "`taichi-shock shock --phi0 0.1 --delta 1` (and 0.05/1, 0.1/0) reproduces Table III to "
           "every printed digit (`tests/test_shock.py`), with case 1's phi_e = 0.5648 (the "
           "table's 0.5658 is a typo: phi0 u0/ue = 0.1/0.17706 = 0.5648).", ""]
-    L += coupled_section(fig_dir / "coupled", rel)
+    L += coupled_section(fig_dir / "coupled", rel, runs)
     L += ["## What is left", ""]
     if missing:
         L.append(f"- The {len(missing)} pending full-size runs listed above; with them this report "

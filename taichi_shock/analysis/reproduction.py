@@ -197,15 +197,17 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> 
     """The compact record of a coupled-gas run (``docs/reproduction/coupled/``):
     ``<name>.json`` with the summary's gas results, the scene's Table III state, the
     contact-stress switch and every update's u, rho, p on the slabs (``/gas`` of
-    ``run.h5``), and a copy of the run's ``gas_profiles.png`` as ``<name>_gas_profiles.png``
-    when ``analyze`` drew it. Returns (json, png or None)."""
+    ``run.h5``); the particles' compact statistics in ``stats/<name>.npz`` and ``.json``
+    (:func:`export_run`: the frozen-against-coupled comparison is drawn from them); and a
+    copy of the run's ``gas_profiles.png`` as ``<name>_gas_profiles.png`` when ``analyze``
+    drew it. Returns (json, png or None)."""
     import shutil
 
     from taichi_shock.io.run_reader import read_run
     from taichi_shock.physics.units import nondimensionalize
     from taichi_shock.running.scene import load_scene
 
-    run_dir, out = Path(run_dir), Path(out_dir)
+    run_dir = Path(run_dir)
     summary = json.loads((run_dir / "summary.json").read_text())
     scene = load_scene(run_dir / "scene.toml")
     if not scene.gas.coupled:
@@ -213,7 +215,10 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> 
     g = nondimensionalize(scene).gas
     gas = read_run(run_dir, snapshots="none", samples=False).gas
     rec = {k: summary[k] for k in COUPLED_SUMMARY_KEYS if k in summary}
+    out = Path(out_dir)
+    export_run(run_dir, out / "stats")
     rec.update({
+        "statistics": f"stats/{scene.name}.json",
         "machine": summary.get("machine") or f"{platform.platform()}, {os.cpu_count()} CPUs",
         "command": command,
         "contact_stress": bool(scene.gas.coupling_contact_stress),
@@ -221,7 +226,6 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> 
         "gas_profiles": {"x": _plain(np.asarray(gas["x"])),
                          **{k: _plain(np.asarray(gas[k])) for k in ("step", "u", "rho", "p")}},
     })
-    out.mkdir(parents=True, exist_ok=True)
     js = out / f"{scene.name}.json"
     tmp = js.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(rec, indent=1, allow_nan=True) + "\n")

@@ -302,6 +302,48 @@ def isolated_particle_figure(path: Path, work: Path) -> Path | None:
     return Path(path)
 
 
+def coupled_comparison_figure(frozen: Compact | None, coupled: Compact, record: dict,
+                              path: Path) -> Path:
+    """Frozen against coupled gas for one case and e: the particles' and the gas's mean
+    velocity, the slip, the granular temperature (the paper's definition) and var(phi_v)
+    along x. The coupled gas is its last update (``record["gas_profiles"]``); the frozen gas
+    the paper's step to Table III's u1 at x = 0."""
+    plt = _plt()
+    g = record["gas_profiles"]
+    gx, gu = np.asarray(g["x"], dtype=float), np.asarray(g["u"][-1], dtype=float)
+    fig, ax = plt.subplots(2, 2, figsize=(10.5, 6.5), sharex=True)
+    runs = [(r, lab, col) for r, lab, col in ((frozen, "frozen gas", "C0"),
+                                              (coupled, "coupled gas", "C3")) if r is not None]
+    for r, lab, col in runs:
+        x = r["slab_centre"]
+        vx = r["velocity_mean"][:, 0]
+        if r is coupled:
+            ug = np.interp(x, gx, gu)
+            ax[0, 0].plot(gx, gu, "--", color=col, lw=1.0, label=f"{lab}: gas u")
+        else:
+            ug = np.where(x < 0.0, r.meta["u0"], r.meta["u1"])
+            ax[0, 0].step(x, ug, "--", color=col, lw=1.0, where="mid", label=f"{lab}: gas u")
+        ax[0, 0].plot(x, vx, "-", color=col, lw=1.4, label=f"{lab}: particles <v_x>")
+        ax[0, 1].plot(x, vx - ug, "-", color=col, lw=1.4, label=lab)
+        ax[1, 0].plot(x, r["T_paper"], "-", color=col, lw=1.4, label=lab)
+        ax[1, 1].plot(x, r["phi_v_var"], "-", color=col, lw=1.4, label=lab)
+    for a, yl in zip(ax.ravel(), ("u / a0", "slip <v_x> - u  (a0)", "T (a0^2)",
+                                  "var(phi_v)"), strict=True):
+        a.set_ylabel(yl)
+        a.axvline(0.0, color="0.6", lw=0.6)
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7)
+    ax[1, 0].legend(fontsize=8)
+    for a in ax[1]:
+        a.set_xlabel("x / d (shock at 0)")
+    name = record.get("scene", "coupled")
+    fig.suptitle(f"{name}: frozen against coupled gas (e = {coupled.meta['e']:g})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
 def write_figures(runs: list[Compact], out: Path, particle: bool = True) -> list[Path]:
     """Every figure of the report into ``out``: per case and size from the compact files,
     plus Fig. 3 (``particle``), Fig. 13 and the 3Gamma reference (no run data needed)."""
