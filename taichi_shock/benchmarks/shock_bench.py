@@ -7,8 +7,10 @@ forces, Voronoi refreshes every N steps). This benchmark times that step as user
 - the bed: a checkpoint of a run (``--checkpoint RUN/checkpoints/ckpt_*.tsck``: a formed bed,
   relaxed behind the shock), or else the scene's initial fill advanced ``form_steps`` steps
   (not formed: the relaxation zone has not built up; said in the result);
-- ``warmup`` untimed steps (kernel compilation, first list build), then ``steps`` timed
-  steps; the phase timers synchronise the device on CUDA (``profile``) so that each phase's
+- ``warmup`` untimed steps (kernel compilation, first list build), continued until an
+  inflow batch has been inserted (its kernels compile at the first one, about a second that
+  would otherwise land in the timed steps' boundaries phase), then ``steps`` timed steps;
+  the phase timers synchronise the device on CUDA (``profile``) so that each phase's
   seconds are its own.
 
 The result gives ms per step and ns per particle-step for every phase, and the DEM phase's
@@ -38,6 +40,17 @@ def load_bed(sim, checkpoint: str | Path | None, form_steps: int) -> str:
     return f"initial fill + {form_steps} steps (not formed: pass --checkpoint for a formed bed)"
 
 
+def warm_up(sim, steps: int, max_steps: int = 5000) -> None:
+    """``steps`` untimed steps, then more (up to ``max_steps`` in all) until an inflow batch
+    has been inserted since the start: every kernel of a step has then compiled."""
+    b0 = sim.inflow.batches
+    sim.run(steps)
+    done = steps
+    while sim.inflow.batches == b0 and done < max_steps:
+        sim.run(10)
+        done += 10
+
+
 def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int = 200,
                 warmup: int = 20, form_steps: int = 0, arch: str | None = None,
                 threads: int | None = None, precision: str | None = None) -> dict:
@@ -49,7 +62,7 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
     sim = Simulation(scene, arch=arch, threads=threads, precision=precision, health=True,
                      profile=True)
     bed = load_bed(sim, checkpoint, form_steps)
-    sim.run(warmup)
+    warm_up(sim, warmup)
     import taichi as ti
 
     sim.timer = PhaseTimer(sync=sim.timer.sync)  # profile: synchronised on a GPU
@@ -134,7 +147,7 @@ def bench_variants(scene: Scene, checkpoint: str | Path | None = None,
         sim = Simulation(sc, arch=arch, threads=threads, precision=precision, health=True,
                          fused=v != "reference")
         bed = load_bed(sim, checkpoint, form_steps)
-        sim.run(warmup)
+        warm_up(sim, warmup)
         sims[v] = sim
     import taichi as ti
 
