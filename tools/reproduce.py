@@ -274,11 +274,13 @@ def coupled_comparison(js: Path, r: dict, runs, rel) -> list[str]:
     def row(label, key, fmt):
         return (f"| {label} | {_fmt(nf.get(key), fmt) if nf else '-'} | "
                 f"{_fmt(nc.get(key), fmt)} |")
-    geo = (f"{cp.meta['x_out'] - cp.meta['x_in']:.0f} d x {cp.meta['width_d']:.0f} d x "
-           f"{cp.meta['width_d']:.0f} d")
-    L = [f"**{r.get('scene')}**, frozen against coupled gas "
-         f"(frozen: {fr.meta['name'] if fr else 'no frozen run of this case and e'}; "
-         f"coupled: {geo}, {cp.meta['samples']} samples):", "",
+    def geo(c):
+        return (f"{c.meta['x_out'] - c.meta['x_in']:.0f} d x {c.meta['width_d']:.0f} d x "
+                f"{c.meta['width_d']:.0f} d")
+    frozen = (f"{fr.meta['name']}, {geo(fr)}" if fr else "no frozen run of this case and e")
+    L = [f"**{r.get('scene')}**, frozen against coupled gas (frozen: {frozen}; coupled: "
+         f"{geo(cp)}; the narrower cross-section raises the coupled run's plane-average "
+         "fluctuations):", "",
          "| quantity | frozen gas | coupled gas |", "|---|---|---|",
          row("relaxation length (d, 5 % of the slip to Table III's u_e left)",
              "relaxation_length_d", ".0f"),
