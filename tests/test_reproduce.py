@@ -163,3 +163,38 @@ def test_paper_and_spline_temperature_differ_at_a_sharp_drop():
     assert tp.components[i, 0] - T[0] > 3 * abs(ts.components[i, 0] - T[0])
     far = slabs.centres > 20
     assert np.allclose(tp.components[far, 0], ts.components[far, 0], rtol=0.05)
+
+
+def test_coupled_comparison_takes_the_scene_own_frozen_peer(compact, tmp_path):
+    """A coupled record is set beside its own frozen peer (``<name>_frozen``, the same
+    cross-section) when one is exported, and beside the paper's run of its case and e
+    otherwise."""
+    sys.path.insert(0, str(ROOT / "tools"))
+    import reproduce
+
+    data, npz, js = compact
+    meta = json.loads(js.read_text())
+    records = tmp_path / "coupled"
+    stats = records / "stats"
+    stats.mkdir(parents=True)
+    for name in ("cpl", "cpl_frozen"):
+        (stats / f"{name}.json").write_text(json.dumps({**meta, "name": name}))
+        shutil.copyfile(npz, stats / f"{name}.npz")
+    x = [float(v) for v in np.linspace(-5.0, 10.0, 4)]
+    rec = {"scene": "cpl", "statistics": "stats/cpl.json", "gas_residuals": [0.1],
+           "gas_outflow": {}, "table_iii": {}, "wall_s": 1.0,
+           "gas_profiles": {"x": x, "step": [0], "u": [[1.0] * 4], "rho": [[1.0] * 4],
+                            "p": [[1.0] * 4]}}
+    (records / "cpl.json").write_text(json.dumps(rec))
+    paper = rp.load_compact(js)  # same case and e, another name
+
+    def rel(p):
+        return str(p)
+
+    text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
+    assert "frozen: cpl_frozen," in text
+    assert "narrower cross-section" not in text  # the peer has the same one
+    (stats / "cpl_frozen.json").unlink()
+    text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
+    assert f"frozen: {meta['name']}," in text
+    assert (records / "cpl_vs_frozen.png").stat().st_size > 1000

@@ -251,22 +251,34 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     return out
 
 
-def _frozen_peer(runs, coupled):
-    """The frozen run of the coupled run's case and e (full size first), or None."""
+PEER_SUFFIX = "_frozen"
+"""A coupled scene's frozen-gas peer is the scene of its name plus this
+(``scenes/coupled/case1_e0.7_frozen.toml``: the same cross-section and inflow), its compact
+statistics exported beside the coupled runs'
+(``export RUN --data docs/reproduction/coupled/stats``)."""
+
+
+def _frozen_peer(runs, coupled, peers=()):
+    """The frozen run to set beside a coupled one: its own peer (the compact named after it
+    plus :data:`PEER_SUFFIX`, among ``peers``), else the paper's run of the same case and e
+    (full size first), else None."""
+    own = [c for c in peers if c.meta["name"] == coupled.meta["name"] + PEER_SUFFIX]
+    if own:
+        return own[0]
     same = [c for c in runs if c.meta["case"] == coupled.meta["case"]
             and abs(c.meta["e"] - coupled.meta["e"]) < 1e-9]
     same.sort(key=lambda c: c.meta["size"] != "full")
     return same[0] if same else None
 
 
-def coupled_comparison(js: Path, r: dict, runs, rel) -> list[str]:
+def coupled_comparison(js: Path, r: dict, runs, rel, peers=()) -> list[str]:
     """Frozen against coupled for one record with particle statistics: a table of the
     numbers and the figure (drawn next to the record)."""
     stats = js.parent / r["statistics"]
     if not stats.is_file():
         return []
     cp = rp.load_compact(stats)
-    fr = _frozen_peer(runs, cp)
+    fr = _frozen_peer(runs, cp, peers)
     png = coupled_comparison_figure(fr, cp, r, js.with_name(js.stem + "_vs_frozen.png"))
     nc = rp.run_numbers(cp)
     nf = rp.run_numbers(fr) if fr is not None else {}
@@ -278,9 +290,11 @@ def coupled_comparison(js: Path, r: dict, runs, rel) -> list[str]:
         return (f"{c.meta['x_out'] - c.meta['x_in']:.0f} d x {c.meta['width_d']:.0f} d x "
                 f"{c.meta['width_d']:.0f} d")
     frozen = (f"{fr.meta['name']}, {geo(fr)}" if fr else "no frozen run of this case and e")
+    narrower = (fr is not None and cp.meta["width_d"] < fr.meta["width_d"] - 1e-9)
+    note = ("; the narrower cross-section raises the coupled run's plane-average fluctuations"
+            if narrower else "")
     L = [f"**{r.get('scene')}**, frozen against coupled gas (frozen: {frozen}; coupled: "
-         f"{geo(cp)}; the narrower cross-section raises the coupled run's plane-average "
-         "fluctuations):", "",
+         f"{geo(cp)}{note}):", "",
          "| quantity | frozen gas | coupled gas |", "|---|---|---|",
          row("relaxation length (d, 5 % of the slip to Table III's u_e left)",
              "relaxation_length_d", ".0f"),
@@ -304,6 +318,8 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
     recs = sorted(records.glob("*.json")) if records.is_dir() else []
     if not recs:
         return []
+    peers = [c for c in (rp.load_all(records / "stats") if (records / "stats").is_dir() else [])
+             if c.meta["name"].endswith(PEER_SUFFIX)]
     L = ["## Beyond the paper: the two-way coupled gas", "",
          "Records in `docs/reproduction/coupled/` (`python tools/reproduce.py export-coupled "
          "RUN`); the model and its fixed point are in docs/model.md section 10. The outflow "
@@ -332,7 +348,7 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
                      "pressure along x, every update):", "", f"![{r.get('scene')}]({rel(png)})",
                      ""]
         if r.get("statistics"):
-            figs += coupled_comparison(js, r, runs, rel)
+            figs += coupled_comparison(js, r, runs, rel, peers)
     return L + [""] + figs
 
 
