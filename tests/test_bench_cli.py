@@ -312,4 +312,35 @@ def test_liggghts_run_bench_tool(capsys):
     for row in r["rounds"]:
         assert row["liggghts_1"] > 0 and row["taichi_shock_dem"] > 0
         assert row["ratio_1"] == pytest.approx(row["taichi_shock_dem"] / row["liggghts_1"])
+        # the fastest of LIGGGHTS' settings is the reference
+        assert len(row["liggghts_1_all"]) == len(liggghts_run_bench.SETTINGS)
+        assert row["liggghts_1"] == max(row["liggghts_1_all"].values())
     assert r["median_ratio"]["1"] > 0
+
+
+def test_dem_parts_tool(tmp_path, capsys):
+    """tools/dem_parts.py on the default scene's fill: every part timed, the counts that set
+    the costs consistent with the list, the gas laws' share the difference of the passes."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import dem_parts
+
+    out = tmp_path / "parts.json"
+    assert dem_parts.main(["--scene", str(DEFAULT_SCENE), "--form-steps", "20", "--repeat", "2",
+                           "--dense-from", "20", "--dilute-below", "0", "--json",
+                           str(out)]) == 0
+    assert "force pass, contacts + gas laws" in capsys.readouterr().out
+    r = json.loads(out.read_text())
+    ms = r["ms"]
+    for k in ("sort (plain kernels)", "rows (plain kernels)", "finish (plain kernels)",
+              "list build (as runs take it)", "force pass, contacts + gas laws",
+              "kick-drift (zero dt)", "force pass, contacts alone"):
+        assert ms[k] > 0, k
+    assert ms["gas laws in the pass (difference)"] == pytest.approx(
+        ms["force pass, contacts + gas laws"] - ms["force pass, contacts alone"])
+    # every list entry is a candidate within the cutoff: at most the 27 cells' slots
+    assert 0 < r["list_entries_per_row"] <= r["candidates_per_particle"]
+    v = r["voronoi"]
+    assert 0 < v["all cells"]["cells"] <= r["particles"]  # those between the walls
+    assert 0 < v["dense, x > 20 d"]["cells"] < v["all cells"]["cells"]
+    assert 0 < v["dilute, x < 0 d"]["cells"] < v["all cells"]["cells"]
+    assert r["rebuild_every_steps"] > 1

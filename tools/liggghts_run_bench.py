@@ -14,11 +14,13 @@ the timed run's "Loop time".
 
     python tools/liggghts_run_bench.py --scene scenes/case1_full_e0.7.toml \\
         [--checkpoint RUN/checkpoints/ckpt_*.tsck | --form-steps K] [--steps 300] \\
-        [--ranks 2] [--repeat 3] [--json]
+        [--ranks 2] [--repeat 3] [--no-gas] [--json]
 
-Each round runs taichi_shock's timed steps, then LIGGGHTS with each rank count; the ratio
-is the median over rounds of taichi_shock's DEM particle-steps/s over LIGGGHTS' in the
-same round (the VM is shared: compare only inside one script).
+Each round runs taichi_shock's timed steps, then LIGGGHTS with each rank count in each of
+its settings (:data:`SETTINGS`); the ratio is the median over rounds of taichi_shock's DEM
+particle-steps/s over LIGGGHTS' fastest setting in the same round (the VM is shared:
+compare only inside one script). ``--no-gas`` times taichi_shock's step without the gas
+forces: the DEM alone, as LIGGGHTS steps it.
 """
 
 import argparse
@@ -81,6 +83,7 @@ atom_style      granular
 atom_modify     map array
 boundary        s p p
 newton          ${NEWTON}
+processors      ${PROCESSORS}
 communicate     single vel yes
 hard_particles  yes
 read_data       bench.data
@@ -100,18 +103,30 @@ run             ${STEPS}
 """
 
 
+SETTINGS = tuple((nw, tg, grid) for grid in ("* * *", "1 * 1")
+                 for nw, tg in (("off", "off"), ("on", "off"), ("off", "history")))
+"""LIGGGHTS' (newton, tangential, processors) settings each round runs: frictionless Hertz
+exactly (``tangential off``) with newton off and on, and ``tangential history`` with zero
+friction (the same forces; in LIGGGHTS' optimised whitelist, where ``off`` is not; it needs
+newton off); each on LIGGGHTS' default processor grid (which cuts the long x axis, so the
+dense bed downstream falls mostly to one rank) and on ``1 * 1`` (cut across the periodic y
+and z: the ranks hold equal shares). The fastest of them is the reference."""
+
+
 def liggghts_round(workdir: Path, bed: _Bed, ranks: int, steps: int, warmup: int,
-                   binary: str) -> dict:
-    """One LIGGGHTS run of the bed (newton off, tangential off: exactly frictionless)."""
+                   binary: str, newton: str = "off", tangential: str = "off",
+                   processors: str = "* * *") -> dict:
+    """One LIGGGHTS run of the bed (default newton off, tangential off: exactly
+    frictionless; LIGGGHTS' own processor grid)."""
     pc = bed.scene.particles
     text = INPUT
-    for k, v in {"NEWTON": "off", "TANGENTIAL": "off",
+    for k, v in {"NEWTON": newton, "TANGENTIAL": tangential, "PROCESSORS": processors,
                  "SKIN": repr(bed.skin_d * pc.diameter_m), "YOUNG": repr(pc.youngs_modulus_pa),
                  "POISSON": repr(pc.poisson_ratio), "REST": repr(pc.restitution),
                  "DT": repr(bed.dt_s), "WARMUP": str(warmup), "STEPS": str(steps)}.items():
         text = text.replace("${" + k + "}", v)
     write_bed_data(workdir / "bench.data", bed)
-    return run_liggghts(workdir, ranks, bed, steps, warmup, "off", "off", binary,
+    return run_liggghts(workdir, ranks, bed, steps, warmup, newton, tangential, binary,
                         input_text=text)
 
 
@@ -129,6 +144,10 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="rounds (3)")
     ap.add_argument("--threads", type=int, default=None, help="taichi_shock CPU threads")
     ap.add_argument("--liggghts", default="liggghts", help="LIGGGHTS binary (liggghts)")
+    ap.add_argument("--no-gas", action="store_true",
+                    help="taichi_shock's step without the gas forces (the DEM alone, as "
+                         "LIGGGHTS steps it); default: the run's step, gas laws in its force "
+                         "pass")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     binary = shutil.which(args.liggghts)
@@ -139,6 +158,12 @@ def main(argv=None) -> int:
     from taichi_shock.benchmarks.shock_bench import bench_scene
 
     scene = load_scene(args.scene)
+    if args.no_gas:
+        import dataclasses
+
+        scene = dataclasses.replace(scene, forces=dataclasses.replace(
+            scene.forces, quasi_steady=False, pressure_gradient=False,
+            inviscid_unsteady=False))
     rounds = []
     sim = None
     with tempfile.TemporaryDirectory(prefix="ts_lig_run_") as tmp:
@@ -152,20 +177,32 @@ def main(argv=None) -> int:
             snap = sim.snapshot(("position", "velocity"))
             bed = _Bed(snap["position"], snap["velocity"], scene, sim.params)
             row = {"round": r, "taichi_shock_dem": res["dem_particle_steps_per_s"],
+                   "taichi_shock_builds": res.get("list_builds"),
                    "taichi_shock_run": res["particle_steps_per_s"],
                    "particles": len(snap["position"]), "phases": res["phases"]}
             for k in args.ranks:
-                lig = liggghts_round(Path(tmp), bed, k, args.steps, args.warmup, binary)
-                row[f"liggghts_{k}"] = lig["particle_steps_per_s"]
-                row[f"ratio_{k}"] = res["dem_particle_steps_per_s"] / lig["particle_steps_per_s"]
+                runs = {f"newton {nw}, tangential {tg}, processors {grid}":
+                        liggghts_round(Path(tmp), bed, k, args.steps, args.warmup, binary,
+                                       nw, tg, grid) for nw, tg, grid in SETTINGS}
+                best = max(runs, key=lambda key: runs[key]["particle_steps_per_s"])
+                row[f"liggghts_{k}"] = runs[best]["particle_steps_per_s"]
+                row[f"liggghts_{k}_setting"] = best
+                row[f"liggghts_{k}_all"] = {key: v["particle_steps_per_s"]
+                                            for key, v in runs.items()}
+                row[f"liggghts_{k}_builds"] = runs[best]["rebuilds"]
+                row[f"ratio_{k}"] = res["dem_particle_steps_per_s"] / lig_best(runs)
             rounds.append(row)
             if not args.json:
                 print(f"round {r}: {row['particles']} particles; taichi_shock DEM phase "
                       f"{row['taichi_shock_dem']:.3g}, whole step {row['taichi_shock_run']:.3g}"
+                      + f" ({row['taichi_shock_builds']} list builds)"
                       + "".join(f"; LIGGGHTS {k} ranks {row[f'liggghts_{k}']:.3g} "
-                                f"(ratio {row[f'ratio_{k}']:.3f})" for k in args.ranks)
+                                f"({row[f'liggghts_{k}_setting']}, "
+                                f"{row[f'liggghts_{k}_builds']} builds; ratio "
+                                f"{row[f'ratio_{k}']:.3f})" for k in args.ranks)
                       + " particle-steps/s", flush=True)
-    out = {"scene": scene.name, "steps": args.steps, "rounds": rounds,
+    out = {"scene": scene.name, "steps": args.steps, "gas_forces": not args.no_gas,
+           "rounds": rounds,
            "median_ratio": {k: statistics.median(r[f"ratio_{k}"] for r in rounds)
                             for k in args.ranks}}
     if args.json:
@@ -176,6 +213,11 @@ def main(argv=None) -> int:
     return 0
 
 
+def lig_best(runs: dict) -> float:
+    """The fastest setting's particle-steps/s."""
+    return max(v["particle_steps_per_s"] for v in runs.values())
+
+
 def _time_more(sim, steps: int) -> dict:
     """``steps`` more timed steps of a running bench simulation, as bench_scene reports."""
     import time
@@ -183,13 +225,14 @@ def _time_more(sim, steps: int) -> dict:
     from taichi_shock.running.simulation import PhaseTimer
 
     sim.timer = PhaseTimer(sync=sim.timer.sync)  # as bench_scene's: synchronised on a GPU
-    ps0 = sim.particle_steps
+    ps0, b0 = sim.particle_steps, sim.dem.rebuilds
     t0 = time.perf_counter()
     sim.run(steps)
     wall = time.perf_counter() - t0
     ps = sim.particle_steps - ps0
     dem = sim.timer.seconds.get("dem", 0.0)
     return {"dem_particle_steps_per_s": ps / dem, "particle_steps_per_s": ps / wall,
+            "list_builds": sim.dem.rebuilds - b0,
             "phases": {k: {"s": v} for k, v in sim.timer.seconds.items()}}
 
 
