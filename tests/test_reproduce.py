@@ -198,3 +198,20 @@ def test_coupled_comparison_takes_the_scene_own_frozen_peer(compact, tmp_path):
     text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
     assert f"frozen: {meta['name']}," in text
     assert (records / "cpl_vs_frozen.png").stat().st_size > 1000
+
+
+def test_smoothed_residuals_drop_slab_noise_and_keep_a_moving_wave():
+    sys.path.insert(0, str(ROOT / "tools"))
+    import reproduce
+
+    rng = np.random.default_rng(3)
+    x = np.arange(60.0)
+    wave = 1.0 - 0.5 / (1.0 + np.exp(-(x - 30.0) / 3.0))
+    noisy = [wave + 0.02 * rng.standard_normal(60) for _ in range(3)]
+    raw = [np.max(np.abs(noisy[k] - noisy[k - 1]) / np.abs(noisy[k - 1])) for k in (1, 2)]
+    got = reproduce.smoothed_residuals({"gas_profiles": {"u": [list(u) for u in noisy]}})
+    assert len(got) == 2 and max(got) < 0.5 * min(raw)  # the noise averages out
+    moved = [wave, 1.0 - 0.5 / (1.0 + np.exp(-(x - 36.0) / 3.0))]
+    got = reproduce.smoothed_residuals({"gas_profiles": {"u": [list(u) for u in moved]}})
+    assert got[0] > 0.2  # a wave that moved 6 slabs stays in the residual
+    assert reproduce.smoothed_residuals({"gas_profiles": {"u": [list(wave)]}}) == []

@@ -309,6 +309,24 @@ def coupled_comparison(js: Path, r: dict, runs, rel, peers=()) -> list[str]:
     return L
 
 
+SMOOTH_SLABS = 11
+"""Slabs of the moving average in :func:`smoothed_residuals`."""
+
+
+def smoothed_residuals(record: dict, slabs: int = SMOOTH_SLABS) -> list[float]:
+    """The fixed point's residual (max over the slabs of |u_new - u_old| / |u_old|) of the
+    gas velocity averaged over ``slabs`` neighbouring slabs, update by update, from the
+    record's profiles: what is left of the residual without the slabs' sampling noise."""
+    import numpy as np
+    from scipy.ndimage import uniform_filter1d
+
+    u = np.asarray(record.get("gas_profiles", {}).get("u", []), dtype=float)
+    if u.ndim != 2 or len(u) < 2:
+        return []
+    s = uniform_filter1d(u, slabs, axis=1, mode="reflect")
+    return [float(np.max(np.abs(s[k] - s[k - 1]) / np.abs(s[k - 1]))) for k in range(1, len(s))]
+
+
 def coupled_section(records: Path, rel, runs=()) -> list[str]:
     """Beyond the paper: one row per coupled-gas record (``export-coupled``) against the
     frozen gas's Table III state, each record's figure, and frozen against coupled where
@@ -325,20 +343,23 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "RUN`); the model and its fixed point are in docs/model.md section 10. The outflow "
          "state is the coupled gas at the last slab centre; the frozen gas jumps straight to "
          "Table III's.", "",
-         "| scene | contact stress | updates (converged) | last residuals | outflow u/u0 | "
+         "| scene | contact stress | updates (converged) | last residuals | the same of u "
+         f"averaged over {SMOOTH_SLABS} slabs | outflow u/u0 | "
          "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
-         "|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
     for js in recs:
         r = json.loads(js.read_text())
         out, t3 = r.get("gas_outflow", {}), r.get("table_iii", {})
-        res = ", ".join(_fmt(v, ".2f") for v in r.get("gas_residuals", [])[-3:])
+        res = ", ".join(_fmt(v, ".2g") for v in r.get("gas_residuals", [])[-3:])
+        smooth = ", ".join(_fmt(v, ".2g") for v in smoothed_residuals(r)[-3:]) or "-"
         cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
 
         d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
                  if out.get(k) and t3.get(k) else "-") for k in ("u_u0", "rho_rho0", "p_p0")}
         L.append(f"| {r.get('scene')} | {cs} | {r.get('gas_updates')} "
-                 f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {d['u_u0']} | "
+                 f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {smooth} | "
+                 f"{d['u_u0']} | "
                  f"{d['rho_rho0']} | {d['p_p0']} | {_fmt(t3.get('u_u0'), '.4g')}, "
                  f"{_fmt(t3.get('rho_rho0'), '.4g')}, {_fmt(t3.get('p_p0'), '.4g')} | "
                  f"{_fmt(r.get('wall_s'), '.0f')} s | {r.get('machine', '-')} |")
