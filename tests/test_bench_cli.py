@@ -344,3 +344,18 @@ def test_dem_parts_tool(tmp_path, capsys):
     assert 0 < v["dense, x > 20 d"]["cells"] < v["all cells"]["cells"]
     assert 0 < v["dilute, x < 0 d"]["cells"] < v["all cells"]["cells"]
     assert r["rebuild_every_steps"] > 1
+
+
+def test_dem_parts_tool_rejects_bad_arguments(capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import dem_parts
+
+    for argv, message in ((["--scene", "nowhere.toml"], "--scene: no such file: nowhere.toml"),
+                          (["--scene", str(DEFAULT_SCENE), "--checkpoint", "no.tsck"],
+                           "--checkpoint: no such file: no.tsck"),
+                          (["--scene", str(DEFAULT_SCENE), "--repeat", "0"],
+                           "--repeat must be >= 1, got 0")):
+        with pytest.raises(SystemExit) as exc:
+            dem_parts.main(argv)
+        assert exc.value.code == 2
+        assert message in capsys.readouterr().err

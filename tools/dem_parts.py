@@ -202,6 +202,11 @@ def main(argv=None) -> int:
                     help="skip the force pass without gas laws (a second Simulation)")
     ap.add_argument("--json", type=Path, default=None, help="write the result here too")
     a = ap.parse_args(argv)
+    for flag, path in (("--scene", a.scene), ("--checkpoint", a.checkpoint)):
+        if path is not None and not Path(path).is_file():
+            ap.error(f"{flag}: no such file: {path}")
+    if a.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {a.repeat}")
     from taichi_shock.running.scene import load_scene
 
     r = parts(load_scene(a.scene), a.checkpoint, a.threads, a.repeat, not a.no_gas_peer,
