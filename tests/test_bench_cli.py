@@ -326,7 +326,7 @@ def test_dem_parts_tool(tmp_path, capsys):
 
     out = tmp_path / "parts.json"
     assert dem_parts.main(["--scene", str(DEFAULT_SCENE), "--form-steps", "20", "--repeat", "2",
-                           "--dense-from", "20", "--dilute-below", "0", "--json",
+                           "--dense-from", "20", "--dilute-below", "0", "--laws", "--json",
                            str(out)]) == 0
     assert "force pass, contacts + gas laws" in capsys.readouterr().out
     r = json.loads(out.read_text())
@@ -337,6 +337,8 @@ def test_dem_parts_tool(tmp_path, capsys):
         assert ms[k] > 0, k
     assert ms["gas laws in the pass (difference)"] == pytest.approx(
         ms["force pass, contacts + gas laws"] - ms["force pass, contacts alone"])
+    for law in dem_parts.LAWS:  # the default scene has all three
+        assert f"{law} alone in the pass (difference)" in ms, law
     # every list entry is a candidate within the cutoff: at most the 27 cells' slots
     assert 0 < r["list_entries_per_row"] <= r["candidates_per_particle"]
     v = r["voronoi"]

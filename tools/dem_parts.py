@@ -2,8 +2,8 @@
 """Where a shock step's time goes on a formed bed: each part of the step timed on its own.
 
     python tools/dem_parts.py --scene RUN/scene.toml --checkpoint RUN/checkpoints/CKPT.tsck \\
-        [--threads 1] [--repeat 15] [--no-gas-peer] [--dense-from 40] [--dilute-below 10] \\
-        [--json OUT.json]
+        [--threads 1] [--repeat 15] [--no-gas-peer] [--laws] [--dense-from 40] \\
+        [--dilute-below 10] [--json OUT.json]
 
 ``taichi-shock bench --scene`` times whole steps by phase; this splits the phases into the
 calls the step makes, each called ``--repeat`` times on the checkpoint's bed (after a short
@@ -16,7 +16,8 @@ warm-up that compiles every kernel), medians in ms:
 - the force pass (contacts, a distance test per list entry, and the gas laws of every
   particle in the same pass), and the same pass without the gas laws on a second
   Simulation of the same bed (``--no-gas-peer`` skips it): their difference is the gas
-  laws' cost;
+  laws' cost; with ``--laws`` also each law alone in the pass (quasi-steady drag, pressure
+  gradient, inviscid-unsteady with its history), a Simulation each;
 - the first half-kick and drift (with a zero time step: the same work, the bed unmoved);
 - the Voronoi volumes: every cell, and the subsets of the dense bed downstream (x > 40 d,
   ``--dense-from``) and of the dilute bed upstream of it (x < 10 d, ``--dilute-below``), in
@@ -58,21 +59,33 @@ def _median_ms(fn, repeat: int) -> float:
     return statistics.median(out)
 
 
-def _bed(scene, checkpoint, threads, gas: bool, form_steps: int):
+LAWS = ("quasi_steady", "pressure_gradient", "inviscid_unsteady")
+"""The gas laws (``[forces]`` switches) ``--laws`` times one at a time."""
+
+
+def _bed(scene, checkpoint, threads, form_steps: int, laws=None):
+    """A Simulation of ``scene`` on the bed, warmed up; ``laws``: the gas laws left on (names
+    of :data:`LAWS`; None: the scene's own)."""
     import dataclasses
 
     from taichi_shock.benchmarks.shock_bench import load_bed, warm_up
     from taichi_shock.running.simulation import Simulation
 
-    if not gas:
+    if laws is not None:
         scene = dataclasses.replace(scene, forces=dataclasses.replace(
-            scene.forces, quasi_steady=False, pressure_gradient=False,
-            inviscid_unsteady=False))
+            scene.forces, **{k: k in laws for k in LAWS}))
     sim = Simulation(scene, threads=threads, health=True)
     bed = load_bed(sim, checkpoint, form_steps)
     warm_up(sim, 20)
     sim.settle()
     return sim, bed
+
+
+def _pass_ms(sim, repeat: int) -> float:
+    """The force pass of ``sim`` (contacts and its gas laws), median ms."""
+    d, nl = sim.dem, sim.dem.nlist
+    d._rebuild()
+    return _median_ms(lambda: d.forces.compute(sim.state.n, nl.n_active, nl.csr), repeat)
 
 
 def _candidates(sim) -> float:
@@ -110,9 +123,10 @@ def _shift(c, o, axis):
 
 
 def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool = True,
-          dense_from: float = 40.0, dilute_below: float = 10.0, form_steps: int = 0) -> dict:
+          dense_from: float = 40.0, dilute_below: float = 10.0, form_steps: int = 0,
+          per_law: bool = False) -> dict:
     """The parts' medians (module docstring) as a dict."""
-    sim, bed = _bed(scene, checkpoint, threads, True, form_steps)
+    sim, bed = _bed(scene, checkpoint, threads, form_steps)
     dem, nl, st = sim.dem, sim.dem.nlist, sim.state
     n = st.n
     dem._rebuild()
@@ -159,27 +173,34 @@ def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool
     sim.run(100)
     res["rebuild_every_steps"] = 100 / max(1, dem.rebuilds - b0)
     del sim
-    if gas_peer:
-        sim2, _ = _bed(scene, checkpoint, threads, False, form_steps)
-        d2, nl2 = sim2.dem, sim2.dem.nlist
-        d2._rebuild()
-        ms["force pass, contacts alone"] = _median_ms(
-            lambda: d2.forces.compute(sim2.state.n, nl2.n_active, nl2.csr), repeat)
+    if gas_peer or per_law:
+        sim2, _ = _bed(scene, checkpoint, threads, form_steps, laws=())
+        ms["force pass, contacts alone"] = _pass_ms(sim2, repeat)
+        del sim2
         ms["gas laws in the pass (difference)"] = (ms["force pass, contacts + gas laws"]
                                                    - ms["force pass, contacts alone"])
+    if per_law:
+        for law in LAWS:
+            if not getattr(scene.forces, law):
+                continue
+            sim3, _ = _bed(scene, checkpoint, threads, form_steps, laws=(law,))
+            t = _pass_ms(sim3, repeat)
+            del sim3
+            ms[f"{law} alone in the pass (difference)"] = t - ms["force pass, contacts alone"]
     return res
 
 
 def format_parts(r: dict) -> str:
+    w = max(len(k) for k in r["ms"])
     L = [f"dem_parts {r['scene']}: bed {r['bed']}, {r['particles']} particles, threads "
          f"{r['threads'] or 'default'}, medians of {r['repeat']} calls",
          f"  {r['list_entries_per_row']:.2f} list entries a row, "
          f"{r['candidates_per_particle']:.1f} candidates a particle, "
          f"{r['touching_pairs']} touching pairs, a list build every "
          f"{r['rebuild_every_steps']:.1f} steps",
-         "  part                                      ms"]
+         f"  {'part':<{w}} {'ms':>8}"]
     for k, v in r["ms"].items():
-        L.append(f"  {k:<40} {v:8.2f}")
+        L.append(f"  {k:<{w}} {v:8.2f}")
     L.append("  Voronoi                 cells        ms   us/cell")
     for k, v in r["voronoi"].items():
         L.append(f"  {k:<20} {v['cells']:>8d} {v['ms']:9.1f} {v['us_per_cell']:9.2f}")
@@ -200,6 +221,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=15, help="calls per part (median)")
     ap.add_argument("--no-gas-peer", action="store_true",
                     help="skip the force pass without gas laws (a second Simulation)")
+    ap.add_argument("--laws", action="store_true",
+                    help="also each gas law alone in the pass (a Simulation each)")
     ap.add_argument("--json", type=Path, default=None, help="write the result here too")
     a = ap.parse_args(argv)
     for flag, path in (("--scene", a.scene), ("--checkpoint", a.checkpoint)):
@@ -210,7 +233,7 @@ def main(argv=None) -> int:
     from taichi_shock.running.scene import load_scene
 
     r = parts(load_scene(a.scene), a.checkpoint, a.threads, a.repeat, not a.no_gas_peer,
-              a.dense_from, a.dilute_below, a.form_steps)
+              a.dense_from, a.dilute_below, a.form_steps, a.laws)
     print(format_parts(r))
     if a.json:
         a.json.write_text(json.dumps(r, indent=1) + "\n")
