@@ -258,6 +258,23 @@ def test_fixed_point_at_sonic_inflow_holds_the_anchor():
     assert prof.outflow_state()["u_u0"] == pytest.approx(equilibrium(inf).u_u0, rel=5e-3)
 
 
+def test_anchor_fraction_puts_the_wave_downstream():
+    """With the anchor at 5 % of the jump the whole wave lies downstream of x = 0: upstream
+    of it the gas has made less than 5 % of its jump (at 0.5 it holds half there)."""
+    inf = Inflow(0.1, 0.0, mach=1.0)
+    cg = CoupledGas(inf, centres(-50, 110), omega=0.3, tol=1e-3, anchor_fraction=0.05)
+    for _ in range(150):
+        if cg.update(relaxing_particle_fluxes(cg.profile, tau=10.0, max_step=2.5)) < cg.tol:
+            break
+    assert cg.converged
+    prof = cg.profile
+    jump = prof.u[-1] - 1.0
+    assert prof.at(-2.5) > 1.0 + 0.05 * jump > prof.at(2.5)
+    assert np.all((prof.u[prof.x < 0] - 1.0) / jump < 0.05)
+    assert (prof.at(20.0) - 1.0) / jump > 0.3  # the wave itself is downstream
+    assert prof.outflow_state()["u_u0"] == pytest.approx(equilibrium(inf).u_u0, rel=5e-3)
+
+
 # ----------------------------------------------------------------------------- (e) frozen limit
 def test_coupling_off_keeps_the_frozen_step():
     inf = Inflow(0.1, 1.0)

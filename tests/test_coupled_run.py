@@ -67,6 +67,9 @@ def test_coupled_scene_keys_validate():
         loads_scene('[gas]\nmodel = "two-way"\n')
     with pytest.raises(SceneError, match="coupling_relaxation"):
         loads_scene("[gas]\ncoupling_relaxation = 0.0\n")
+    for bad in ("0.0", "1.0"):
+        with pytest.raises(SceneError, match="coupling_anchor_fraction"):
+            loads_scene(f"[gas]\ncoupling_anchor_fraction = {bad}\n")
 
 
 def test_coupled_run_summary_and_run_file(tmp_path):
@@ -206,6 +209,9 @@ def test_coupling_samples_and_window():
 
     c = GasCoupling(sc, nondimensionalize(sc))
     assert c.interval == INTERVAL and c.settle == INTERVAL // 2
+    assert c.fixed_point.anchor_fraction == 0.5  # the default: the half jump at x = 0
+    sc5 = loads_scene(SCENE.replace("[gas]", "[gas]\ncoupling_anchor_fraction = 0.05", 1))
+    assert GasCoupling(sc5, nondimensionalize(sc5)).fixed_point.anchor_fraction == 0.05
     steps = [s for s in range(1, 2 * INTERVAL + 1) if c.sampling(s)]
     assert steps == [40, 50, 60, 100, 110, 120]
     assert c.state_dict()["samples"] == []

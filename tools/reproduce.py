@@ -304,7 +304,9 @@ def coupled_comparison(js: Path, r: dict, runs, rel, peers=()) -> list[str]:
          row("T_x share at the peak", "tx_share_at_peak", ".2f"),
          row("var(phi_v) downstream", "var_phi_v_downstream", ".3g"),
          row("samples", "samples", "d"),
-         row("wall time (s)", "wall_s", ".0f"), "",
+         row("wall time (s)", "wall_s", ".0f"),
+         f"| machine | {fr.meta.get('machine', '-') if fr else '-'} | {r.get('machine', '-')} |",
+         "",
          f"![{r.get('scene')} against the frozen gas]({rel(png)})", ""]
     return L
 

@@ -67,7 +67,8 @@ class GasCoupling:
         self.area = float(params.width) ** 2
         self.rho_p = float(params.rho_p)
         self.fixed_point = CoupledGas(self.inflow, self.x, omega=g.coupling_relaxation,
-                                      tol=g.coupling_tolerance, thermal_method="exponential")
+                                      tol=g.coupling_tolerance, thermal_method="exponential",
+                                      anchor_fraction=g.coupling_anchor_fraction)
         if g.coupling_interval_steps is not None:
             self.interval = int(g.coupling_interval_steps)
         else:

@@ -103,6 +103,7 @@ class GasConfig:
     coupling_slab_d: float
     coupling_steady_tolerance: float
     coupling_contact_stress: bool
+    coupling_anchor_fraction: float
 
     @property
     def coupled(self) -> bool:

@@ -149,6 +149,11 @@ SCHEMA: dict[str, list[Key]] = {
            "and energy fluxes include the contact stress and the contact energy flux of "
            "each slab (per-particle virial of the touching pairs); false: kinetic fluxes "
            "only."),
+        _k("coupling_anchor_fraction", F, 0.5, "Coupled gas at M_g0 = 1: the fraction of its "
+           "velocity jump the gas has made at x = 0, where each update shifts the wave (its "
+           "position is otherwise free); 0.5 holds the half jump there. A small fraction "
+           "(0.05) puts the whole wave downstream of x = 0, so that the upstream_d in front "
+           "of it need not hold half of it.", "-", lo=0, lo_open=True, hi=1, hi_open=True),
         _k("coupling_steady_tolerance", F, 0.05, "Coupled gas: a window updates the gas only "
            "when the particles' mean mass flux is the same at every slab within this relative "
            "deviation (the flux invariants the gas is solved from hold only in a steady "
