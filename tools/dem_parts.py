@@ -45,6 +45,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from taichi_shock.benchmarks.shock_bench import GAS_LAWS as LAWS  # noqa: E402
+
 
 def _median_ms(fn, repeat: int) -> float:
     import taichi as ti
@@ -59,21 +61,14 @@ def _median_ms(fn, repeat: int) -> float:
     return statistics.median(out)
 
 
-LAWS = ("quasi_steady", "pressure_gradient", "inviscid_unsteady")
-"""The gas laws (``[forces]`` switches) ``--laws`` times one at a time."""
-
-
 def _bed(scene, checkpoint, threads, form_steps: int, laws=None):
     """A Simulation of ``scene`` on the bed, warmed up; ``laws``: the gas laws left on (names
-    of :data:`LAWS`; None: the scene's own)."""
-    import dataclasses
-
-    from taichi_shock.benchmarks.shock_bench import load_bed, warm_up
+    of :data:`~taichi_shock.benchmarks.shock_bench.GAS_LAWS`; None: the scene's own)."""
+    from taichi_shock.benchmarks.shock_bench import load_bed, warm_up, with_gas_laws
     from taichi_shock.running.simulation import Simulation
 
     if laws is not None:
-        scene = dataclasses.replace(scene, forces=dataclasses.replace(
-            scene.forces, **{k: k in laws for k in LAWS}))
+        scene = with_gas_laws(scene, laws)
     sim = Simulation(scene, threads=threads, health=True)
     bed = load_bed(sim, checkpoint, form_steps)
     warm_up(sim, 20)
@@ -141,9 +136,7 @@ def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool
     ms["finish (plain kernels)"] = _median_ms(
         lambda: nl._rows_and_finish(n, nl.nbr, nl.K, nl.csr, nl.csr_capacity, nl.chunk), repeat)
     ms["list build (as runs take it)"] = _median_ms(dem._rebuild, repeat)
-    f = dem.forces
-    ms["force pass, contacts + gas laws"] = _median_ms(
-        lambda: f.compute(n, nl.n_active, nl.csr), repeat)
+    ms["force pass, contacts + gas laws"] = _pass_ms(sim, repeat)
     res["touching_pairs"] = int(dem.contact_count())
     ms["kick-drift (zero dt)"] = _median_ms(
         lambda: dem.integrator.kick_drift(n, 0.0, 0.0, 1), repeat)
@@ -165,7 +158,7 @@ def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool
                              f"{p_in[:, 0].min():.1f} to {p_in[:, 0].max():.1f} d)")
         t = _median_ms(lambda sub=sub: be.volumes(p_in, vor.bounds, vor.periodic, subset=sub),
                        max(3, repeat // 5))
-        us[label] = {"cells": int(k), "ms": t, "us_per_cell": 1e3 * t / max(1, k)}
+        us[label] = {"cells": int(k), "ms": t, "us_per_cell": 1e3 * t / k}
     res["voronoi"] = us
     # the list's lifetime on this bed: 100 steps of the run, builds counted
     sim.voronoi.refresh(st, full=True)  # the bed's phi_v as the subsets left it

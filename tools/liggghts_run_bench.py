@@ -155,15 +155,11 @@ def main(argv=None) -> int:
         print(f"liggghts_run_bench: no LIGGGHTS binary {args.liggghts!r} (apt-get install "
               "liggghts)", file=sys.stderr)
         return 2
-    from taichi_shock.benchmarks.shock_bench import bench_scene
+    from taichi_shock.benchmarks.shock_bench import bench_scene, with_gas_laws
 
     scene = load_scene(args.scene)
     if args.no_gas:
-        import dataclasses
-
-        scene = dataclasses.replace(scene, forces=dataclasses.replace(
-            scene.forces, quasi_steady=False, pressure_gradient=False,
-            inviscid_unsteady=False))
+        scene = with_gas_laws(scene)
     rounds = []
     sim = None
     with tempfile.TemporaryDirectory(prefix="ts_lig_run_") as tmp:
@@ -190,7 +186,7 @@ def main(argv=None) -> int:
                 row[f"liggghts_{k}_all"] = {key: v["particle_steps_per_s"]
                                             for key, v in runs.items()}
                 row[f"liggghts_{k}_builds"] = runs[best]["rebuilds"]
-                row[f"ratio_{k}"] = res["dem_particle_steps_per_s"] / lig_best(runs)
+                row[f"ratio_{k}"] = res["dem_particle_steps_per_s"] / row[f"liggghts_{k}"]
             rounds.append(row)
             if not args.json:
                 print(f"round {r}: {row['particles']} particles; taichi_shock DEM phase "
@@ -211,11 +207,6 @@ def main(argv=None) -> int:
         for k, v in out["median_ratio"].items():
             print(f"median ratio, taichi_shock DEM phase / LIGGGHTS {k} ranks: {v:.3f}")
     return 0
-
-
-def lig_best(runs: dict) -> float:
-    """The fastest setting's particle-steps/s."""
-    return max(v["particle_steps_per_s"] for v in runs.values())
 
 
 def _time_more(sim, steps: int) -> dict:

@@ -109,6 +109,22 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
     }
 
 
+GAS_LAWS = ("quasi_steady", "pressure_gradient", "inviscid_unsteady")
+"""The gas laws' switches in a scene's ``[forces]``."""
+
+
+def with_gas_laws(scene: Scene, laws=()) -> Scene:
+    """``scene`` with only the gas laws named in ``laws`` (of :data:`GAS_LAWS`) switched on;
+    the default: none (the DEM alone)."""
+    import dataclasses
+
+    bad = [k for k in laws if k not in GAS_LAWS]
+    if bad:
+        raise ValueError(f"gas laws must be some of {GAS_LAWS}, got {bad!r}")
+    return dataclasses.replace(scene, forces=dataclasses.replace(
+        scene.forces, **{k: k in laws for k in GAS_LAWS}))
+
+
 VARIANTS = {
     "fused": "the shock step as runs take it (gas laws in the contact pass, kicks fused)",
     "reference": "Simulation(fused=False): gas forces in a launch of their own, every "
@@ -129,7 +145,6 @@ def bench_variants(scene: Scene, checkpoint: str | Path | None = None,
     the first, and the gas laws' marginal cost in the fused pass (fused - no-gas) when both
     are given. The variants drift apart (the no-gas bed feels no drag), so keep ``steps x
     rounds`` short against the bed's relaxation (hundreds of steps)."""
-    import dataclasses
     import statistics
 
     from taichi_shock.running.simulation import Simulation
@@ -139,11 +154,7 @@ def bench_variants(scene: Scene, checkpoint: str | Path | None = None,
         raise ValueError(f"variants must be some of {tuple(VARIANTS)}, got {variants!r}")
     sims = {}
     for v in variants:
-        sc = scene
-        if v == "no-gas":
-            sc = dataclasses.replace(scene, forces=dataclasses.replace(
-                scene.forces, quasi_steady=False, pressure_gradient=False,
-                inviscid_unsteady=False))
+        sc = with_gas_laws(scene) if v == "no-gas" else scene
         sim = Simulation(sc, arch=arch, threads=threads, precision=precision, health=True,
                          fused=v != "reference")
         bed = load_bed(sim, checkpoint, form_steps)
