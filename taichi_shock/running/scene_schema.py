@@ -154,10 +154,12 @@ SCHEMA: dict[str, list[Key]] = {
            "position is otherwise free); 0.5 holds the half jump there. A small fraction "
            "(0.05) puts the whole wave downstream of x = 0, so that the upstream_d in front "
            "of it need not hold half of it.", "-", lo=0, lo_open=True, hi=1, hi_open=True),
-        _k("coupling_steady_tolerance", F, 0.05, "Coupled gas: a window updates the gas only "
+        _k("coupling_steady_tolerance", F, 0.15, "Coupled gas: a window updates the gas only "
            "when the particles' mean mass flux is the same at every slab within this relative "
            "deviation (the flux invariants the gas is solved from hold only in a steady "
-           "state); other windows are skipped and counted. 1 turns the gate off.", "-",
+           "state); other windows are skipped and counted. A steady bed's windows sit at "
+           "their sampling noise (5-10 % on 64-164 slabs of 8 d x 8 d), a forming bed's at "
+           "0.4-0.8. 1 turns the gate off.", "-",
            lo=0, lo_open=True, hi=1),
     ],
     "forces": [
