@@ -110,6 +110,20 @@ def test_figures_numbers_and_report_from_compact_data_alone(compact, tmp_path):
         assert (md.parent / link).is_file(), link
     assert "case2_full_e0.4" in text  # the pending runs are listed
     assert "21 of the 21" in text
+    assert "From the reduced-size runs (e = 0.7, 1; 20 d x 5 d x 5 d)" in text
+    # a full-size run of the case: the report uses it, and the reduced figures of the case
+    # are removed rather than left unlinked
+    (data / "tiny_full.json").write_text(json.dumps({**meta, "size": "full", "e": 0.7,
+                                                     "name": "tiny_full"}))
+    shutil.copyfile(npz, data / "tiny_full.npz")
+    r = subprocess.run([sys.executable, str(ROOT / "tools" / "reproduce.py"), "report",
+                        "--data", str(data), "--out", str(out), "--markdown", str(md),
+                        "--no-particle"], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert (out / "case1_full_velocity.png").is_file()
+    assert not list(out.glob("case1_reduced_*.png"))
+    for link in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md.read_text()):
+        assert (md.parent / link).is_file(), link
 
 
 def test_missing_runs_and_case_from_physics():
@@ -197,6 +211,12 @@ def test_coupled_comparison_takes_the_scene_own_frozen_peer(compact, tmp_path):
     (stats / "cpl_frozen.json").unlink()
     text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
     assert f"frozen: {meta['name']}," in text
+    # the peer exported with the paper's runs (docs/reproduction/data/) is found there too
+    peer = tmp_path / "cpl_frozen.json"
+    peer.write_text(json.dumps({**meta, "name": "cpl_frozen"}))
+    shutil.copyfile(npz, tmp_path / "cpl_frozen.npz")
+    text = "\n".join(reproduce.coupled_section(records, rel, [paper, rp.load_compact(peer)]))
+    assert "frozen: cpl_frozen," in text
     assert (records / "cpl_vs_frozen.png").stat().st_size > 1000
 
 

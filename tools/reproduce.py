@@ -253,16 +253,17 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
 
 PEER_SUFFIX = "_frozen"
 """A coupled scene's frozen-gas peer is the scene of its name plus this
-(``scenes/coupled/case1_e0.7_frozen.toml``: the same cross-section and inflow), its compact
-statistics exported beside the coupled runs'
-(``export RUN --data docs/reproduction/coupled/stats``)."""
+(``scenes/coupled/case1_e0.7_frozen.toml``: the same cross-section and inflow, the paper's
+gas). Its compact statistics are exported with the paper's runs (``export RUN``, into
+``docs/reproduction/data/``), where it also stands as a reduced cross-section run of its
+case; an older layout kept them in the records' ``stats/``, which is still read."""
 
 
 def _frozen_peer(runs, coupled, peers=()):
     """The frozen run to set beside a coupled one: its own peer (the compact named after it
-    plus :data:`PEER_SUFFIX`, among ``peers``), else the paper's run of the same case and e
-    (full size first), else None."""
-    own = [c for c in peers if c.meta["name"] == coupled.meta["name"] + PEER_SUFFIX]
+    plus :data:`PEER_SUFFIX`, among ``peers`` and ``runs``), else the paper's run of the same
+    case and e (full size first), else None."""
+    own = [c for c in [*peers, *runs] if c.meta["name"] == coupled.meta["name"] + PEER_SUFFIX]
     if own:
         return own[0]
     same = [c for c in runs if c.meta["case"] == coupled.meta["case"]
@@ -422,8 +423,12 @@ def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path
             L += ["No run of this case has compact data: every statement is pending.", ""]
             continue
         e_list = ", ".join(f"{r['e']:g}" for r in rs)
-        L += [f"From the {size}-size runs (e = {e_list})"
-              + ("; the full-size runs are pending." if size == "reduced" else "."), ""]
+        names = {r["name"] for r in rs}
+        geo = sorted({f"{c.meta['x_out'] - c.meta['x_in']:g} d x {c.meta['width_d']:g} d x "
+                      f"{c.meta['width_d']:g} d" for c in runs if c.meta["name"] in names})
+        L += [f"From the {size}-size runs (e = {e_list}; {', '.join(geo)})"
+              + ("; the full-size runs (30 d x 30 d) are pending." if size == "reduced"
+                 else "."), ""]
         L += ["| e | samples | relax. length (d) | <phi> down / phi_e | peak T (a0^2) | "
               "x peak (d) | T_x share at peak | var(phi_v) down (scaled) | plane dev. rms "
               "(noise) | KS up / down |", "|---|---|---|---|---|---|---|---|---|---|"]

@@ -345,8 +345,10 @@ def coupled_comparison_figure(frozen: Compact | None, coupled: Compact, record: 
 
 
 def write_figures(runs: list[Compact], out: Path, particle: bool = True) -> list[Path]:
-    """Every figure of the report into ``out``: per case and size from the compact files,
-    plus Fig. 3 (``particle``), Fig. 13 and the 3Gamma reference (no run data needed)."""
+    """Every figure of the report into ``out``: per case from the compact files of the size
+    the report uses (full size where a case has any, else reduced; the other size's figures
+    of that case are removed from ``out``), plus Fig. 3 (``particle``), Fig. 13 and the
+    3Gamma reference (no run data needed)."""
     import tempfile
 
     out = Path(out)
@@ -357,6 +359,10 @@ def write_figures(runs: list[Compact], out: Path, particle: bool = True) -> list
         groups.setdefault((c.meta["case"], c.meta["size"]), []).append(c)
     for (case, size), rs in sorted(groups.items(), key=lambda kv: (kv[0][0] or 0, kv[0][1])):
         prefix = f"case{case}_{size}" if case else f"other_{size}"
+        if size == "reduced" and (case, "full") in groups:
+            for old in out.glob(f"{prefix}_*.png"):
+                old.unlink()
+            continue
         written += case_figures(rs, prefix, out)
     written.append(wave_model_figure(out / "wave_model.png"))
     written.append(three_gamma_figure(out / "three_gamma_variance.png"))
