@@ -56,7 +56,7 @@ def compact(tmp_path_factory):
     run = d / "run"
     ts.run_scene(scene, run, arch="cpu", progress=False, analyze=False)
     data = d / "data"
-    npz, js = rp.export_run(run, data)
+    npz, js = rp.export_run(run, data, machine="2 CPUs, 1 thread, alone")
     shutil.rmtree(run)
     return data, npz, js
 
@@ -67,6 +67,7 @@ def test_export_is_compact_and_complete(compact):
     c = rp.load_compact(js)
     assert c.meta["case"] == 1 and c.meta["size"] == "reduced" and c.meta["e"] == 0.7
     assert c.meta["samples"] == 5
+    assert c.meta["machine"] == "2 CPUs, 1 thread, alone"  # export's machine= kept
     for k in ("phi", "phi_plane", "velocity_mean", "vx_plane", "T", "T_components",
               "T_paper", "T_paper_components", "T_paper_shares", "phi_v_var",
               "phi_v_var_3gamma_scaled", "hist_upstream_density", "hist_downstream_3gamma",

@@ -53,7 +53,7 @@ def cmd_export(args) -> int:
     rc = 0
     for run in args.runs:
         try:
-            npz, js = rp.export_run(Path(run), Path(args.data))
+            npz, js = rp.export_run(Path(run), Path(args.data), machine=args.machine)
         except (OSError, ValueError, KeyError) as exc:
             print(f"{run}: {exc}", file=sys.stderr)
             rc = 1
@@ -67,7 +67,8 @@ def cmd_export_coupled(args) -> int:
     rc = 0
     for run in args.runs:
         try:
-            js, png = rp.export_coupled(Path(run), Path(args.data), command=args.command)
+            js, png = rp.export_coupled(Path(run), Path(args.data), command=args.command,
+                                         machine=args.machine)
         except (OSError, ValueError, KeyError) as exc:
             print(f"{run}: {exc}", file=sys.stderr)
             rc = 1
@@ -549,6 +550,9 @@ def main(argv=None) -> int:
                    help="where the records go (docs/reproduction/coupled)")
     p.add_argument("--command", help="the command that made the runs, kept in the record")
     p.set_defaults(func=cmd_export_coupled)
+    for p in sub.choices["export"], sub.choices["export-coupled"]:
+        p.add_argument("--machine", help="how the runs were made (CPUs, threads, what else "
+                       "ran), kept in the record instead of the platform string")
     for name, func, hlp in (("figures", cmd_figures, "every figure and numbers.json"),
                             ("report", cmd_report, "figures, numbers.json and the report")):
         p = sub.add_parser(name, help=hlp)

@@ -173,9 +173,13 @@ def _plain(v):
     return v
 
 
-def export_run(run_dir: Path, out_dir: Path) -> tuple[Path, Path]:
-    """Write ``<name>.npz`` and ``<name>.json`` of one run folder into ``out_dir``."""
+def export_run(run_dir: Path, out_dir: Path, machine: str | None = None) -> tuple[Path, Path]:
+    """Write ``<name>.npz`` and ``<name>.json`` of one run folder into ``out_dir``;
+    ``machine``: how the run was made (CPUs, threads, what else ran), kept in place of the
+    platform string the folder gives."""
     arrays, meta = compact_statistics(Path(run_dir))
+    if machine:
+        meta["machine"] = machine
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta["arrays"] = sorted(arrays)
@@ -192,15 +196,15 @@ COUPLED_SUMMARY_KEYS = ("scene", "steps", "gas_model", "gas_residuals", "gas_con
                         "status")
 
 
-def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> tuple[Path,
-                                                                                     Path | None]:
+def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None,
+                   machine: str | None = None) -> tuple[Path, Path | None]:
     """The compact record of a coupled-gas run (``docs/reproduction/coupled/``):
     ``<name>.json`` with the summary's gas results, the scene's Table III state, the
     contact-stress switch and every update's u, rho, p on the slabs (``/gas`` of
     ``run.h5``); the particles' compact statistics in ``stats/<name>.npz`` and ``.json``
     (:func:`export_run`: the frozen-against-coupled comparison is drawn from them); and a
     copy of the run's ``gas_profiles.png`` as ``<name>_gas_profiles.png`` when ``analyze``
-    drew it. Returns (json, png or None)."""
+    drew it; ``machine`` as in :func:`export_run`. Returns (json, png or None)."""
     import shutil
 
     from taichi_shock.io.run_reader import read_run
@@ -216,10 +220,11 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None) -> 
     gas = read_run(run_dir, snapshots="none", samples=False).gas
     rec = {k: summary[k] for k in COUPLED_SUMMARY_KEYS if k in summary}
     out = Path(out_dir)
-    export_run(run_dir, out / "stats")
+    export_run(run_dir, out / "stats", machine=machine)
     rec.update({
         "statistics": f"stats/{scene.name}.json",
-        "machine": summary.get("machine") or f"{platform.platform()}, {os.cpu_count()} CPUs",
+        "machine": (machine or summary.get("machine")
+                    or f"{platform.platform()}, {os.cpu_count()} CPUs"),
         "command": command,
         "contact_stress": bool(scene.gas.coupling_contact_stress),
         "table_iii": {"u_u0": g.u1 / g.u0, "rho_rho0": g.rho1 / g.rho0, "p_p0": g.p1 / g.p0},
