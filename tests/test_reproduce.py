@@ -236,3 +236,17 @@ def test_smoothed_residuals_drop_slab_noise_and_keep_a_moving_wave():
     got = reproduce.smoothed_residuals({"gas_profiles": {"u": [list(u) for u in moved]}})
     assert got[0] > 0.2  # a wave that moved 6 slabs stays in the residual
     assert reproduce.smoothed_residuals({"gas_profiles": {"u": [list(wave)]}}) == []
+
+
+def test_contraction_rate_and_updates_left():
+    sys.path.insert(0, str(ROOT / "tools"))
+    import reproduce
+
+    r = [5.0] + [0.1 * 0.8**k for k in range(8)]  # the first update (from the frozen gas) aside
+    rate, left = reproduce.contraction(r, tol=1e-3)
+    assert rate == pytest.approx(0.8)
+    # 0.1 * 0.8^7 = 0.021 now; 0.021 * 0.8^n < 1e-3 from n = 14
+    assert left == 14 and 0.1 * 0.8 ** (7 + left) < 1e-3 < 0.1 * 0.8 ** (6 + left)
+    assert reproduce.contraction(r, tol=0.05) == (pytest.approx(0.8), 0)
+    assert reproduce.contraction([1.0, 0.1, 0.2, 0.4, 0.8], tol=1e-3)[1] is None  # rising
+    assert reproduce.contraction([1.0, 0.1], tol=1e-3) == (None, None)  # too few

@@ -334,6 +334,28 @@ def smoothed_residuals(record: dict, slabs: int = SMOOTH_SLABS) -> list[float]:
     return [float(np.max(np.abs(s[k] - s[k - 1]) / np.abs(s[k - 1]))) for k in range(1, len(s))]
 
 
+CONTRACTION_UPDATES = 6
+"""Updates the fixed point's contraction is fitted over (:func:`contraction`)."""
+
+
+def contraction(residuals, tol: float, last: int = CONTRACTION_UPDATES):
+    """(rate, updates left): the residuals' geometric rate an update over the ``last``
+    updates (a least-squares line through log r; the first update, from the frozen gas, left
+    out) and how many more updates that rate needs to bring the last residual below ``tol``
+    (0 when it is there; None when the residuals do not fall or are too few)."""
+    import numpy as np
+
+    r = np.asarray(residuals[1:], dtype=float)[-last:]
+    if len(r) < 3 or np.any(r <= 0):
+        return None, None
+    rate = float(np.exp(np.polyfit(np.arange(len(r)), np.log(r), 1)[0]))
+    if r[-1] < tol:
+        return rate, 0
+    if rate >= 1.0:
+        return rate, None
+    return rate, int(np.ceil(np.log(tol / r[-1]) / np.log(rate)))
+
+
 def coupled_section(records: Path, rel, runs=()) -> list[str]:
     """Beyond the paper: one row per coupled-gas record (``export-coupled``) against the
     frozen gas's Table III state, each record's figure, and frozen against coupled where
@@ -351,9 +373,10 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "state is the coupled gas at the last slab centre; the frozen gas jumps straight to "
          "Table III's.", "",
          "| scene | contact stress | updates (converged) | last residuals | the same of u "
-         f"averaged over {SMOOTH_SLABS} slabs | outflow u/u0 | "
+         f"averaged over {SMOOTH_SLABS} slabs | contraction an update (last "
+         f"{CONTRACTION_UPDATES}); updates left to the tolerance | outflow u/u0 | "
          "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
-         "|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
     for js in recs:
         r = json.loads(js.read_text())
@@ -361,11 +384,14 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
         res = ", ".join(_fmt(v, ".2g") for v in r.get("gas_residuals", [])[-3:])
         smooth = ", ".join(_fmt(v, ".2g") for v in smoothed_residuals(r)[-3:]) or "-"
         cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
+        rate, left = contraction(r.get("gas_residuals", []), _tolerance(js, r))
+        rate_s = "-" if rate is None else f"{rate:.2f}; " + ("-" if left is None else str(left))
 
         d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
                  if out.get(k) and t3.get(k) else "-") for k in ("u_u0", "rho_rho0", "p_p0")}
         L.append(f"| {r.get('scene')} | {cs} | {r.get('gas_updates')} "
                  f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {smooth} | "
+                 f"{rate_s} | "
                  f"{d['u_u0']} | "
                  f"{d['rho_rho0']} | {d['p_p0']} | {_fmt(t3.get('u_u0'), '.4g')}, "
                  f"{_fmt(t3.get('rho_rho0'), '.4g')}, {_fmt(t3.get('p_p0'), '.4g')} | "
@@ -378,6 +404,21 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
         if r.get("statistics"):
             figs += coupled_comparison(js, r, runs, rel, peers)
     return L + [""] + figs
+
+
+def _tolerance(js: Path, record: dict) -> float:
+    """The record's fixed-point tolerance: its scene's ``gas.coupling_tolerance`` (from the
+    statistics' scene), else the schema's default."""
+    import json
+
+    from taichi_shock.running.scene_schema import SCHEMA
+
+    st = js.parent / record["statistics"] if record.get("statistics") else None
+    if st is not None and st.is_file():
+        v = json.loads(st.read_text()).get("scene", {}).get("gas.coupling_tolerance")
+        if v is not None:
+            return float(v)
+    return float(next(k.default for k in SCHEMA["gas"] if k.name == "coupling_tolerance"))
 
 
 def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path) -> str:
