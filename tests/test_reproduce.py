@@ -250,3 +250,17 @@ def test_contraction_rate_and_updates_left():
     assert reproduce.contraction(r, tol=0.05) == (pytest.approx(0.8), 0)
     assert reproduce.contraction([1.0, 0.1, 0.2, 0.4, 0.8], tol=1e-3)[1] is None  # rising
     assert reproduce.contraction([1.0, 0.1], tol=1e-3) == (None, None)  # too few
+
+
+def test_half_jump_positions_follow_a_moving_wave():
+    sys.path.insert(0, str(ROOT / "tools"))
+    import reproduce
+
+    x = np.arange(-17.5, 300.0, 5.0)
+    # a linear ramp from 1 to 0.6 over 40 d centred on x0: half the jump at x0
+    u = [np.clip(0.8 - 0.01 * (x - x0), 0.6, 1.0) for x0 in (20.0, 24.0, 27.0)]
+    got = reproduce.half_jump_positions({"gas_profiles": {"x": x.tolist(),
+                                                          "u": [v.tolist() for v in u]}})
+    assert got == pytest.approx([20.0, 24.0, 27.0], abs=1e-9)
+    flat = {"gas_profiles": {"x": x.tolist(), "u": [np.ones_like(x).tolist()]}}
+    assert reproduce.half_jump_positions(flat) == [None]

@@ -334,6 +334,30 @@ def smoothed_residuals(record: dict, slabs: int = SMOOTH_SLABS) -> list[float]:
     return [float(np.max(np.abs(s[k] - s[k - 1]) / np.abs(s[k - 1]))) for k in range(1, len(s))]
 
 
+def half_jump_positions(record: dict) -> list[float]:
+    """x (d) where the gas has made half its velocity jump (from the first slab's u, the
+    inflow's, to the last slab's), update by update, from the record's profiles (linear
+    between slab centres; None where the profile does not fall through it): how far the
+    wave still moves, which the residual, a largest relative change of u, understates when
+    the wave widens slowly."""
+    import numpy as np
+
+    g = record.get("gas_profiles", {})
+    x = np.asarray(g.get("x", []), dtype=float)
+    out = []
+    for u in np.asarray(g.get("u", []), dtype=float):
+        if len(u) < 2:
+            continue
+        t = 0.5 * (u[0] + u[-1])
+        idx = np.nonzero((u[:-1] > t) & (u[1:] <= t))[0]
+        if u[-1] >= u[0] or len(idx) == 0:
+            out.append(None)
+            continue
+        j = idx[0]
+        out.append(float(x[j] + (u[j] - t) / (u[j] - u[j + 1]) * (x[j + 1] - x[j])))
+    return out
+
+
 CONTRACTION_UPDATES = 6
 """Updates the fixed point's contraction is fitted over (:func:`contraction`)."""
 
@@ -374,9 +398,10 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "Table III's.", "",
          "| scene | contact stress | updates (converged) | last residuals | the same of u "
          f"averaged over {SMOOTH_SLABS} slabs | contraction an update (last "
-         f"{CONTRACTION_UPDATES}); updates left to the tolerance | outflow u/u0 | "
+         f"{CONTRACTION_UPDATES}); updates left to the tolerance | the gas's half jump at "
+         "the last updates (x, d) | outflow u/u0 | "
          "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
     for js in recs:
         r = json.loads(js.read_text())
@@ -386,12 +411,13 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
         cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
         rate, left = contraction(r.get("gas_residuals", []), _tolerance(js, r))
         rate_s = "-" if rate is None else f"{rate:.2f}; " + ("-" if left is None else str(left))
+        xh = ", ".join(_fmt(v, ".1f") for v in half_jump_positions(r)[-3:]) or "-"
 
         d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
                  if out.get(k) and t3.get(k) else "-") for k in ("u_u0", "rho_rho0", "p_p0")}
         L.append(f"| {r.get('scene')} | {cs} | {r.get('gas_updates')} "
                  f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {smooth} | "
-                 f"{rate_s} | "
+                 f"{rate_s} | {xh} | "
                  f"{d['u_u0']} | "
                  f"{d['rho_rho0']} | {d['p_p0']} | {_fmt(t3.get('u_u0'), '.4g')}, "
                  f"{_fmt(t3.get('rho_rho0'), '.4g')}, {_fmt(t3.get('p_p0'), '.4g')} | "
