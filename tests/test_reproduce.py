@@ -209,6 +209,7 @@ def test_coupled_comparison_takes_the_scene_own_frozen_peer(compact, tmp_path):
     text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
     assert "frozen: cpl_frozen," in text
     assert "narrower cross-section" not in text  # the peer has the same one
+    assert "Not converged: cpl (" in text  # the record has no gas_converged
     (stats / "cpl_frozen.json").unlink()
     text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
     assert f"frozen: {meta['name']}," in text

@@ -403,8 +403,14 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
          "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
-    for js in recs:
-        r = json.loads(js.read_text())
+    loaded = [(js, json.loads(js.read_text())) for js in recs]
+    open_ = [r.get("scene") for _, r in loaded if not r.get("gas_converged")]
+    if open_:
+        L[-2:-2] = [f"Not converged: {', '.join(open_)} (residual above the scene's "
+                    "tolerance at the last update). Their coupled numbers below are the last "
+                    "update's, with the wave still moving (the half-jump column): the fixed "
+                    "point's state when the run ended, not its limit.", ""]
+    for js, r in loaded:
         out, t3 = r.get("gas_outflow", {}), r.get("table_iii", {})
         res = ", ".join(_fmt(v, ".2g") for v in r.get("gas_residuals", [])[-3:])
         smooth = ", ".join(_fmt(v, ".2g") for v in smoothed_residuals(r)[-3:]) or "-"
