@@ -342,20 +342,12 @@ def half_jump_positions(record: dict) -> list[float]:
     the wave widens slowly."""
     import numpy as np
 
+    from taichi_shock.physics.coupled_gas.fixed_point import jump_point
+
     g = record.get("gas_profiles", {})
     x = np.asarray(g.get("x", []), dtype=float)
-    out = []
-    for u in np.asarray(g.get("u", []), dtype=float):
-        if len(u) < 2:
-            continue
-        t = 0.5 * (u[0] + u[-1])
-        idx = np.nonzero((u[:-1] > t) & (u[1:] <= t))[0]
-        if u[-1] >= u[0] or len(idx) == 0:
-            out.append(None)
-            continue
-        j = idx[0]
-        out.append(float(x[j] + (u[j] - t) / (u[j] - u[j + 1]) * (x[j + 1] - x[j])))
-    return out
+    return [jump_point(x, u, u[0], 0.5) for u in np.asarray(g.get("u", []), dtype=float)
+            if len(u) >= 2]
 
 
 CONTRACTION_UPDATES = 6

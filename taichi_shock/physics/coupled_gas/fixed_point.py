@@ -9,6 +9,20 @@ from taichi_shock.physics.coupled_gas.steady import THERMAL_METHODS, GasProfile,
 
 
 # ----------------------------------------------------------------------------- fixed point
+def jump_point(x, u, u0: float, fraction: float) -> float | None:
+    """x where the velocity profile ``u`` (on ``x``) has made ``fraction`` of its fall from
+    ``u0`` to its last value: the first downward crossing, linear between the nodes; None
+    when the profile does not fall or never crosses it (the fixed point's anchor)."""
+    x, u = np.asarray(x), np.asarray(u)
+    uo = u[-1]
+    s = u - (u0 + fraction * (uo - u0))
+    idx = np.nonzero((s[:-1] > 0.0) & (s[1:] <= 0.0))[0]
+    if uo >= u0 or len(idx) == 0:
+        return None
+    j = idx[0]
+    return float(x[j] + s[j] / (s[j] - s[j + 1]) * (x[j + 1] - x[j]))
+
+
 class CoupledGas:
     """Fixed-point driver for the two-way coupled steady gas (module docstring).
 
@@ -50,14 +64,7 @@ class CoupledGas:
         return bool(self.history) and self.history[-1] < self.tol
 
     def _half_jump_x(self, prof: GasProfile) -> float | None:
-        u0, uo = self.inflow.u0, prof.u[-1]
-        target = u0 + self.anchor_fraction * (uo - u0)
-        s = prof.u - target
-        idx = np.nonzero((s[:-1] > 0.0) & (s[1:] <= 0.0))[0]
-        if uo >= u0 or len(idx) == 0:
-            return None
-        j = idx[0]
-        return float(prof.x[j] + s[j] / (s[j] - s[j + 1]) * (prof.x[j + 1] - prof.x[j]))
+        return jump_point(prof.x, prof.u, self.inflow.u0, self.anchor_fraction)
 
     def update(self, particle_fluxes: ParticleFluxes) -> float:
         """One under-relaxed step with the particles' slab fluxes; returns the residual."""
