@@ -1,6 +1,8 @@
 """Kill and resume: ``taichi-shock run`` killed with SIGKILL at two different moments and
 resumed with ``--resume`` ends in the same particle state as an uninterrupted run (bitwise,
-CPU, f64, same thread count), and its run file has no duplicated and no missing records."""
+CPU, f64, same thread count), and its run file has no duplicated and no missing records.
+A finished run resumed with a longer run length continues from its final checkpoint and
+equals the longer run made in one go."""
 
 import json
 import os
@@ -20,8 +22,11 @@ import taichi_shock.running.runner  # noqa: F401
 import taichi_shock.running.simulation  # noqa: F401
 from taichi_shock.io.checkpoint import list_checkpoints
 from taichi_shock.io.run_reader import read_run
+from taichi_shock.running.runner import length_change
+from taichi_shock.running.scene import load_scene
 
-STEPS = 300
+STEPS = 310  # not a multiple of the checkpoint interval: the run's last checkpoint is
+# written at its end all the same
 CHECKPOINT_EVERY = 60
 
 SCENE = f"""
@@ -98,21 +103,24 @@ def _kill_after_checkpoint(scene, out, min_step, delay_s, *extra):
     return steps[-1]
 
 
-def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
-    scene = tmp_path / "tiny.toml"
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """The uninterrupted run: (its scene file, its folder)."""
+    d = tmp_path_factory.mktemp("reference")
+    scene = d / "tiny.toml"
     scene.write_text(SCENE)
-    ref_dir, cut_dir = tmp_path / "reference", tmp_path / "killed"
-    _run_to_end(scene, ref_dir)
-    first = _kill_after_checkpoint(scene, cut_dir, CHECKPOINT_EVERY, 0.0)
-    second = _kill_after_checkpoint(scene, cut_dir, first + CHECKPOINT_EVERY, 0.05,
-                                    "--resume")
-    assert second > first
-    _run_to_end(scene, cut_dir, "--resume")
+    _run_to_end(scene, d / "run")
+    return scene, d / "run"
 
+
+def _assert_same_run(ref_dir, cut_dir, extra_snapshots=()):
+    """``cut_dir`` holds the run of ``ref_dir`` bit for bit: snapshots (``cut_dir`` may hold
+    ``extra_snapshots`` too), samples, ledger."""
     ref, cut = read_run(ref_dir), read_run(cut_dir)
     # the final particle state, bit for bit
     last = ref.snapshot_steps[-1]
-    assert last == STEPS and cut.snapshot_steps == ref.snapshot_steps
+    assert last == STEPS and list_checkpoints(ref_dir / "checkpoints")[-1][0] == STEPS
+    assert cut.snapshot_steps == sorted(ref.snapshot_steps + list(extra_snapshots))
     for step in ref.snapshot_steps:
         for k in ("position", "velocity", "phi_v", "pid"):
             a, b = ref.snapshots[step][k], cut.snapshots[step][k]
@@ -122,13 +130,81 @@ def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path):
     steps = list(cut.samples.step)
     assert steps == list(ref.samples.step) and len(set(steps)) == len(steps)
     assert steps == sorted(steps) and len(steps) >= STEPS // 20 - 1
-    assert all(s % 20 == 0 for s in steps) and steps[0] < first < second < steps[-1]
+    assert all(s % 20 == 0 for s in steps)
     np.testing.assert_array_equal(cut.samples.offset, ref.samples.offset)
     for k in ("position", "velocity", "phi_v"):
         assert getattr(cut.samples, k).tobytes() == getattr(ref.samples, k).tobytes(), k
     for k in ("step", "inserted", "deleted", "active"):
         np.testing.assert_array_equal(cut.ledger[k], ref.ledger[k])
     # the summary's run totals count every leg
-    ts = [json.loads((d / "summary.json").read_text())["timings"] for d in (ref_dir, cut_dir)]
+    ss = [json.loads((d / "summary.json").read_text()) for d in (ref_dir, cut_dir)]
+    assert ss[0]["steps"] == ss[1]["steps"] == STEPS and ss[0]["samples"] == ss[1]["samples"]
+    ts = [s["timings"] for s in ss]
     for k in ("voronoi_calls", "voronoi_full_refreshes", "inflow_batches", "list_builds"):
         assert ts[0][k] == ts[1][k] > 0, (k, ts[0][k], ts[1][k])
+    return steps
+
+
+def test_killed_twice_and_resumed_equals_uninterrupted(tmp_path, reference):
+    scene, ref_dir = reference
+    cut_dir = tmp_path / "killed"
+    first = _kill_after_checkpoint(scene, cut_dir, CHECKPOINT_EVERY, 0.0)
+    second = _kill_after_checkpoint(scene, cut_dir, first + CHECKPOINT_EVERY, 0.05,
+                                    "--resume")
+    assert second > first
+    _run_to_end(scene, cut_dir, "--resume")
+    steps = _assert_same_run(ref_dir, cut_dir)
+    assert steps[0] < first < second < steps[-1]
+
+
+SHORT = 240
+"""The first leg's length: a checkpoint and sample step of the reference (a checkpoint
+compacts the slots and rebuilds the lists, and a sample refreshes the Voronoi cells: each is
+part of the trajectory), not a snapshot step (the first leg's final snapshot is extra)."""
+
+
+def test_finished_run_lengthened_equals_the_longer_run(tmp_path, reference):
+    _, ref_dir = reference
+    short = tmp_path / "short.toml"
+    short.write_text(SCENE.replace(f"steps = {STEPS}", f"steps = {SHORT}"))
+    run = tmp_path / "run"
+    _run_to_end(short, run)
+    assert json.loads((run / "summary.json").read_text())["steps"] == SHORT
+    assert list_checkpoints(run / "checkpoints")[-1][0] == SHORT
+
+    # the run's own scene, only the length changed: resumed, it continues from step SHORT
+    r = subprocess.run(_cmd(run / "scene.toml", run, "--resume", "--set",
+                            f"numerics.steps={STEPS}"), env=_env(), capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert f"from step {SHORT} to {STEPS}" in r.stderr
+    _assert_same_run(ref_dir, run, extra_snapshots=[SHORT])
+    assert load_scene(run / "scene.toml").numerics.steps == STEPS
+    assert read_run(run).scene["numerics.steps"] == STEPS  # the run file's header too
+
+    # done: the same command again does nothing, nor does the shorter scene
+    for scene in (run / "scene.toml", short):
+        r = subprocess.run(_cmd(scene, run, "--resume"), env=_env(), capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0 and "extending" not in r.stderr, r.stderr[-3000:]
+        assert json.loads(r.stdout.splitlines()[-1])["steps"] == STEPS
+
+
+def test_length_change_only_lets_the_run_length_grow(tmp_path):
+    def scene(text):
+        f = tmp_path / "s.toml"
+        f.write_text(text)
+        return load_scene(f)
+
+    base = scene(SCENE)
+    steps = f"steps = {STEPS}"
+    assert length_change(base, scene(SCENE)) == "same"
+    assert length_change(base, scene(SCENE.replace(steps, f"steps = {STEPS + 1}"))) == "longer"
+    assert f"shorter than the run's {STEPS}" in length_change(
+        base, scene(SCENE.replace(steps, f"steps = {STEPS - 1}")))
+    assert f"numerics.steps = {STEPS}" in length_change(
+        base, scene(SCENE.replace(steps, "flow_throughs = 9.0")))
+    # any other key: another scene, whatever the length
+    assert length_change(base, scene(SCENE.replace("seed = 7", "seed = 8"))) is None
+    assert length_change(base, scene(SCENE.replace("seed = 7", "seed = 8").replace(
+        steps, f"steps = {STEPS + 1}"))) is None

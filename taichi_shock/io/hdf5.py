@@ -183,12 +183,7 @@ class HDF5Writer:
         f = self._f
         f.attrs["format"] = FORMAT
         f.attrs["version"] = np.int64(VERSION)
-        g = f.create_group("scene")
-        g.attrs["toml"] = scene.to_toml()
-        g.attrs["name"] = scene.name
-        g.attrs["source_text"] = getattr(scene, "source_text", "") or ""
-        for table, values in scene.to_dict().items():
-            _set_attrs(g, {f"{table}.{k}": v for k, v in values.items()})
+        self._write_scene(f.create_group("scene"), scene)
         _set_attrs(f.create_group("domain"), {
             "x_in": float(params.x_in), "x_out": float(params.x_out),
             "width": float(params.width), "shock_x": 0.0})
@@ -204,6 +199,22 @@ class HDF5Writer:
         _set_attrs(f.create_group("params"), p)
         f.create_group("snapshots")
         f.create_group("timings")
+
+    @staticmethod
+    def _write_scene(g: h5py.Group, scene: Any) -> None:
+        g.attrs["toml"] = scene.to_toml()
+        g.attrs["name"] = scene.name
+        g.attrs["source_text"] = getattr(scene, "source_text", "") or ""
+        for table, values in scene.to_dict().items():
+            for k, v in values.items():
+                if v is None and f"{table}.{k}" in g.attrs:
+                    del g.attrs[f"{table}.{k}"]
+            _set_attrs(g, {f"{table}.{k}": v for k, v in values.items()})
+
+    def set_scene(self, scene: Any) -> None:
+        """Replace the header's scene (a resumed run made longer: only its length differs)."""
+        self._write_scene(self._f["scene"], scene)
+        self._f.flush()
 
     def _init_appendables(self) -> None:
         f = self._f

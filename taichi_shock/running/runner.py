@@ -8,7 +8,8 @@ written first), ``scene.toml`` (the full validated scene), ``run.h5`` (docs/outp
 ``checkpoints/``, optional ``vtk/`` and ``images/``, and ``summary.json`` (written last,
 atomically: its presence means the run ended; ``"status"`` says ``"finished"`` or
 ``"failed"`` with the ``"reason"``). An existing non-empty folder is refused unless
-``resume`` (continue from its latest good checkpoint) or ``overwrite``; both act only on a
+``resume`` (continue from its latest good checkpoint; with a longer run length than the
+folder's scene, also a finished run: :func:`length_change`) or ``overwrite``; both act only on a
 run folder (its marker, or a ``run.h5`` of this program for folders made before the
 marker) and refuse any other folder, which is never deleted.
 
@@ -261,7 +262,10 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
 
     resuming = prepare_out_dir(out, resume, overwrite)
     scene_file = out / "scene.toml"
+    extending = False  # resuming with a longer run length than the folder's scene
     if resuming:
+        saved = load_scene(scene_file) if scene_file.exists() else None
+        change = None if saved is None else length_change(saved, scene)
         if (out / "summary.json").exists():
             summary = json.loads((out / "summary.json").read_text())
             if summary.get("status") == "failed":
@@ -269,12 +273,13 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                     f"--resume: the run in {out} stopped at step {summary.get('steps')} and "
                     f"would stop again: {summary.get('reason')}; fix the scene and run it "
                     "with --overwrite", summary)
-            summary["already_complete"] = True
-            return summary
-        if scene_file.exists():
-            saved = load_scene(scene_file)
-            if saved.to_dict() != scene.to_dict():
-                raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})")
+            if change != "longer":
+                summary["already_complete"] = True
+                return summary
+        elif saved is not None and change not in ("same", "longer"):
+            raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})"
+                                 if change is None else f"--resume: {change}")
+        extending = change == "longer"
     else:
         try:
             write_marker(out, scene)
@@ -324,6 +329,12 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
             monitor.record(sim.step_count, sim.ledger.active)
         writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
         truncate_outputs(out, sim.step_count)
+        if extending:  # the folder now holds the longer run: its scene, no summary yet
+            writer.set_scene(scene)
+            atomic_write_text(scene_file, scene.to_toml())
+            (out / "summary.json").unlink(missing_ok=True)
+            print(f"taichi-shock run: extending the run in {out} from step "
+                  f"{sim.step_count} to {total}", file=sys.stderr)
 
     o = scene.output
     stats_every = o.stats_interval
@@ -407,6 +418,8 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
     try:
         if o.snapshot_interval == 0 or sim.step_count % o.snapshot_interval:
             snapshot(sim)  # the final state is always in the run file
+        if o.checkpoint_interval:
+            checkpoint(sim)  # ... and in a checkpoint, from which a longer run continues
         n_samples = writer.n_samples
     except BaseException:
         _close_quietly(writer)
@@ -460,6 +473,36 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                   f"{out}'", file=sys.stderr)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
+
+
+LENGTH_KEYS = ("steps", "flow_throughs")
+"""The ``numerics`` keys of a run's length: the only ones a resume may change (longer)."""
+
+
+def length_change(saved: Scene, scene: Scene) -> str | None:
+    """How ``scene`` differs from the run folder's ``saved`` scene: ``"same"``, ``"longer"``
+    (only the run length, ``numerics.steps`` or ``numerics.flow_throughs``, is larger: a
+    resume extends the run), a sentence saying why the length cannot change that way, or
+    None (other keys differ)."""
+    a, b = saved.to_dict(), scene.to_dict()
+    na, nb = a["numerics"], b["numerics"]
+    if a == b:
+        return "same"
+    if {k: v for k, v in a.items() if k != "numerics"} != \
+            {k: v for k, v in b.items() if k != "numerics"} or \
+            {k: v for k, v in na.items() if k not in LENGTH_KEYS} != \
+            {k: v for k, v in nb.items() if k not in LENGTH_KEYS}:
+        return None
+    key = "steps" if na["steps"] is not None or nb["steps"] is not None else "flow_throughs"
+    old, new = na[key], nb[key]
+    if old is None or new is None:
+        own = "steps" if na["steps"] is not None else "flow_throughs"
+        return (f"the run's length is numerics.{own} = {na[own]}; lengthen it with that "
+                "key, not the other")
+    if new < old:
+        return (f"numerics.{key} = {new} is shorter than the run's {old}; a run can be "
+                "lengthened, not shortened")
+    return "longer"
 
 
 def write_gas_profile(writer, coupling, step: int) -> None:
@@ -531,7 +574,9 @@ def register(sub) -> None:
     p.add_argument("scene", nargs="?", help="scene TOML file (default: the packaged scene)")
     p.add_argument("--out", help="output folder (default: output.dir or runs/<name>)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--resume", action="store_true", help="continue the run in --out")
+    g.add_argument("--resume", action="store_true",
+                   help="continue the run in --out (a finished one: make it longer, with its "
+                        "scene.toml and a larger numerics.flow_throughs or numerics.steps)")
     g.add_argument("--overwrite", action="store_true", help="replace the run in --out")
     p.add_argument("--steps", type=steps_arg("--steps"), metavar="N",
                    help=f"override the run length in steps (1 to {MAX_STEPS:.0e})")
