@@ -12,7 +12,8 @@ from taichi_shock.running.sweep import plan_run, sweep
 def test_sweep_runs_skips_and_reports(tmp_path, monkeypatch):
     monkeypatch.setenv("TAICHI_SHOCK_CPUS", "0")  # not passed on: the runs go side by side
     a = tmp_path / "a.toml"
-    a.write_text(TINY.replace('name = "tiny"', 'name = "a"').replace("steps = 120", "steps = 30"))
+    a.write_text(TINY.replace('name = "tiny"', 'name = "a"').replace("steps = 120", "steps = 30")
+                 .replace("[output]\n", "[output]\ncheckpoint_interval = 1000\n"))
     invalid = tmp_path / "bad.toml"
     invalid.write_text("[gas]\nphi0 = 0.9\n")
     scenes = [str(a), str(invalid)]
@@ -33,6 +34,12 @@ def test_sweep_runs_skips_and_reports(tmp_path, monkeypatch):
         assert res["c"]["status"] == "failed"
     again = {r["scene"]: r for r in sweep([str(a)], out, threads_per_run=1)}
     assert again["a"]["status"] == "skipped"
+    # the scene file made longer: the finished run is resumed and lengthened
+    a.write_text(a.read_text().replace("steps = 30", "steps = 40"))
+    assert plan_run(str(a), out)[2] == ["--resume"]
+    longer = sweep([str(a)], out, threads_per_run=1)[0]
+    assert longer["status"] == "done" and longer["resumed"]
+    assert json.loads((out / "a" / "summary.json").read_text())["steps"] == 40
 
 
 def test_sweep_resumes_an_interrupted_run_from_its_checkpoints(tmp_path):

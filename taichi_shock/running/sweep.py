@@ -7,7 +7,10 @@
 Each scene runs in its own folder ``OUT/<scene name>`` as a separate ``taichi-shock run``
 process (a crash of one run cannot take a worker, or the others, down). Running the same
 sweep again skips finished runs (their ``summary.json`` exists), resumes interrupted ones
-from their latest checkpoint, and restarts those that never wrote one. A run that failed
+from their latest checkpoint, and restarts those that never wrote one; a finished run whose
+scene file now asks only for a longer run is resumed from its final checkpoint and made that
+long (:func:`~taichi_shock.running.runner.length_change`; without checkpoints it is
+skipped). A run that failed
 (summary.json ``"status": "failed"``) is reported as failed again without rerunning while
 its scene is unchanged, and rerun from the start once the scene file changed.
 
@@ -78,7 +81,8 @@ def plan_run(scene_path: str, out_dir: Path) -> tuple[str, Path, list[str]]:
     if summary_file.exists():
         summary = json.loads(summary_file.read_text())
         if summary.get("status") != "failed":
-            return scene.name, run_dir, ["SKIP"]
+            longer = _longer(run_dir, scene) and list_checkpoints(run_dir / "checkpoints")
+            return scene.name, run_dir, ["--resume" if longer else "SKIP"]
         if _same_scene(run_dir, scene):
             return scene.name, run_dir, ["FAILED", str(summary.get("reason"))]
         return scene.name, run_dir, ["--overwrite"]  # the scene was changed: run it anew
@@ -89,6 +93,16 @@ def plan_run(scene_path: str, out_dir: Path) -> tuple[str, Path, list[str]]:
     if run_dir.exists() and any(run_dir.iterdir()):
         return scene.name, run_dir, ["--overwrite"]
     return scene.name, run_dir, []
+
+
+def _longer(run_dir: Path, scene) -> bool:
+    """The scene is the finished run's but longer (a resume makes it so)."""
+    from taichi_shock.running.runner import length_change
+
+    try:
+        return length_change(load_scene(run_dir / "scene.toml"), scene) == "longer"
+    except SceneError:
+        return False
 
 
 def _same_scene(run_dir: Path, scene) -> bool:
