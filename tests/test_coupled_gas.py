@@ -242,6 +242,44 @@ def test_fixed_point_converges_with_frozen_shock():
     np.testing.assert_allclose(tot["energy"], inf.energy, rtol=1e-12)
 
 
+def _noisy(fluxes, rng, sigma):
+    """``fluxes`` with independent relative noise ``sigma`` in every slab and field."""
+    d = fluxes.to_dict()
+    for k, v in d.items():
+        if k != "x" and v is not None:
+            d[k] = np.asarray(v) * (1.0 + sigma * rng.standard_normal(len(fluxes.x)))
+    return ParticleFluxes.from_dict(d)
+
+
+@pytest.mark.parametrize("omega", [1.0, 0.5])
+def test_noise_floor_is_the_residual_at_the_fixed_point(omega):
+    """At the fixed point, with sampling noise on the particles' fluxes, an update's
+    residual is what its noise floor (from the window's two halves) says: the median ratio
+    is about 1 for a full and an under-relaxed step; and the floor grows with the noise."""
+    inf = Inflow(0.1, 0.0, mach=1.5)
+    cg = CoupledGas(inf, centres(-50, 100), omega=0.5, tol=1e-6)
+    for _ in range(60):  # the noiseless fixed point first
+        if cg.update(relaxing_particle_fluxes(cg.profile, tau=10.0, max_step=2.5)) < cg.tol:
+            break
+    assert cg.converged
+    cg.omega = omega
+    rng = np.random.default_rng(3)
+    floors, residuals = [], []
+    for k in range(40):
+        true = relaxing_particle_fluxes(cg.profile, tau=10.0, max_step=2.5)
+        a, b = _noisy(true, rng, 1e-3), _noisy(true, rng, 1e-3)
+        floor = cg.noise_floor(a, b)
+        r = cg.update(ParticleFluxes.mean([a, b]))
+        if k >= 8:  # the stored fluxes' average has settled
+            floors.append(floor)
+            residuals.append(r)
+    ratio = np.median(residuals) / np.median(floors)
+    assert 0.6 < ratio < 1.6, ratio
+    true = relaxing_particle_fluxes(cg.profile, tau=10.0, max_step=2.5)
+    louder = cg.noise_floor(_noisy(true, rng, 4e-3), _noisy(true, rng, 4e-3))
+    assert louder > 2.0 * np.median(floors)
+
+
 def test_fixed_point_at_sonic_inflow_holds_the_anchor():
     inf = Inflow(0.1, 0.0, mach=1.0)
     cg = CoupledGas(inf, centres(-50, 60), omega=0.3, tol=1e-3)

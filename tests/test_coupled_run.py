@@ -78,6 +78,10 @@ def test_coupled_run_summary_and_run_file(tmp_path):
     assert summary["gas_model"] == "coupled"
     assert len(summary["gas_residuals"]) == STEPS // INTERVAL
     assert all(np.isfinite(summary["gas_residuals"]))
+    # each update's noise floor, from its window's two halves
+    floors = summary["gas_noise_floors"]
+    assert len(floors) == len(summary["gas_residuals"]) and all(f > 0 for f in floors)
+    assert summary["gas_within_noise"] == (summary["gas_residuals"][-1] < 2.0 * floors[-1])
     assert set(summary["gas_outflow"]) >= {"u_u0", "rho_rho0", "p_p0"}
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["gas_residuals"] == summary["gas_residuals"]
@@ -114,6 +118,7 @@ def test_coupled_resume_is_bitwise(tmp_path):
     assert first["finished"] is False                               # mid-window (samples kept)
     resumed = run_scene(scene, part, resume=True, analyze=False)
     assert resumed["gas_residuals"] == ref["gas_residuals"]
+    assert resumed["gas_noise_floors"] == ref["gas_noise_floors"]
     assert resumed["gas_outflow"] == ref["gas_outflow"]
     a, b = _final(whole), _final(part)
     for k in ("position", "velocity", "phi_v", "pid"):

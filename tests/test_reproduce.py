@@ -210,6 +210,12 @@ def test_coupled_comparison_takes_the_scene_own_frozen_peer(compact, tmp_path):
     assert "frozen: cpl_frozen," in text
     assert "narrower cross-section" not in text  # the peer has the same one
     assert "Not converged: cpl (" in text  # the record has no gas_converged
+    assert "not recorded" in text and "Within the noise" not in text  # nor noise floors
+    rec.update(gas_noise_floors=[0.08], gas_within_noise=True)
+    (records / "cpl.json").write_text(json.dumps(rec))
+    text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
+    assert "Within the noise: cpl (" in text and "Not converged" not in text
+    assert "| 0.1 | 0.08 (within) |" in text
     (stats / "cpl_frozen.json").unlink()
     text = "\n".join(reproduce.coupled_section(records, rel, [paper]))
     assert f"frozen: {meta['name']}," in text

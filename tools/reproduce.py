@@ -388,23 +388,37 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "RUN`); the model and its fixed point are in docs/model.md section 10. The outflow "
          "state is the coupled gas at the last slab centre; the frozen gas jumps straight to "
          "Table III's.", "",
-         "| scene | contact stress | updates (converged) | last residuals | the same of u "
+         "| scene | contact stress | updates (converged) | last residuals | their noise "
+         "floors (within the noise: below twice the floor) | the same of u "
          f"averaged over {SMOOTH_SLABS} slabs | contraction an update (last "
          f"{CONTRACTION_UPDATES}); updates left to the tolerance | the gas's half jump at "
          "the last updates (x, d) | outflow u/u0 | "
          "rho/rho0 | p/p0 | Table III u/u0, rho/rho0, p/p0 | wall time | machine |",
-         "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
     loaded = [(js, json.loads(js.read_text())) for js in recs]
-    open_ = [r.get("scene") for _, r in loaded if not r.get("gas_converged")]
+    open_ = [r.get("scene") for _, r in loaded
+             if not r.get("gas_converged") and not r.get("gas_within_noise")]
+    noisy = [r.get("scene") for _, r in loaded
+             if not r.get("gas_converged") and r.get("gas_within_noise")]
+    notes = []
     if open_:
-        L[-2:-2] = [f"Not converged: {', '.join(open_)} (residual above the scene's "
-                    "tolerance at the last update). Their coupled numbers below are the last "
-                    "update's, with the wave still moving (the half-jump column): the fixed "
-                    "point's state when the run ended, not its limit.", ""]
+        notes += [f"Not converged: {', '.join(open_)} (residual above the scene's tolerance "
+                  "and above twice its noise floor at the last update). Their coupled numbers "
+                  "below are the last update's, with the wave still moving (the half-jump "
+                  "column): the fixed point's state when the run ended, not its limit.", ""]
+    if noisy:
+        notes += [f"Within the noise: {', '.join(noisy)} (residual above the scene's "
+                  "tolerance, but below twice the floor its windows' sampling noise sets: "
+                  "further updates move the gas no more than that noise).", ""]
+    L[-2:-2] = notes
     for js, r in loaded:
         out, t3 = r.get("gas_outflow", {}), r.get("table_iii", {})
         res = ", ".join(_fmt(v, ".2g") for v in r.get("gas_residuals", [])[-3:])
+        floors = r.get("gas_noise_floors")
+        noise = "not recorded" if not floors else ", ".join(
+            _fmt(v, ".2g") for v in floors[-3:]) + (
+            " (within)" if r.get("gas_within_noise") else " (not within)")
         smooth = ", ".join(_fmt(v, ".2g") for v in smoothed_residuals(r)[-3:]) or "-"
         cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
         rate, left = contraction(r.get("gas_residuals", []), _tolerance(js, r))
@@ -414,7 +428,8 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
         d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
                  if out.get(k) and t3.get(k) else "-") for k in ("u_u0", "rho_rho0", "p_p0")}
         L.append(f"| {r.get('scene')} | {cs} | {r.get('gas_updates')} "
-                 f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {smooth} | "
+                 f"({'yes' if r.get('gas_converged') else 'no'}) | {res} | {noise} | "
+                 f"{smooth} | "
                  f"{rate_s} | {xh} | "
                  f"{d['u_u0']} | "
                  f"{d['rho_rho0']} | {d['p_p0']} | {_fmt(t3.get('u_u0'), '.4g')}, "

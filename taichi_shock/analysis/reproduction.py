@@ -191,6 +191,7 @@ def export_run(run_dir: Path, out_dir: Path, machine: str | None = None) -> tupl
 
 
 COUPLED_SUMMARY_KEYS = ("scene", "steps", "gas_model", "gas_residuals", "gas_converged",
+                        "gas_noise_floors", "gas_within_noise",
                         "gas_updates", "gas_anchor_shifts_d", "gas_outflow",
                         "gas_skipped_windows", "wall_s", "arch", "precision", "cpu_threads",
                         "status")

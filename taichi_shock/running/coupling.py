@@ -17,7 +17,11 @@ driving the fixed point of :class:`~taichi_shock.physics.coupled_gas.CoupledGas`
 - at the window's last step the samples are averaged (:meth:`ParticleFluxes.mean`),
   ``CoupledGas.update`` relaxes the stored fluxes and solves the gas, and the new profile is
   uploaded to the kernels' :class:`~taichi_shock.physics.forces.gas.GasTable`; listeners
-  (the run file) are told.
+  (the run file) are told. The two halves of the window's samples, each solved on its own,
+  give the update's noise floor (``CoupledGas.noise_floor``): the residual the sampling
+  noise alone would give. The fixed point is converged when the residual is below
+  ``gas.coupling_tolerance``, and within the noise when it is below :data:`NOISE_FACTOR`
+  times that floor.
 
 The gas starts as the paper's frozen step (:meth:`GasProfile.frozen`), so the first window
 runs in the frozen gas. The observer's state (the fixed point, the window's samples so far,
@@ -43,15 +47,25 @@ from taichi_shock.physics.coupled_gas import (
 )
 from taichi_shock.running.triggers import Periodic
 
+NOISE_FACTOR = 2.0
+"""An update is within the noise when its residual is below NOISE_FACTOR times its noise
+floor (:meth:`~taichi_shock.physics.coupled_gas.CoupledGas.noise_floor`)."""
+
 
 @dataclass(frozen=True)
 class GasUpdate:
-    """One fixed-point update: its number (1, 2, ...), step, residual and anchor shift (d)."""
+    """One fixed-point update: its number (1, 2, ...), step, residual, anchor shift (d) and
+    the residual its window's sampling noise alone would give (NaN: one sample)."""
 
     iteration: int
     step: int
     residual: float
     shift: float
+    noise: float = math.nan
+
+    @property
+    def within_noise(self) -> bool:
+        return bool(self.residual < NOISE_FACTOR * self.noise)
 
 
 class GasCoupling:
@@ -140,15 +154,20 @@ class GasCoupling:
         """Average the window's samples; when they are steady (:meth:`mass_flux_deviation`
         within ``gas.coupling_steady_tolerance``) update the fixed point, upload and tell
         listeners and return the residual; else record the window as skipped (None)."""
-        fluxes = ParticleFluxes.mean(self.samples)
-        self.samples = []
+        samples, self.samples = self.samples, []
+        fluxes = ParticleFluxes.mean(samples)
         dev = self.mass_flux_deviation(fluxes)
         if self.steady_tolerance < 1.0 and dev > self.steady_tolerance:
             self.skipped.append((int(step), dev))
             return None
+        h = len(samples) // 2
+        noise = (self.fixed_point.noise_floor(ParticleFluxes.mean(samples[:h]),
+                                              ParticleFluxes.mean(samples[h:]))
+                 if h > 0 else math.nan)
         r = self.fixed_point.update(fluxes)
         shift = self.fixed_point.shifts[-1] if self.fixed_point.shifts else 0.0
-        self.updates.append(GasUpdate(len(self.updates) + 1, int(step), float(r), float(shift)))
+        self.updates.append(GasUpdate(len(self.updates) + 1, int(step), float(r), float(shift),
+                                      float(noise)))
         if self.table is not None:
             self.table.upload(self.profile)
         for fn in self.listeners:
@@ -165,6 +184,8 @@ class GasCoupling:
             "gas_updates": len(self.updates),
             "gas_interval_steps": self.interval,
             "gas_anchor_shifts_d": [u.shift for u in self.updates],
+            "gas_noise_floors": [_or_none(u.noise) for u in self.updates],
+            "gas_within_noise": bool(self.updates) and self.updates[-1].within_noise,
             "gas_outflow": {"u_u0": out["u_u0"], "rho_rho0": out["rho_rho0"],
                             "p_p0": out["p_p0"], "T_T0": out["T_T0"], "x": out["x"]},
             "gas_choked_slabs": int(np.count_nonzero(self.profile.choked)),
@@ -176,7 +197,8 @@ class GasCoupling:
     def state_dict(self) -> dict:
         return {"fixed_point": self.fixed_point.to_dict(),
                 "samples": [s.to_dict() for s in self.samples],
-                "updates": [[u.iteration, u.step, u.residual, u.shift] for u in self.updates],
+                "updates": [[u.iteration, u.step, u.residual, u.shift, _or_none(u.noise)]
+                            for u in self.updates],
                 "skipped": [[s, d] for s, d in self.skipped],
                 "interval": self.interval}
 
@@ -186,11 +208,17 @@ class GasCoupling:
                              f"this scene's {self.interval}")
         self.fixed_point = CoupledGas.from_dict(d["fixed_point"])
         self.samples = [ParticleFluxes.from_dict(s) for s in d["samples"]]
-        self.updates = [GasUpdate(int(i), int(s), float(r), float(sh))
-                        for i, s, r, sh in d["updates"]]
+        self.updates = [GasUpdate(int(u[0]), int(u[1]), float(u[2]), float(u[3]),
+                                  math.nan if len(u) < 5 or u[4] is None else float(u[4]))
+                        for u in d["updates"]]  # checkpoints before the noise floor: NaN
         self.skipped = [(int(s), float(dv)) for s, dv in d.get("skipped", [])]
         if self.table is not None:
             self.table.upload(self.profile)
 
 
-__all__ = ["GasCoupling", "GasUpdate"]
+def _or_none(v: float) -> float | None:
+    """JSON has no NaN: None instead."""
+    return None if math.isnan(v) else float(v)
+
+
+__all__ = ["GasCoupling", "GasUpdate", "NOISE_FACTOR"]

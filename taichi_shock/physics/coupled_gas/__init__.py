@@ -109,7 +109,8 @@ relaxes the stored fluxes F <- F + omega (F_new - F) (omega = 0.5 by default; th
 takes F_new), solves the gas from F (so the stored gas conserves the stored fluxes exactly),
 anchors the wave, and returns the residual r = max_j |u_j^new - u_j^old| / |u_j^old| over slab
 centres (including the anchor shift). Converged when r < tol (1e-4 by default; a particle run
-with statistical noise needs tol above its noise, e.g. 1e-3).
+with statistical noise needs tol above its noise, e.g. 1e-3). ``noise_floor`` gives the
+residual that sampling noise alone sets, from two independent halves of a window's fluxes.
 
 Anchor (M_g0 = 1 only, ``anchor="half_jump"``): the x where the gas has made half its velocity
 jump, u = u0 + 0.5 (u_out - u0), is found by linear interpolation; gas and stored fluxes are

@@ -66,6 +66,37 @@ class CoupledGas:
     def _half_jump_x(self, prof: GasProfile) -> float | None:
         return jump_point(prof.x, prof.u, self.inflow.u0, self.anchor_fraction)
 
+    def _anchored(self, fluxes: ParticleFluxes) -> tuple[ParticleFluxes, GasProfile, float]:
+        """(fluxes, their gas, the anchor shift): solved, then shifted so that the anchor
+        point is at x = 0 (at M_g0 = 1) and solved again."""
+        prof = self._solve(fluxes)
+        shift = 0.0
+        if self.anchor == "half_jump":
+            xh = self._half_jump_x(prof)
+            if xh is not None and abs(xh) > 1e-12:
+                shift = xh
+                fluxes = fluxes.shifted(shift, self.inflow)
+                prof = self._solve(fluxes)
+        return fluxes, prof, shift
+
+    def noise_floor(self, first: ParticleFluxes, second: ParticleFluxes) -> float:
+        """The residual that the particles' sampling noise alone gives an update, from the
+        two halves of one window's samples (``first``, ``second``).
+
+        Each half's gas is solved and anchored as an update's; d = max_j |u_j^a - u_j^b| /
+        |u_j^b| estimates the spread of a half window's gas, so a whole window's is about
+        d / 2 and an update's residual at the fixed point about omega sqrt(2 / (2 - omega))
+        d / 2 (the new window's noise against the stored fluxes', which average
+        omega / (2 - omega) as many windows). A drift of the gas within the window adds to
+        d as it adds to the residual."""
+        if self.mass_consistent:
+            first = first.mass_consistent(self.inflow)
+            second = second.mass_consistent(self.inflow)
+        ua, ub = self._anchored(first)[1].u, self._anchored(second)[1].u
+        d = float(np.max(np.abs(ua - ub) / np.abs(ub)))
+        w = self.omega
+        return w * np.sqrt(2.0 / (2.0 - w)) * 0.5 * d
+
     def update(self, particle_fluxes: ParticleFluxes) -> float:
         """One under-relaxed step with the particles' slab fluxes; returns the residual."""
         if not self.coupled:
@@ -78,14 +109,7 @@ class CoupledGas:
             particle_fluxes = particle_fluxes.mass_consistent(self.inflow)
         stored = (particle_fluxes if self.fluxes is None
                   else self.fluxes.blend(particle_fluxes, self.omega))
-        prof = self._solve(stored)
-        shift = 0.0
-        if self.anchor == "half_jump":
-            xh = self._half_jump_x(prof)
-            if xh is not None and abs(xh) > 1e-12:
-                shift = xh
-                stored = stored.shifted(shift, self.inflow)
-                prof = self._solve(stored)
+        stored, prof, shift = self._anchored(stored)
         old = self.profile.u
         r = float(np.max(np.abs(prof.u - old) / np.abs(old)))
         self.fluxes, self.profile = stored, prof
