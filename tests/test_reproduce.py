@@ -13,6 +13,7 @@ import pytest
 
 from taichi_shock.analysis import reproduction as rp
 from taichi_shock.analysis.averages import Slabs
+from taichi_shock.analysis.run_analysis import RunFileError
 from taichi_shock.analysis.temperature import granular_temperature, paper_temperature
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,8 +58,20 @@ def compact(tmp_path_factory):
     ts.run_scene(scene, run, arch="cpu", progress=False, analyze=False)
     data = d / "data"
     npz, js = rp.export_run(run, data, machine="2 CPUs, 1 thread, alone")
+    rp.export_run(run, d / "late", from_step=120)  # the last three samples only
+    with pytest.raises(RunFileError, match="no samples at or after step 201"):
+        rp.export_run(run, d / "none", from_step=201)
     shutil.rmtree(run)
     return data, npz, js
+
+
+def test_export_from_a_step_takes_the_later_samples(compact):
+    data, _, js = compact
+    full, late = rp.load_compact(js), rp.load_compact(data.parent / "late" / js.name)
+    assert full.meta["samples"] == 5 and full.meta["samples_from_step"] == 40
+    assert late.meta["samples"] == 3 and late.meta["samples_from_step"] == 120
+    assert late["phi_plane"].shape[0] == 3
+    np.testing.assert_array_equal(late["phi_plane"], full["phi_plane"][2:])
 
 
 def test_export_is_compact_and_complete(compact):

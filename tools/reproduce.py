@@ -53,7 +53,8 @@ def cmd_export(args) -> int:
     rc = 0
     for run in args.runs:
         try:
-            npz, js = rp.export_run(Path(run), Path(args.data), machine=args.machine)
+            npz, js = rp.export_run(Path(run), Path(args.data), machine=args.machine,
+                                    from_step=args.from_step)
         except (OSError, ValueError, KeyError) as exc:
             print(f"{run}: {exc}", file=sys.stderr)
             rc = 1
@@ -68,7 +69,7 @@ def cmd_export_coupled(args) -> int:
     for run in args.runs:
         try:
             js, png = rp.export_coupled(Path(run), Path(args.data), command=args.command,
-                                         machine=args.machine)
+                                         machine=args.machine, from_step=args.from_step)
         except (OSError, ValueError, KeyError) as exc:
             print(f"{run}: {exc}", file=sys.stderr)
             rc = 1
@@ -631,6 +632,9 @@ def main(argv=None) -> int:
     p.add_argument("--command", help="the command that made the runs, kept in the record")
     p.set_defaults(func=cmd_export_coupled)
     for p in sub.choices["export"], sub.choices["export-coupled"]:
+        p.add_argument("--from-step", type=int, metavar="STEP",
+                       help="statistics from the samples at STEP and after only (e.g. the "
+                            "last flow-throughs of a coupled run whose gas still converged)")
         p.add_argument("--machine", help="how the runs were made (CPUs, threads, what else "
                        "ran), kept in the record instead of the platform string")
     for name, func, hlp in (("figures", cmd_figures, "every figure and numbers.json"),

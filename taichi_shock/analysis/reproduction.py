@@ -69,9 +69,10 @@ def size_of(width_d: float) -> str:
 # export
 
 
-def compact_statistics(run_dir: Path) -> tuple[dict, dict]:
+def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dict, dict]:
     """(arrays, scalars) of one run folder, from its ``/samples`` (the analysis of
-    ``taichi-shock analyze``, plus the paper's temperature and the x-z slice)."""
+    ``taichi-shock analyze``, plus the paper's temperature and the x-z slice); ``from_step``:
+    only the samples at that step and after (``samples_from_step`` in the scalars)."""
     import h5py
 
     from taichi_shock.analysis.averages import Slabs
@@ -83,6 +84,8 @@ def compact_statistics(run_dir: Path) -> tuple[dict, dict]:
     run_dir = Path(run_dir)
     path = run_dir / "run.h5"
     s = read_samples(path)
+    if from_step is not None:
+        s = s.since(from_step)
     st = compute_statistics(s)
     a = dict(st.pop("attrs"))
     arrays = {k: np.asarray(st[k], dtype=np.float64) for k in PROFILE_KEYS}
@@ -137,6 +140,7 @@ def compact_statistics(run_dir: Path) -> tuple[dict, dict]:
         "u1": float(shock.get("gas_u1", shock.get("ue_u0", math.nan))),
         "x_in": s.x_in, "x_out": s.x_out, "width_d": s.width,
         "samples": int(s.n_samples), "particle_rows": int(len(s.phi_v)),
+        "samples_from_step": int(s.step[0]),
         "slice_step": int(s.step[-1]), "slice_time": float(s.time[-1]),
         "statistics": {k: _plain(v) for k, v in a.items()},
         "T_paper_peak": tpk, "T_paper_x_peak": xpk,
@@ -173,11 +177,12 @@ def _plain(v):
     return v
 
 
-def export_run(run_dir: Path, out_dir: Path, machine: str | None = None) -> tuple[Path, Path]:
+def export_run(run_dir: Path, out_dir: Path, machine: str | None = None,
+               from_step: int | None = None) -> tuple[Path, Path]:
     """Write ``<name>.npz`` and ``<name>.json`` of one run folder into ``out_dir``;
     ``machine``: how the run was made (CPUs, threads, what else ran), kept in place of the
-    platform string the folder gives."""
-    arrays, meta = compact_statistics(Path(run_dir))
+    platform string the folder gives; ``from_step`` as in :func:`compact_statistics`."""
+    arrays, meta = compact_statistics(Path(run_dir), from_step=from_step)
     if machine:
         meta["machine"] = machine
     out = Path(out_dir)
@@ -198,14 +203,16 @@ COUPLED_SUMMARY_KEYS = ("scene", "steps", "gas_model", "gas_residuals", "gas_con
 
 
 def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None,
-                   machine: str | None = None) -> tuple[Path, Path | None]:
+                   machine: str | None = None,
+                   from_step: int | None = None) -> tuple[Path, Path | None]:
     """The compact record of a coupled-gas run (``docs/reproduction/coupled/``):
     ``<name>.json`` with the summary's gas results, the scene's Table III state, the
     contact-stress switch and every update's u, rho, p on the slabs (``/gas`` of
     ``run.h5``); the particles' compact statistics in ``stats/<name>.npz`` and ``.json``
     (:func:`export_run`: the frozen-against-coupled comparison is drawn from them); and a
     copy of the run's ``gas_profiles.png`` as ``<name>_gas_profiles.png`` when ``analyze``
-    drew it; ``machine`` as in :func:`export_run`. Returns (json, png or None)."""
+    drew it; ``machine`` and ``from_step`` (the particle statistics' first sample) as in
+    :func:`export_run`. Returns (json, png or None)."""
     import shutil
 
     from taichi_shock.io.run_reader import read_run
@@ -221,7 +228,7 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None,
     gas = read_run(run_dir, snapshots="none", samples=False).gas
     rec = {k: summary[k] for k in COUPLED_SUMMARY_KEYS if k in summary}
     out = Path(out_dir)
-    export_run(run_dir, out / "stats", machine=machine)
+    export_run(run_dir, out / "stats", machine=machine, from_step=from_step)
     rec.update({
         "statistics": f"stats/{scene.name}.json",
         "machine": (machine or summary.get("machine")

@@ -67,6 +67,19 @@ class Samples:
     def n_samples(self) -> int:
         return len(self.offset) - 1
 
+    def since(self, step: int) -> Samples:
+        """The samples at ``step`` and after (a run whose state still changed early in its
+        sampling, e.g. a coupled gas converging)."""
+        k = int(np.searchsorted(self.step, step, side="left"))
+        if k >= self.n_samples:
+            raise RunFileError(f"no samples at or after step {step} (the last is at step "
+                               f"{int(self.step[-1]) if self.n_samples else None})")
+        lo = int(self.offset[k])
+        return Samples(step=self.step[k:], time=self.time[k:], offset=self.offset[k:] - lo,
+                       position=self.position[lo:], velocity=self.velocity[lo:],
+                       phi_v=self.phi_v[lo:], x_in=self.x_in, x_out=self.x_out,
+                       width=self.width, phi0=self.phi0, attrs=dict(self.attrs))
+
 
 def read_samples(path: Path) -> Samples:
     """The ``/samples`` group and the domain of a run file."""
