@@ -208,3 +208,20 @@ def test_length_change_only_lets_the_run_length_grow(tmp_path):
     assert length_change(base, scene(SCENE.replace("seed = 7", "seed = 8"))) is None
     assert length_change(base, scene(SCENE.replace("seed = 7", "seed = 8").replace(
         steps, f"steps = {STEPS + 1}"))) is None
+
+
+def test_a_folder_whose_scene_is_no_longer_valid(tmp_path):
+    """An older folder's scene.toml that no longer validates: finished, it is reported
+    complete; unfinished, it is not resumed, and the error names the file."""
+    from taichi_shock.running.runner import RunFolderError, run_scene, write_marker
+    from taichi_shock.running.scene import loads_scene
+
+    scene = loads_scene(SCENE)
+    run = tmp_path / "old"
+    run.mkdir()
+    write_marker(run, scene)
+    (run / "scene.toml").write_text("[numerics]\nno_such_key = 1\n")
+    with pytest.raises(RunFolderError, match="scene.toml is not a valid scene any more"):
+        run_scene(scene, run, resume=True)
+    (run / "summary.json").write_text(json.dumps({"status": "finished", "steps": 5}))
+    assert run_scene(scene, run, resume=True)["already_complete"] is True

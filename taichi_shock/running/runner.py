@@ -264,7 +264,7 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
     scene_file = out / "scene.toml"
     extending = False  # resuming with a longer run length than the folder's scene
     if resuming:
-        saved = load_scene(scene_file) if scene_file.exists() else None
+        saved, bad = _saved_scene(scene_file)
         change = None if saved is None else length_change(saved, scene)
         if (out / "summary.json").exists():
             summary = json.loads((out / "summary.json").read_text())
@@ -276,6 +276,8 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
             if change != "longer":
                 summary["already_complete"] = True
                 return summary
+        elif bad:
+            raise RunFolderError(f"--resume: {scene_file} is not a valid scene any more: {bad}")
         elif saved is not None and change not in ("same", "longer"):
             raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})"
                                  if change is None else f"--resume: {change}")
@@ -473,6 +475,16 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                   f"{out}'", file=sys.stderr)
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     return summary
+
+
+def _saved_scene(path: Path) -> tuple[Scene | None, str | None]:
+    """(a run folder's ``scene.toml``, None), (None, None) when it is missing, (None, why)
+    when it is no longer valid (a folder of an older version: a finished one is still
+    reported complete, an unfinished one is not resumed)."""
+    try:
+        return (load_scene(path) if path.exists() else None), None
+    except SceneError as exc:
+        return None, "; ".join(exc.problems) or str(exc)
 
 
 LENGTH_KEYS = ("steps", "flow_throughs")
