@@ -200,8 +200,8 @@ def test_length_change_only_lets_the_run_length_grow(tmp_path):
     steps = f"steps = {STEPS}"
     assert length_change(base, scene(SCENE)) == "same"
     assert length_change(base, scene(SCENE.replace(steps, f"steps = {STEPS + 1}"))) == "longer"
-    assert f"shorter than the run's {STEPS}" in length_change(
-        base, scene(SCENE.replace(steps, f"steps = {STEPS - 1}")))
+    assert length_change(base, scene(SCENE.replace(steps, f"steps = {STEPS - 1}"))) == \
+        "shorter"
     assert f"numerics.steps = {STEPS}" in length_change(
         base, scene(SCENE.replace(steps, "flow_throughs = 9.0")))
     # any other key: another scene, whatever the length
@@ -225,3 +225,22 @@ def test_a_folder_whose_scene_is_no_longer_valid(tmp_path):
         run_scene(scene, run, resume=True)
     (run / "summary.json").write_text(json.dumps({"status": "finished", "steps": 5}))
     assert run_scene(scene, run, resume=True)["already_complete"] is True
+
+
+def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
+    """Resumed with a shorter length than its scene's, a stopped run ends there, unless it
+    has passed it."""
+    from taichi_shock.running.runner import RunFolderError, run_scene
+    from taichi_shock.running.scene import loads_scene
+
+    scene = loads_scene(SCENE)
+    run = tmp_path / "run"
+    first = run_scene(scene, run, analyze=False, progress=False, stop_after=130)
+    assert first["finished"] is False  # its last checkpoint: step 120
+    with pytest.raises(RunFolderError, match="at step 120 already, past the 100 steps"):
+        run_scene(loads_scene(SCENE.replace(f"steps = {STEPS}", "steps = 100")), run,
+                  resume=True, analyze=False, progress=False)
+    shorter = loads_scene(SCENE.replace(f"steps = {STEPS}", "steps = 200"))
+    done = run_scene(shorter, run, resume=True, analyze=False, progress=False)
+    assert done["status"] == "finished" and done["steps"] == 200
+    assert load_scene(run / "scene.toml").numerics.steps == 200

@@ -278,10 +278,10 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                 return summary
         elif bad:
             raise RunFolderError(f"--resume: {scene_file} is not a valid scene any more: {bad}")
-        elif saved is not None and change not in ("same", "longer"):
+        elif saved is not None and change not in ("same", "longer", "shorter"):
             raise RunFolderError(f"--resume: {out} was run with another scene ({scene_file})"
                                  if change is None else f"--resume: {change}")
-        extending = change == "longer"
+        extending = change in ("longer", "shorter")  # the folder's scene is rewritten
     else:
         try:
             write_marker(out, scene)
@@ -329,14 +329,18 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
             # saved inside the checkpoint step, before that step's record(): redo it
             monitor = StationarityMonitor.from_state_dict(meta["warmup"])
             monitor.record(sim.step_count, sim.ledger.active)
+        if sim.step_count > total:
+            _close_quietly(writer)
+            raise RunFolderError(f"--resume: the run in {out} is at step {sim.step_count} "
+                                 f"already, past the {total} steps asked for")
         writer.truncate_after(sim.step_count, expected=meta.get("run_file"))
         truncate_outputs(out, sim.step_count)
-        if extending:  # the folder now holds the longer run: its scene, no summary yet
+        if extending:  # the folder now holds the new length's run: its scene, no summary yet
             writer.set_scene(scene)
             atomic_write_text(scene_file, scene.to_toml())
             (out / "summary.json").unlink(missing_ok=True)
-            print(f"taichi-shock run: extending the run in {out} from step "
-                  f"{sim.step_count} to {total}", file=sys.stderr)
+            print(f"taichi-shock run: {'extending' if change == 'longer' else 'ending'} "
+                  f"the run in {out} from step {sim.step_count} to {total}", file=sys.stderr)
 
     o = scene.output
     stats_every = o.stats_interval
@@ -493,9 +497,10 @@ LENGTH_KEYS = ("steps", "flow_throughs")
 
 def length_change(saved: Scene, scene: Scene) -> str | None:
     """How ``scene`` differs from the run folder's ``saved`` scene: ``"same"``, ``"longer"``
-    (only the run length, ``numerics.steps`` or ``numerics.flow_throughs``, is larger: a
-    resume extends the run), a sentence saying why the length cannot change that way, or
-    None (other keys differ)."""
+    or ``"shorter"`` (only the run length, ``numerics.steps`` or ``numerics.flow_throughs``,
+    differs: a resume extends a finished run, and ends an unfinished one at the new length if
+    it has not passed it), a sentence saying why the length cannot change that way, or None
+    (other keys differ)."""
     a, b = saved.to_dict(), scene.to_dict()
     na, nb = a["numerics"], b["numerics"]
     if a == b:
@@ -511,10 +516,7 @@ def length_change(saved: Scene, scene: Scene) -> str | None:
         own = "steps" if na["steps"] is not None else "flow_throughs"
         return (f"the run's length is numerics.{own} = {na[own]}; lengthen it with that "
                 "key, not the other")
-    if new < old:
-        return (f"numerics.{key} = {new} is shorter than the run's {old}; a run can be "
-                "lengthened, not shortened")
-    return "longer"
+    return "longer" if new > old else "shorter"
 
 
 def write_gas_profile(writer, coupling, step: int) -> None:
