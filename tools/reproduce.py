@@ -423,7 +423,9 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
         smooth = ", ".join(_fmt(v, ".2g") for v in smoothed_residuals(r)[-3:]) or "-"
         cs = {True: "yes", False: "no"}.get(r.get("contact_stress"), "no (not measured)")
         rate, left = contraction(r.get("gas_residuals", []), _tolerance(js, r))
-        rate_s = "-" if rate is None else f"{rate:.2f}; " + ("-" if left is None else str(left))
+        rate_s = "-" if rate is None else f"{rate:.2f}; " + (
+            "none: at the noise floor" if r.get("gas_within_noise")
+            else "-" if left is None else str(left))
         xh = ", ".join(_fmt(v, ".1f") for v in half_jump_positions(r)[-3:]) or "-"
 
         d = {k: (f"{_fmt(out[k], '.3g')} ({100 * (out[k] / t3[k] - 1):+.1f} %)"
