@@ -81,7 +81,8 @@ def test_coupled_run_summary_and_run_file(tmp_path):
     # each update's noise floor, from its window's two halves
     floors = summary["gas_noise_floors"]
     assert len(floors) == len(summary["gas_residuals"]) and all(f > 0 for f in floors)
-    assert summary["gas_within_noise"] == (summary["gas_residuals"][-1] < 2.0 * floors[-1])
+    r3, f3 = summary["gas_residuals"][-3:], floors[-3:]
+    assert summary["gas_within_noise"] == bool(np.median(r3) < 2.0 * np.median(f3))
     assert set(summary["gas_outflow"]) >= {"u_u0", "rho_rho0", "p_p0"}
     on_disk = json.loads((out / "summary.json").read_text())
     assert on_disk["gas_residuals"] == summary["gas_residuals"]
@@ -251,3 +252,18 @@ def test_unsteady_windows_do_not_update_the_gas():
     c2 = GasCoupling(sc, nondimensionalize(sc))
     c2.load_state_dict(c.state_dict())
     assert c2.skipped == c.skipped and len(c2.updates) == 1
+
+
+def test_within_noise_takes_the_medians_of_the_last_updates():
+    from taichi_shock.running.coupling import GasUpdate, within_noise
+
+    def ups(pairs):
+        return [GasUpdate(i + 1, 10 * i, r, 0.0, f) for i, (r, f) in enumerate(pairs)]
+
+    assert not within_noise([])
+    assert within_noise(ups([(0.5, 0.01), (0.003, 0.002), (0.002, 0.004), (0.01, 0.001)]))
+    # one large residual among the last three does not decide, two do
+    assert not within_noise(ups([(0.01, 0.002), (0.003, 0.002), (0.01, 0.002)]))
+    # updates without a recorded floor (older checkpoints) cannot be within it
+    assert not within_noise(ups([(0.001, float("nan")), (0.001, 0.01), (0.001, 0.01)]))
+    assert within_noise(ups([(0.001, 0.01)]))  # a single update, against its own floor

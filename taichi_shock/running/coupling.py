@@ -20,8 +20,8 @@ driving the fixed point of :class:`~taichi_shock.physics.coupled_gas.CoupledGas`
   (the run file) are told. The two halves of the window's samples, each solved on its own,
   give the update's noise floor (``CoupledGas.noise_floor``): the residual the sampling
   noise alone would give. The fixed point is converged when the residual is below
-  ``gas.coupling_tolerance``, and within the noise when it is below :data:`NOISE_FACTOR`
-  times that floor.
+  ``gas.coupling_tolerance``, and within the noise when the last updates' residuals are
+  below :data:`NOISE_FACTOR` times their floors (:func:`within_noise`).
 
 The gas starts as the paper's frozen step (:meth:`GasProfile.frozen`), so the first window
 runs in the frozen gas. The observer's state (the fixed point, the window's samples so far,
@@ -48,8 +48,20 @@ from taichi_shock.physics.coupled_gas import (
 from taichi_shock.running.triggers import Periodic
 
 NOISE_FACTOR = 2.0
-"""An update is within the noise when its residual is below NOISE_FACTOR times its noise
-floor (:meth:`~taichi_shock.physics.coupled_gas.CoupledGas.noise_floor`)."""
+NOISE_UPDATES = 3
+"""The fixed point is within the noise when the median residual of its last NOISE_UPDATES
+updates is below NOISE_FACTOR times their median noise floor
+(:meth:`~taichi_shock.physics.coupled_gas.CoupledGas.noise_floor`; medians, because one
+floor is the largest of the slabs' differences and scatters by 2-5x from window to window)."""
+
+
+def within_noise(updates) -> bool:
+    """:data:`NOISE_UPDATES`: the last updates' residuals against their noise floors."""
+    last = [u for u in updates[-NOISE_UPDATES:] if not math.isnan(u.noise)]
+    if not updates or len(last) < min(NOISE_UPDATES, len(updates)):
+        return False
+    return bool(np.median([u.residual for u in last])
+                < NOISE_FACTOR * np.median([u.noise for u in last]))
 
 
 @dataclass(frozen=True)
@@ -62,10 +74,6 @@ class GasUpdate:
     residual: float
     shift: float
     noise: float = math.nan
-
-    @property
-    def within_noise(self) -> bool:
-        return bool(self.residual < NOISE_FACTOR * self.noise)
 
 
 class GasCoupling:
@@ -185,7 +193,7 @@ class GasCoupling:
             "gas_interval_steps": self.interval,
             "gas_anchor_shifts_d": [u.shift for u in self.updates],
             "gas_noise_floors": [_or_none(u.noise) for u in self.updates],
-            "gas_within_noise": bool(self.updates) and self.updates[-1].within_noise,
+            "gas_within_noise": within_noise(self.updates),
             "gas_outflow": {"u_u0": out["u_u0"], "rho_rho0": out["rho_rho0"],
                             "p_p0": out["p_p0"], "T_T0": out["T_T0"], "x": out["x"]},
             "gas_choked_slabs": int(np.count_nonzero(self.profile.choked)),
@@ -221,4 +229,4 @@ def _or_none(v: float) -> float | None:
     return None if math.isnan(v) else float(v)
 
 
-__all__ = ["GasCoupling", "GasUpdate", "NOISE_FACTOR"]
+__all__ = ["GasCoupling", "GasUpdate", "NOISE_FACTOR", "NOISE_UPDATES", "within_noise"]
