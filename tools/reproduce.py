@@ -355,6 +355,10 @@ CONTRACTION_UPDATES = 6
 """Updates the fixed point's contraction is fitted over (:func:`contraction`)."""
 
 
+STALLED_RATE = 0.97
+"""A record whose residuals contract by this or more an update has stalled."""
+
+
 def contraction(residuals, tol: float, last: int = CONTRACTION_UPDATES):
     """(rate, updates left): the residuals' geometric rate an update over the ``last``
     updates (a least-squares line through log r; the first update, from the frozen gas, left
@@ -398,11 +402,24 @@ def coupled_section(records: Path, rel, runs=()) -> list[str]:
          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     figs = []
     loaded = [(js, json.loads(js.read_text())) for js in recs]
-    open_ = [r.get("scene") for _, r in loaded
-             if not r.get("gas_converged") and not r.get("gas_within_noise")]
+    def stalled(js, r):  # the residuals no longer fall
+        rate = contraction(r.get("gas_residuals", []), _tolerance(js, r))[0]
+        return rate is not None and rate >= STALLED_RATE
+
+    unsettled = [(js, r) for js, r in loaded
+                 if not r.get("gas_converged") and not r.get("gas_within_noise")]
+    stuck = [r.get("scene") for js, r in unsettled if stalled(js, r)]
+    open_ = [r.get("scene") for js, r in unsettled if not stalled(js, r)]
     noisy = [r.get("scene") for _, r in loaded
              if not r.get("gas_converged") and r.get("gas_within_noise")]
     notes = []
+    if stuck:
+        notes += [f"Stalled: {', '.join(stuck)} (residuals above the tolerance and above twice "
+                  f"their noise floors that no longer fall: contraction >= {STALLED_RATE} an "
+                  f"update over the last {CONTRACTION_UPDATES}). Their level is the update-to-"
+                  "update scatter of the fixed point at this window length; the half-window "
+                  "floor underestimates it where the particles' fluxes stay correlated for "
+                  "longer than half a window (docs/model.md section 10).", ""]
     if open_:
         notes += [f"Not converged: {', '.join(open_)} (residual above the scene's tolerance "
                   "and above twice its noise floor at the last update). Their coupled numbers "
