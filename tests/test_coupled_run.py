@@ -255,15 +255,16 @@ def test_unsteady_windows_do_not_update_the_gas():
 
 
 def test_within_noise_takes_the_medians_of_the_last_updates():
-    from taichi_shock.running.coupling import GasUpdate, within_noise
+    from taichi_shock.running.coupling import within_noise
 
     def ups(pairs):
-        return [GasUpdate(i + 1, 10 * i, r, 0.0, f) for i, (r, f) in enumerate(pairs)]
+        return [r for r, _ in pairs], [f for _, f in pairs]
 
-    assert not within_noise([])
-    assert within_noise(ups([(0.5, 0.01), (0.003, 0.002), (0.002, 0.004), (0.01, 0.001)]))
+    assert not within_noise([], [])
+    assert within_noise(*ups([(0.5, 0.01), (0.003, 0.002), (0.002, 0.004), (0.01, 0.001)]))
     # one large residual among the last three does not decide, two do
-    assert not within_noise(ups([(0.01, 0.002), (0.003, 0.002), (0.01, 0.002)]))
+    assert not within_noise(*ups([(0.01, 0.002), (0.003, 0.002), (0.01, 0.002)]))
     # updates without a recorded floor (older checkpoints) cannot be within it
-    assert not within_noise(ups([(0.001, float("nan")), (0.001, 0.01), (0.001, 0.01)]))
-    assert within_noise(ups([(0.001, 0.01)]))  # a single update, against its own floor
+    assert not within_noise(*ups([(0.001, float("nan")), (0.001, 0.01), (0.001, 0.01)]))
+    assert not within_noise(*ups([(0.001, None), (0.001, 0.01), (0.001, 0.01)]))  # a record's
+    assert within_noise(*ups([(0.001, 0.01)]))  # a single update, against its own floor

@@ -228,12 +228,9 @@ def export_coupled(run_dir: Path, out_dir: Path, command: str | None = None,
     gas = read_run(run_dir, snapshots="none", samples=False).gas
     rec = {k: summary[k] for k in COUPLED_SUMMARY_KEYS if k in summary}
     if rec.get("gas_noise_floors"):  # the present criterion, whatever code made the run
-        from taichi_shock.running.coupling import GasUpdate, within_noise
+        from taichi_shock.running.coupling import within_noise
 
-        pairs = zip(rec["gas_residuals"], rec["gas_noise_floors"], strict=True)
-        rec["gas_within_noise"] = within_noise([
-            GasUpdate(i + 1, 0, r, 0.0, math.nan if f is None else f)
-            for i, (r, f) in enumerate(pairs)])
+        rec["gas_within_noise"] = within_noise(rec["gas_residuals"], rec["gas_noise_floors"])
     out = Path(out_dir)
     export_run(run_dir, out / "stats", machine=machine, from_step=from_step)
     rec.update({

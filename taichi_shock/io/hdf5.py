@@ -207,9 +207,10 @@ class HDF5Writer:
         g.attrs["source_text"] = getattr(scene, "source_text", "") or ""
         for table, values in scene.to_dict().items():
             for k, v in values.items():
-                if v is None and f"{table}.{k}" in g.attrs:
+                if v is not None:
+                    g.attrs[f"{table}.{k}"] = _attr_value(v)
+                elif f"{table}.{k}" in g.attrs:  # a key unset since (a rewritten header)
                     del g.attrs[f"{table}.{k}"]
-            _set_attrs(g, {f"{table}.{k}": v for k, v in values.items()})
 
     def set_scene(self, scene: Any) -> None:
         """Replace the header's scene (a resumed run made longer: only its length differs)."""

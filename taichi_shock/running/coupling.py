@@ -55,13 +55,13 @@ updates is below NOISE_FACTOR times their median noise floor
 floor is the largest of the slabs' differences and scatters by 2-5x from window to window)."""
 
 
-def within_noise(updates) -> bool:
-    """:data:`NOISE_UPDATES`: the last updates' residuals against their noise floors."""
-    last = [u for u in updates[-NOISE_UPDATES:] if not math.isnan(u.noise)]
-    if not updates or len(last) < min(NOISE_UPDATES, len(updates)):
+def within_noise(residuals, floors) -> bool:
+    """:data:`NOISE_UPDATES`: the last updates' residuals against their noise floors (a
+    floor None or NaN: not recorded, so not within it)."""
+    last = list(zip(residuals, floors, strict=True))[-NOISE_UPDATES:]
+    if not last or any(f is None or math.isnan(f) for _, f in last):
         return False
-    return bool(np.median([u.residual for u in last])
-                < NOISE_FACTOR * np.median([u.noise for u in last]))
+    return bool(np.median([r for r, _ in last]) < NOISE_FACTOR * np.median([f for _, f in last]))
 
 
 @dataclass(frozen=True)
@@ -193,7 +193,7 @@ class GasCoupling:
             "gas_interval_steps": self.interval,
             "gas_anchor_shifts_d": [u.shift for u in self.updates],
             "gas_noise_floors": [_or_none(u.noise) for u in self.updates],
-            "gas_within_noise": within_noise(self.updates),
+            "gas_within_noise": within_noise(self.residuals, [u.noise for u in self.updates]),
             "gas_outflow": {"u_u0": out["u_u0"], "rho_rho0": out["rho_rho0"],
                             "p_p0": out["p_p0"], "T_T0": out["T_T0"], "x": out["x"]},
             "gas_choked_slabs": int(np.count_nonzero(self.profile.choked)),
