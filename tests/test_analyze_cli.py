@@ -130,6 +130,41 @@ def test_statistics_recover_the_synthetic_truth(analysed):
     assert 0.0 < attrs["ks_upstream"] < 1.0
 
 
+def test_statistics_block_by_block_equal_one_block(analysed):
+    """A run of 10^8 sampled rows is analysed a block of whole samples at a time: blocks of
+    one sample (and of one row, which still hold a whole sample each) give the statistics of
+    the whole file read at once, to rounding; so does a later part of the samples read from
+    the middle of the file."""
+    from taichi_shock.analysis.run_analysis import compute_statistics, read_samples
+
+    run, off, _ = analysed
+    s = read_samples(run / "run.h5")
+    assert s.n_rows == off[-1] and s.n_samples == L_SAMPLES
+    whole = compute_statistics(s, max_rows=10**9)
+    for rows in (1, int(off[2] - off[1]) + 1):
+        blocks = list(s.blocks(rows))
+        assert [b.first for b in blocks][:2] == [0, 1 if rows == 1 else blocks[1].first]
+        assert sum(len(b.phi_v) for b in blocks) == off[-1]
+        part = compute_statistics(s, max_rows=rows)
+        for key, v in whole.items():
+            if key == "attrs":
+                assert part[key].keys() == v.keys()
+                for a, w in v.items():
+                    if isinstance(w, float):
+                        assert part[key][a] == pytest.approx(w, rel=1e-12, nan_ok=True), a
+                    else:
+                        assert part[key][a] == w, a
+                continue
+            np.testing.assert_allclose(part[key], v, rtol=1e-9, atol=1e-14, err_msg=key)
+    later = s.since(300)
+    assert later.n_samples == 3 and later.n_rows == off[-1] - off[3]
+    last = later.sample(-1)
+    assert len(last.phi_v) == off[-1] - off[-2]
+    st = compute_statistics(later, max_rows=int(off[4] - off[3]))
+    assert st["count"].sum() == off[-1] - off[3]
+    assert st["attrs"]["plane_sample_step"] == 500
+
+
 def test_analyze_bad_input_exits_2(tmp_path, capsys):
     assert main(["analyze", str(tmp_path)]) == 2
     assert "no such run file" in capsys.readouterr().err

@@ -113,19 +113,34 @@ def plane_average(values: np.ndarray, x: np.ndarray, offset: np.ndarray,
     return out
 
 
-def ensemble_average(values: np.ndarray, x: np.ndarray, slabs: Slabs) -> np.ndarray:
-    """Eq 26: sum over all samples' particles in a slab divided by their total number.
-
-    ``values`` (M,) or (M, k); returns (n_slabs,) or (n_slabs, k), NaN where empty.
-    """
+def slab_sums(values: np.ndarray, x: np.ndarray,
+              slabs: Slabs) -> tuple[np.ndarray, np.ndarray]:
+    """(sum of ``values`` per slab, (n_slabs,) or (n_slabs, k); particle count per slab) over
+    the rows inside the slabs: the parts of an ensemble average, to add up block by block."""
     v = np.asarray(values, dtype=float)
     s = slabs.index(x)
     ok = s >= 0
     cnt = np.bincount(s[ok], minlength=slabs.n)
     if v.ndim == 1:
-        return _ratio(np.bincount(s[ok], weights=v[ok], minlength=slabs.n), cnt)
-    return np.stack([_ratio(np.bincount(s[ok], weights=v[ok, j], minlength=slabs.n), cnt)
-                     for j in range(v.shape[1])], axis=1)
+        return np.bincount(s[ok], weights=v[ok], minlength=slabs.n), cnt
+    return np.stack([np.bincount(s[ok], weights=v[ok, j], minlength=slabs.n)
+                     for j in range(v.shape[1])], axis=1), cnt
+
+
+def ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """num / den, NaN where den is 0 (den broadcast against num's trailing axes)."""
+    den = np.asarray(den)
+    if np.ndim(num) > den.ndim:
+        den = den.reshape(den.shape + (1,) * (np.ndim(num) - den.ndim))
+    return _ratio(num, np.broadcast_to(den, np.shape(num)))
+
+
+def ensemble_average(values: np.ndarray, x: np.ndarray, slabs: Slabs) -> np.ndarray:
+    """Eq 26: sum over all samples' particles in a slab divided by their total number.
+
+    ``values`` (M,) or (M, k); returns (n_slabs,) or (n_slabs, k), NaN where empty.
+    """
+    return ratio(*slab_sums(values, x, slabs))
 
 
 def plane_volume_fraction(x: np.ndarray, offset: np.ndarray, slabs: Slabs) -> np.ndarray:
@@ -144,10 +159,7 @@ def harmonic_volume_fraction(phi_v: np.ndarray, x: np.ndarray, slabs: Slabs) -> 
 
     Equal to eq 27 only when the slab's Voronoi cells exactly fill it; kept for comparison.
     """
-    s = slabs.index(x)
-    ok = s >= 0
-    cnt = np.bincount(s[ok], minlength=slabs.n)
-    inv = np.bincount(s[ok], weights=1.0 / np.asarray(phi_v, float)[ok], minlength=slabs.n)
+    inv, cnt = slab_sums(1.0 / np.asarray(phi_v, float), x, slabs)
     return _ratio(cnt.astype(float), inv)
 
 
@@ -156,9 +168,5 @@ def voronoi_statistics(phi_v: np.ndarray, x: np.ndarray,
     """Eqs 29-30: ensemble mean <phi_v> and variance <phi_v'^2> about it, per slab."""
     phi_v = np.asarray(phi_v, dtype=float)
     mean = ensemble_average(phi_v, x, slabs)
-    s = slabs.index(x)
-    ok = s >= 0
-    dev2 = (phi_v[ok] - mean[s[ok]]) ** 2
-    cnt = np.bincount(s[ok], minlength=slabs.n)
-    var = _ratio(np.bincount(s[ok], weights=dev2, minlength=slabs.n), cnt)
-    return mean, var
+    return mean, ratio(*slab_sums((phi_v - mean[np.clip(slabs.index(x), 0, None)]) ** 2,
+                                  x, slabs))

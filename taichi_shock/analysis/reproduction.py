@@ -77,7 +77,7 @@ def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dic
 
     from taichi_shock.analysis.averages import Slabs
     from taichi_shock.analysis.run_analysis import compute_statistics, read_samples
-    from taichi_shock.analysis.temperature import paper_temperature, temperature_peak
+    from taichi_shock.analysis.temperature import paper_temperature_of_blocks, temperature_peak
     from taichi_shock.analysis.three_gamma import load_table
     from taichi_shock.io.fields import phi_xz_field
 
@@ -96,15 +96,16 @@ def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dic
         if k.startswith("hist_"):
             arrays[k] = np.asarray(st[k], dtype=np.float64)
     slabs = Slabs(np.asarray(st["slab_edges"]), s.width * s.width)
-    tp = paper_temperature(s.position[:, 0], s.velocity, slabs)
+    tp = paper_temperature_of_blocks(
+        lambda: ((b.position[:, 0], b.velocity) for b in s.blocks()), slabs)
     arrays["T_paper"] = tp.total
     arrays["T_paper_components"] = tp.components
     arrays["T_paper_shares"] = tp.shares
     tpk, xpk = temperature_peak(tp.total, slabs.centres)
     # the x-z slice of the last sample (Figs 4-6: phi_v averaged over y in 1 d bins)
-    last = slice(int(s.offset[-2]), int(s.offset[-1]))
+    last = s.sample(-1)
     dom = {"x_in": s.x_in, "x_out": s.x_out, "width": s.width}
-    field = phi_xz_field(s.position[last], s.phi_v[last], dom, XZ_BIN_D)
+    field = phi_xz_field(last.position, last.phi_v, dom, XZ_BIN_D)
     arrays["phi_xz"] = field.phi.astype(np.float32)
     arrays["phi_xz_x_edges"] = field.x_edges
     arrays["phi_xz_z_edges"] = field.z_edges
@@ -139,7 +140,7 @@ def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dic
         "u0": float(shock.get("gas_u0", 1.0)),
         "u1": float(shock.get("gas_u1", shock.get("ue_u0", math.nan))),
         "x_in": s.x_in, "x_out": s.x_out, "width_d": s.width,
-        "samples": int(s.n_samples), "particle_rows": int(len(s.phi_v)),
+        "samples": int(s.n_samples), "particle_rows": s.n_rows,
         "samples_from_step": int(s.step[0]),
         "slice_step": int(s.step[-1]), "slice_time": float(s.time[-1]),
         "statistics": {k: _plain(v) for k, v in a.items()},

@@ -17,6 +17,7 @@ writes them to the ``/statistics`` group of run.h5 (replacing an older one) and 
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,15 +27,12 @@ from taichi_shock.analysis.averages import (
     PARTICLE_VOLUME,
     SLAB_WIDTH,
     Slabs,
-    ensemble_average,
-    ensemble_volume_fraction,
-    harmonic_volume_fraction,
     plane_average,
-    plane_volume_fraction,
+    ratio,
     slab_counts,
-    voronoi_statistics,
+    slab_sums,
 )
-from taichi_shock.analysis.temperature import granular_temperature, temperature_peak
+from taichi_shock.analysis.temperature import temperature_of_blocks, temperature_peak
 from taichi_shock.analysis.three_gamma import (
     FCC_VOLUME,
     PhiOutOfRange,
@@ -49,14 +47,35 @@ class RunFileError(ValueError):
     """The run file is missing or does not follow the layout."""
 
 
+BLOCK_ROWS = 2_000_000
+"""Particle rows read at a time (whole samples; one sample larger than this is one block)."""
+
+
 @dataclass
-class Samples:
-    step: np.ndarray
-    time: np.ndarray
+class SampleBlock:
+    """Whole samples ``first .. first + len(offset) - 2`` of a run file's ``/samples``."""
+
+    first: int
     offset: np.ndarray
+    """(k+1,) row offsets within the block."""
     position: np.ndarray
     velocity: np.ndarray
     phi_v: np.ndarray
+
+
+@dataclass
+class SampleFile:
+    """The committed ``/samples`` of a run file and its domain, read block by block.
+
+    Only the index (step, time, row offsets) is held; :meth:`blocks` reads the particle rows
+    of whole samples, about ``max_rows`` at a time, in float64, so a run of 10^8 sampled rows
+    is analysed in the memory of one block."""
+
+    path: Path
+    step: np.ndarray
+    time: np.ndarray
+    offset: np.ndarray
+    """(L+1,) row offsets in the file of the samples held (the first need not be 0)."""
     x_in: float
     x_out: float
     width: float
@@ -67,22 +86,51 @@ class Samples:
     def n_samples(self) -> int:
         return len(self.offset) - 1
 
-    def since(self, step: int) -> Samples:
+    @property
+    def n_rows(self) -> int:
+        return int(self.offset[-1] - self.offset[0])
+
+    def since(self, step: int) -> SampleFile:
         """The samples at ``step`` and after (a run whose state still changed early in its
         sampling, e.g. a coupled gas converging)."""
         k = int(np.searchsorted(self.step, step, side="left"))
         if k >= self.n_samples:
             raise RunFileError(f"no samples at or after step {step} (the last is at step "
                                f"{int(self.step[-1]) if self.n_samples else None})")
-        lo = int(self.offset[k])
-        return Samples(step=self.step[k:], time=self.time[k:], offset=self.offset[k:] - lo,
-                       position=self.position[lo:], velocity=self.velocity[lo:],
-                       phi_v=self.phi_v[lo:], x_in=self.x_in, x_out=self.x_out,
-                       width=self.width, phi0=self.phi0, attrs=dict(self.attrs))
+        return SampleFile(path=self.path, step=self.step[k:], time=self.time[k:],
+                          offset=self.offset[k:], x_in=self.x_in, x_out=self.x_out,
+                          width=self.width, phi0=self.phi0, attrs=dict(self.attrs))
+
+    def blocks(self, max_rows: int = BLOCK_ROWS, first: int = 0,
+               last: int | None = None) -> Iterator[SampleBlock]:
+        """Samples ``first .. last - 1`` (default all), whole samples of about ``max_rows``
+        rows a block, in order."""
+        import h5py
+
+        last = self.n_samples if last is None else last
+        with h5py.File(self.path, "r") as f:
+            g = f["samples"]
+            l0 = first
+            while l0 < last:
+                base = self.offset[l0]
+                l1 = int(np.searchsorted(self.offset, base + max_rows, side="right")) - 1
+                l1 = min(max(l1, l0 + 1), last)
+                lo, hi = int(base), int(self.offset[l1])
+                yield SampleBlock(
+                    first=l0, offset=np.asarray(self.offset[l0:l1 + 1] - base),
+                    position=np.asarray(g["position"][lo:hi], dtype=np.float64),
+                    velocity=np.asarray(g["velocity"][lo:hi], dtype=np.float64),
+                    phi_v=np.asarray(g["phi_v"][lo:hi], dtype=np.float64))
+                l0 = l1
+
+    def sample(self, l: int) -> SampleBlock:
+        """Sample ``l`` (negative: from the end) alone."""
+        l = l % self.n_samples
+        return next(self.blocks(first=l, last=l + 1))
 
 
-def read_samples(path: Path) -> Samples:
-    """The ``/samples`` group and the domain of a run file."""
+def read_samples(path: Path) -> SampleFile:
+    """The ``/samples`` index and the domain of a run file (the rows stay on disk)."""
     import h5py
 
     path = Path(path)
@@ -104,20 +152,22 @@ def read_samples(path: Path) -> Samples:
             except KeyError as exc:
                 raise RunFileError(f"{path}: /domain lacks attribute {exc}") from None
             # only committed records, through the one /samples reader (docs/output.md)
-            base = read_samples_group(g, dtype=np.float64)
-            s = Samples(step=np.asarray(base.step), time=np.asarray(base.time),
-                        offset=base.offset, position=base.position, velocity=base.velocity,
-                        phi_v=base.phi_v, x_in=x_in, x_out=x_out, width=width)
+            base = read_samples_group(g, rows=False)
+            shapes = {k: g[k].shape for k in ("position", "velocity", "phi_v")}
+            s = SampleFile(path=path, step=np.asarray(base.step), time=np.asarray(base.time),
+                           offset=base.offset, x_in=x_in, x_out=x_out, width=width)
             if "shock" in f and "phi0" in f["shock"].attrs:
                 s.phi0 = float(f["shock"].attrs["phi0"])
     except OSError as exc:
         raise RunFileError(f"{path}: not a readable HDF5 file ({exc})") from None
-    m = len(s.phi_v)
     offset = s.offset
-    if len(offset) < 2 or offset[0] != 0 or offset[-1] != m or np.any(np.diff(offset) < 0):
+    m = int(offset[-1]) if len(offset) else 0
+    if len(offset) < 2 or offset[0] != 0 or np.any(np.diff(offset) < 0):
         raise RunFileError(f"{path}: /samples/offset is not 0 .. {m} non-decreasing")
-    if s.position.shape != (m, 3) or s.velocity.shape != (m, 3):
-        raise RunFileError(f"{path}: /samples position/velocity are not ({m}, 3)")
+    for k, tail in (("position", (3,)), ("velocity", (3,)), ("phi_v", ())):
+        if shapes[k][0] < m or tuple(shapes[k][1:]) != tail:
+            raise RunFileError(f"{path}: /samples {k} is {shapes[k]}, not ({m}"
+                               f"{', 3' if tail else ''}) rows")
     return s
 
 
@@ -134,40 +184,66 @@ def default_windows(x_in: float, x_out: float, slab: float) -> tuple[tuple, tupl
     return up, down
 
 
-def _window_phi(x: np.ndarray, n_samples: int, window, area: float) -> float:
-    sel = (x >= window[0]) & (x < window[1])
-    return float(sel.sum() * PARTICLE_VOLUME / (n_samples * area * (window[1] - window[0])))
-
-
-def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample: int = -1,
+def compute_statistics(s: SampleFile, slab_width: float = SLAB_WIDTH, plane_sample: int = -1,
                        upstream=None, downstream=None, table: ThreeGammaTable | None = None,
-                       bins: int = 60) -> dict:
-    """Every statistic ``analyze`` writes, as a dict of NumPy arrays and scalars."""
+                       bins: int = 60, max_rows: int = BLOCK_ROWS) -> dict:
+    """Every statistic ``analyze`` writes, as a dict of NumPy arrays and scalars, from the
+    samples read ``max_rows`` rows at a time (several passes; the memory of one block and of
+    the rows in the two histogram windows)."""
     area = s.width * s.width
     slabs = Slabs.uniform(s.x_in, s.x_out, area, slab_width)
-    x = s.position[:, 0]
     L = s.n_samples
     ip = plane_sample if plane_sample >= 0 else L + plane_sample
     if not 0 <= ip < L:
         raise ValueError(f"plane sample {plane_sample} not in 0..{L - 1}")
     up_default, down_default = default_windows(s.x_in, s.x_out, slab_width)
-    up = tuple(upstream) if upstream else up_default
-    down = tuple(downstream) if downstream else down_default
+    windows = {"upstream": tuple(upstream) if upstream else up_default,
+               "downstream": tuple(downstream) if downstream else down_default}
+
+    def blocks():
+        return s.blocks(max_rows)
+
+    # pass 1: per-sample counts and plane averages, the slab sums, the windows' rows
+    counts, vx_plane = [], []
+    vel_sum = np.zeros((slabs.n, 3))
+    phi_v_sum, inv_sum, cnt = np.zeros(slabs.n), np.zeros(slabs.n), np.zeros(slabs.n, int)
+    window_phi_v: dict[str, list] = {k: [] for k in windows}
+    for b in blocks():
+        x = b.position[:, 0]
+        counts.append(slab_counts(x, b.offset, slabs))
+        vx_plane.append(plane_average(b.velocity[:, 0], x, b.offset, slabs))
+        vs, c = slab_sums(b.velocity, x, slabs)
+        vel_sum += vs
+        cnt += c
+        phi_v_sum += slab_sums(b.phi_v, x, slabs)[0]
+        inv_sum += slab_sums(1.0 / b.phi_v, x, slabs)[0]
+        for k, (w0, w1) in windows.items():
+            window_phi_v[k].append(b.phi_v[(x >= w0) & (x < w1)])
+    count = np.concatenate(counts)
+    phi_v_mean = ratio(phi_v_sum, cnt)
+    # pass 2: the Voronoi variance about the slab means
+    dev2 = np.zeros(slabs.n)
+    for b in blocks():
+        x = b.position[:, 0]
+        dev2 += slab_sums((b.phi_v - phi_v_mean[np.clip(slabs.index(x), 0, None)]) ** 2,
+                          x, slabs)[0]
+    # passes 3-5: the granular temperature about the smooth mean
+    temp = temperature_of_blocks(lambda: ((b.position[:, 0], b.velocity) for b in blocks()),
+                                 slabs)
 
     out: dict = {}
     out["slab_edges"] = slabs.edges
     out["slab_centre"] = slabs.centres
     out["slab_volume"] = slabs.volumes
-    out["count"] = slab_counts(x, s.offset, slabs)
-    out["phi"] = ensemble_volume_fraction(x, s.offset, slabs)
-    out["phi_plane"] = plane_volume_fraction(x, s.offset, slabs)
-    out["phi_harmonic"] = harmonic_volume_fraction(s.phi_v, x, slabs)
-    out["velocity_mean"] = ensemble_average(s.velocity, x, slabs)
-    out["vx_plane"] = plane_average(s.velocity[:, 0], x, s.offset, slabs)
-    mean_v, var_v = voronoi_statistics(s.phi_v, x, slabs)
-    out["phi_v_mean"] = mean_v
+    out["count"] = count
+    out["phi"] = PARTICLE_VOLUME * count.mean(axis=0) / slabs.volumes
+    out["phi_plane"] = PARTICLE_VOLUME * count / slabs.volumes[None, :]
+    out["phi_harmonic"] = ratio(cnt.astype(float), inv_sum)
+    out["velocity_mean"] = ratio(vel_sum, cnt)
+    out["vx_plane"] = np.concatenate(vx_plane)
+    var_v = ratio(dev2, cnt)
+    out["phi_v_mean"] = phi_v_mean
     out["phi_v_var"] = var_v
-    temp = granular_temperature(x, s.velocity, slabs)
     out["vx_fit"] = temp.mean_fits[0](slabs.centres)
     out["T"] = temp.total
     out["T_components"] = temp.components
@@ -175,11 +251,13 @@ def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample:
     t_peak, x_peak = temperature_peak(temp.total, slabs.centres)
 
     # Voronoi variance, scaled by the upstream value, and the 3Gamma at the local <phi>
-    sel_up = (x >= up[0]) & (x < up[1])
-    sel_down = (x >= down[0]) & (x < down[1])
-    var_up = float(np.var(s.phi_v[sel_up])) if sel_up.sum() > 1 else float("nan")
-    phi_up = _window_phi(x, L, up, area)
-    phi_down = _window_phi(x, L, down, area)
+    phi_v_w = {k: np.concatenate(v) for k, v in window_phi_v.items()}
+    up, down = windows["upstream"], windows["downstream"]
+    var_up = float(np.var(phi_v_w["upstream"])) if phi_v_w["upstream"].size > 1 \
+        else float("nan")
+    phi_w = {k: float(v.size * PARTICLE_VOLUME / (L * area * (windows[k][1] - windows[k][0])))
+             for k, v in phi_v_w.items()}
+    phi_up, phi_down = phi_w["upstream"], phi_w["downstream"]
     phi_ref = s.phi0 if s.phi0 is not None else phi_up
     out["phi_v_var_scaled"] = var_v / var_up
     table = table if table is not None else load_table()
@@ -195,7 +273,7 @@ def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample:
     out["phi_v_var_3gamma_scaled"] = tg_var / tg_ref
 
     attrs = {"format": "taichi_shock-statistics", "version": 1, "slab_width": slab_width,
-             "n_samples": L, "n_rows": int(len(x)), "plane_sample": ip,
+             "n_samples": L, "n_rows": s.n_rows, "plane_sample": ip,
              "plane_sample_step": int(s.step[ip]), "plane_sample_time": float(s.time[ip]),
              "T_peak": t_peak, "x_peak": x_peak, "upstream_window": up,
              "downstream_window": down, "phi_upstream": phi_up, "phi_downstream": phi_down,
@@ -204,8 +282,8 @@ def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample:
              "three_gamma_table_created": table.data.get("generator", {}).get("created", "")}
 
     # Voronoi volume histograms (V / V_p) against the 3Gamma at each window's <phi>
-    for name, sel, phi_w in (("upstream", sel_up, phi_up), ("downstream", sel_down, phi_down)):
-        v = 1.0 / s.phi_v[sel]
+    for name in windows:
+        v = 1.0 / phi_v_w[name]
         v = v[np.isfinite(v)]
         if v.size < 2:
             continue
@@ -216,7 +294,7 @@ def compute_statistics(s: Samples, slab_width: float = SLAB_WIDTH, plane_sample:
         out[f"hist_{name}_density"] = dens
         centres = 0.5 * (edges[1:] + edges[:-1])
         try:
-            dist = table.distribution(phi_w)
+            dist = table.distribution(phi_w[name])
             out[f"hist_{name}_3gamma"] = dist.volume_pdf(centres)
             attrs[f"ks_{name}"] = ks_distance(v - FCC_VOLUME, dist)
         except PhiOutOfRange:

@@ -8,18 +8,25 @@ The mean velocity is not a slab constant: behind the shock <v_x> changes by a la
 itself across one 5 d slab, and a slab-constant mean would add (slope * 5 d)^2 / 12 of spurious
 "temperature". As the paper does ("an interpolating polynomial"), each component's mean is a
 smooth fit of x, here a cubic least-squares B-spline with knots every 1 d (``KNOT_SPACING``),
-fitted to all particles of all samples (:func:`smooth_mean_profile`), and every particle's
+fitted to all particles of all samples (:class:`MeanProfileFit`), and every particle's
 fluctuation is taken about the fit evaluated at its own x. The same fit is used for the
 transverse components (their mean is ~0; the fit then costs nothing and treats the three
 alike).
+
+Every estimate here reads its particles as *blocks*: a callable returning a fresh iterator of
+``(x, velocity)`` arrays, read once per pass (two or three passes), so a run of 10^8 sampled
+particle rows is analysed in the memory of one block. The plain functions take the arrays
+themselves (one block).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import BSpline, make_lsq_spline
+from scipy.interpolate import BSpline
+from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
 from taichi_shock.analysis.averages import Slabs, _ratio
 
@@ -30,57 +37,113 @@ follow that drop and its misfit leaks into T of the slabs on both sides (and rin
 1 d knots follow it. With millions of particle rows the extra freedom absorbs a negligible part
 of the fluctuations (about T * knots per slab / particles per slab)."""
 
+Blocks = Callable[[], Iterable[tuple[np.ndarray, np.ndarray]]]
+"""A callable returning a fresh iterator of ``(x (M,), values (M,) or (M, m))`` blocks."""
 
-def _knots(xs: np.ndarray, candidates: np.ndarray, k: int, min_points: int) -> np.ndarray:
-    """Clamped knots on [xs[0], xs[-1]] with interior knots at the candidates, dropping any
-    that would leave fewer than ``min_points`` data between consecutive knots
-    (Schoenberg-Whitney)."""
-    lo, hi = xs[0], xs[-1]
-    cand = candidates[(candidates > lo) & (candidates < hi)]
-    kept = []
-    last = lo
-    for e in cand:
-        n_left = np.searchsorted(xs, e) - np.searchsorted(xs, last)
-        n_right = len(xs) - np.searchsorted(xs, e)
-        if n_left >= min_points and n_right >= min_points:
-            kept.append(e)
-            last = e
-    # the final interval must also be populated: drop trailing knots until it is
-    while kept and len(xs) - np.searchsorted(xs, kept[-1]) < min_points:
-        kept.pop()
-    return np.concatenate([[lo] * (k + 1), kept, [hi] * (k + 1)])
+
+def _one_block(x: np.ndarray, v: np.ndarray) -> Blocks:
+    return lambda: iter([(x, v)])
+
+
+def _in_slabs(blocks: Blocks, slabs: Slabs) -> Iterator[tuple[np.ndarray, np.ndarray,
+                                                                  np.ndarray]]:
+    """(x, values, slab index) of each block's rows inside the slabs."""
+    for x, v in blocks():
+        x = np.asarray(x, dtype=float)
+        v = np.asarray(v, dtype=float)
+        s = slabs.index(x)
+        ok = s >= 0
+        yield x[ok], v[ok], s[ok]
+
+
+class MeanProfileFit:
+    """Least-squares B-spline of degree ``k`` of the mean of v(x) (one or several components)
+    through every particle row, accumulated block by block.
+
+    Interior knots every ``knot_spacing`` d from the first slab edge (``None``: at the slab
+    edges), inside the data's x range, dropping any that would leave fewer than
+    ``min_points`` rows between consecutive knots (Schoenberg-Whitney). The fit solves the
+    normal equations B^T B c = B^T v, summed over the blocks (B-splines on these knots are
+    well conditioned; a direct least-squares solve agrees to ~1e-12 of the profile). Falls
+    back to a lower degree if the system is singular, and to the mean if the data are too
+    few. Each result is held constant beyond the data's x range (no extrapolation).
+    """
+
+    def __init__(self, slabs: Slabs, k: int = 3, min_points: int = 8,
+                 knot_spacing: float | None = KNOT_SPACING):
+        self.k, self.min_points = k, min_points
+        if knot_spacing:
+            self.candidates = np.arange(slabs.edges[0], slabs.edges[-1] + 0.5 * knot_spacing,
+                                        knot_spacing)
+        else:
+            self.candidates = np.asarray(slabs.edges, dtype=float)
+
+    def fit(self, blocks: Blocks) -> list[Callable]:
+        """One callable x -> mean per component of the blocks' values."""
+        n, lo, hi, m = 0, np.inf, -np.inf, None
+        hist = np.zeros(len(self.candidates) + 1, dtype=np.int64)
+        vsum = None
+        for x, v in blocks():  # pass 1: the rows' x range and their counts between knots
+            x = np.asarray(x, dtype=float)
+            v = np.asarray(v, dtype=float).reshape(len(x), -1)
+            m = v.shape[1]
+            if x.size == 0:
+                continue
+            n += x.size
+            lo, hi = min(lo, float(x.min())), max(hi, float(x.max()))
+            hist += np.bincount(np.searchsorted(self.candidates, x, side="right"),
+                                minlength=len(hist))
+            vsum = v.sum(axis=0) if vsum is None else vsum + v.sum(axis=0)
+        if n == 0:
+            raise ValueError("no particles to fit a mean profile to")
+        if hi - lo <= 0 or n < self.k + 1:
+            return [_Constant(c) for c in vsum / n]
+        below = np.cumsum(hist)[:-1]  # below[j]: rows with x < candidates[j]
+        for deg in range(self.k, -1, -1):
+            t = self._knots(below, n, lo, hi, deg, max(self.min_points, deg + 1))
+            nc = len(t) - deg - 1
+            gram = np.zeros((nc, nc))
+            rhs = np.zeros((nc, m))
+            for x, v in blocks():  # pass 2: the normal equations
+                x = np.asarray(x, dtype=float)
+                if x.size == 0:
+                    continue
+                b = BSpline.design_matrix(x, t, deg)
+                gram += (b.T @ b).toarray()
+                rhs += b.T @ np.asarray(v, dtype=float).reshape(len(x), -1)
+            try:
+                coef = cho_solve(cho_factor(gram), rhs)
+            except (LinAlgError, ValueError):
+                continue
+            if not np.all(np.isfinite(coef)):
+                continue
+            return [_Clamped(BSpline(t, coef[:, j], deg), lo, hi) for j in range(m)]
+        raise RuntimeError("could not fit a mean velocity profile")
+
+    def _knots(self, below: np.ndarray, n: int, lo: float, hi: float, k: int,
+               min_points: int) -> np.ndarray:
+        """Clamped knots on [lo, hi] with interior knots at the candidates inside it."""
+        inside = (self.candidates > lo) & (self.candidates < hi)
+        kept: list[tuple[float, int]] = []  # (knot, rows with x below it)
+        last_below = 0  # no rows below lo
+        for e, b in zip(self.candidates[inside], below[inside], strict=True):
+            if b - last_below >= min_points and n - b >= min_points:
+                kept.append((float(e), int(b)))
+                last_below = int(b)
+        # the final interval must also be populated: drop trailing knots until it is
+        while kept and n - kept[-1][1] < min_points:
+            kept.pop()
+        knots = [e for e, _ in kept]
+        return np.concatenate([[lo] * (k + 1), knots, [hi] * (k + 1)])
 
 
 def smooth_mean_profile(x: np.ndarray, v: np.ndarray, slabs: Slabs, k: int = 3,
                         min_points: int = 8, knot_spacing: float | None = KNOT_SPACING):
-    """Least-squares cubic B-spline of v(x) through all particles, interior knots every
-    ``knot_spacing`` d from the first slab edge (``None``: at the slab edges).
-
-    Returns a callable x -> mean v; outside the data's x range it is held constant at the end
-    values (no extrapolation). Falls back to lower degree if the data are too few.
-    """
+    """Least-squares cubic B-spline of v(x) through all particles (:class:`MeanProfileFit`);
+    returns a callable x -> mean v."""
     x = np.asarray(x, dtype=float)
-    v = np.asarray(v, dtype=float)
-    order = np.argsort(x, kind="stable")
-    xs, vs = x[order], v[order]
-    if xs.size == 0:
-        raise ValueError("no particles to fit a mean profile to")
-    if xs[-1] - xs[0] <= 0 or xs.size < k + 1:
-        c = float(vs.mean())
-        return lambda q: np.full(np.shape(q), c)
-    if knot_spacing:
-        cand = np.arange(slabs.edges[0], slabs.edges[-1] + 0.5 * knot_spacing, knot_spacing)
-    else:
-        cand = slabs.edges
-    for deg in range(k, -1, -1):
-        t = _knots(xs, cand, deg, max(min_points, deg + 1))
-        try:
-            spl = make_lsq_spline(xs, vs, t, k=deg)
-        except (np.linalg.LinAlgError, ValueError):
-            continue
-        lo, hi = xs[0], xs[-1]
-        return _Clamped(spl, lo, hi)
-    raise RuntimeError("could not fit a mean velocity profile")
+    return MeanProfileFit(slabs, k, min_points, knot_spacing).fit(
+        _one_block(x, np.asarray(v, dtype=float)))[0]
 
 
 class _Clamped:
@@ -91,6 +154,14 @@ class _Clamped:
         return self.spl(np.clip(np.asarray(q, dtype=float), self.lo, self.hi))
 
 
+class _Constant:
+    def __init__(self, c: float):
+        self.c = float(c)
+
+    def __call__(self, q):
+        return np.full(np.shape(q), self.c)
+
+
 @dataclass(frozen=True)
 class GranularTemperature:
     components: np.ndarray
@@ -98,7 +169,7 @@ class GranularTemperature:
     counts: np.ndarray
     """particles per slab, all samples together."""
     mean_fits: tuple
-    """the three smooth mean-velocity fits (callables of x)."""
+    """the three mean-velocity fits (callables of x)."""
 
     @property
     def total(self) -> np.ndarray:
@@ -111,33 +182,54 @@ class GranularTemperature:
         return _ratio(self.components, 3.0 * self.total[:, None])
 
 
+def _slab_means(blocks: Blocks, slabs: Slabs) -> np.ndarray:
+    """Ensemble mean of each velocity component per slab, shape (n_slabs, 3)."""
+    tot = np.zeros((slabs.n, 3))
+    cnt = np.zeros(slabs.n)
+    for _, v, s in _in_slabs(blocks, slabs):
+        cnt += np.bincount(s, minlength=slabs.n)
+        for j in range(3):
+            tot[:, j] += np.bincount(s, weights=v[:, j], minlength=slabs.n)
+    return _ratio(tot, cnt[:, None])
+
+
+def _slab_lookup(slabs: Slabs, values: np.ndarray) -> Callable:
+    def fit(q):
+        return values[np.clip(slabs.index(np.asarray(q, float)), 0, slabs.n - 1)]
+    return fit
+
+
+def _about(blocks: Blocks, slabs: Slabs, mean_of: Callable, fits) -> GranularTemperature:
+    """T_j per slab: the mean square of v_j - mean_of(j, x, slab) over the blocks' rows."""
+    sq = np.zeros((slabs.n, 3))
+    cnt = np.zeros(slabs.n, dtype=np.int64)
+    for x, v, s in _in_slabs(blocks, slabs):
+        cnt += np.bincount(s, minlength=slabs.n)
+        for j in range(3):
+            sq[:, j] += np.bincount(s, weights=(v[:, j] - mean_of(j, x, s)) ** 2,
+                                    minlength=slabs.n)
+    return GranularTemperature(_ratio(sq, cnt[:, None].astype(float)), cnt, tuple(fits))
+
+
+def temperature_of_blocks(blocks: Blocks, slabs: Slabs, smooth: bool = True,
+                          knot_spacing: float | None = KNOT_SPACING) -> GranularTemperature:
+    """Ensemble granular temperature per slab about the smooth mean profile (or, with
+    ``smooth=False``, about the slab ensemble mean: the naive estimate, for comparison),
+    from ``(x, velocity)`` blocks (three passes)."""
+    if smooth:
+        fits = MeanProfileFit(slabs, knot_spacing=knot_spacing).fit(
+            lambda: ((x, v) for x, v, _ in _in_slabs(blocks, slabs)))
+        return _about(blocks, slabs, lambda j, x, s: fits[j](x), fits)
+    means = _slab_means(blocks, slabs)
+    fits = [_slab_lookup(slabs, means[:, j]) for j in range(3)]
+    return _about(blocks, slabs, lambda j, x, s: means[s, j], fits)
+
+
 def granular_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs,
                          smooth: bool = True,
                          knot_spacing: float | None = KNOT_SPACING) -> GranularTemperature:
-    """Ensemble granular temperature per slab about the smooth mean profile (or, with
-    ``smooth=False``, about the slab ensemble mean: the naive estimate, for comparison)."""
-    x = np.asarray(x, dtype=float)
-    vel = np.asarray(velocity, dtype=float)
-    s = slabs.index(x)
-    ok = s >= 0
-    x, vel, s = x[ok], vel[ok], s[ok]
-    cnt = np.bincount(s, minlength=slabs.n)
-    comps = np.empty((slabs.n, 3))
-    fits = []
-    for j in range(3):
-        if smooth:
-            fit = smooth_mean_profile(x, vel[:, j], slabs, knot_spacing=knot_spacing)
-            mean_i = fit(x)
-        else:
-            mean_slab = _ratio(np.bincount(s, weights=vel[:, j], minlength=slabs.n), cnt)
-            mean_i = mean_slab[s]
-
-            def fit(q, m=mean_slab):
-                return m[np.clip(slabs.index(np.asarray(q, float)), 0, slabs.n - 1)]
-        fits.append(fit)
-        comps[:, j] = _ratio(np.bincount(s, weights=(vel[:, j] - mean_i) ** 2,
-                                         minlength=slabs.n), cnt)
-    return GranularTemperature(comps, cnt, tuple(fits))
+    """:func:`temperature_of_blocks` of the arrays themselves."""
+    return temperature_of_blocks(_one_block(x, velocity), slabs, smooth, knot_spacing)
 
 
 def temperature_peak(temperature: np.ndarray, centres: np.ndarray,
@@ -182,36 +274,26 @@ def slab_polynomial_mean(centres: np.ndarray, mean: np.ndarray):
     return fit
 
 
-def paper_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs) -> GranularTemperature:
+def paper_temperature_of_blocks(blocks: Blocks, slabs: Slabs) -> GranularTemperature:
     """Granular temperature as the paper defines it (eqs 31-32, section III C): T_1 about an
     interpolating polynomial fitted slab by slab to the ensemble-averaged <v_x>(x)
     (:func:`slab_polynomial_mean`), evaluated at each particle's x; T_2 and T_3 about the slab
-    ensemble means of v_y and v_z. The project's default, :func:`granular_temperature`,
-    detrends all three by a 1 d-knot spline instead; the two differ where <v_x> changes
-    within a slab faster than a quadratic through the slab means follows (at the shock)."""
-    x = np.asarray(x, dtype=float)
-    vel = np.asarray(velocity, dtype=float)
-    s = slabs.index(x)
-    ok = s >= 0
-    x, vel, s = x[ok], vel[ok], s[ok]
-    cnt = np.bincount(s, minlength=slabs.n)
-    means = [_ratio(np.bincount(s, weights=vel[:, j], minlength=slabs.n), cnt) for j in range(3)]
-    poly = slab_polynomial_mean(slabs.centres, means[0])
-    comps = np.empty((slabs.n, 3))
-    fits = []
-    for j in range(3):
-        if j == 0:
-            mean_i = poly(x, s)
+    ensemble means of v_y and v_z (two passes over the blocks). The project's default,
+    :func:`temperature_of_blocks`, detrends all three by a 1 d-knot spline instead; the two
+    differ where <v_x> changes within a slab faster than a quadratic through the slab means
+    follows (at the shock)."""
+    means = _slab_means(blocks, slabs)
+    poly = slab_polynomial_mean(slabs.centres, means[:, 0])
 
-            def fit(q, p=poly):
-                q = np.asarray(q, dtype=float)
-                return p(q, np.clip(slabs.index(q), 0, slabs.n - 1))
-        else:
-            mean_i = means[j][s]
+    def fit_x(q):
+        q = np.asarray(q, dtype=float)
+        return poly(q, np.clip(slabs.index(q), 0, slabs.n - 1))
 
-            def fit(q, m=means[j]):
-                return m[np.clip(slabs.index(np.asarray(q, float)), 0, slabs.n - 1)]
-        fits.append(fit)
-        comps[:, j] = _ratio(np.bincount(s, weights=(vel[:, j] - mean_i) ** 2,
-                                         minlength=slabs.n), cnt)
-    return GranularTemperature(comps, cnt, tuple(fits))
+    fits = [fit_x] + [_slab_lookup(slabs, means[:, j]) for j in (1, 2)]
+    return _about(blocks, slabs,
+                  lambda j, x, s: poly(x, s) if j == 0 else means[s, j], fits)
+
+
+def paper_temperature(x: np.ndarray, velocity: np.ndarray, slabs: Slabs) -> GranularTemperature:
+    """:func:`paper_temperature_of_blocks` of the arrays themselves."""
+    return paper_temperature_of_blocks(_one_block(x, velocity), slabs)

@@ -5,9 +5,10 @@
 
 A run folder holds ``.taichi_shock_run`` (the marker of a folder this program made,
 written first), ``scene.toml`` (the full validated scene), ``run.h5`` (docs/output.md),
-``checkpoints/``, optional ``vtk/`` and ``images/``, and ``summary.json`` (written last,
-atomically: its presence means the run ended; ``"status"`` says ``"finished"`` or
-``"failed"`` with the ``"reason"``). An existing non-empty folder is refused unless
+``checkpoints/``, optional ``vtk/`` and ``images/``, and ``summary.json`` (written when the
+run ends, atomically, and again after its analysis: its presence means the run ended;
+``"status"`` says ``"finished"`` or ``"failed"`` with the ``"reason"``, ``"analyzed"`` whether
+``/statistics`` was written). An existing non-empty folder is refused unless
 ``resume`` (continue from its latest good checkpoint; with a longer run length than the
 folder's scene, also a finished run: :func:`length_change`) or ``overwrite``; both act only on a
 run folder (its marker, or a ``run.h5`` of this program for folders made before the
@@ -467,6 +468,9 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
         summary.update(sim.coupling.summary())
     summary["samples"] = n_samples
     summary["analyzed"] = False
+    # the run is complete and said so before its analysis (which a long run may spend
+    # minutes in): an analysis killed or failing leaves "analyzed": false, never no summary
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2, default=_json_default))
     if analyze and n_samples:
         from taichi_shock.analysis.run_analysis import analyze as analyze_run
 
