@@ -93,6 +93,31 @@ def test_export_is_compact_and_complete(compact):
     assert not any(k in c.arrays for k in ("position", "velocity", "phi_v"))
 
 
+def test_plane_arrays_kept_for_at_most_a_fixed_number_of_samples(compact, monkeypatch,
+                                                                 tmp_path):
+    """A full case 2 run has 623 samples: its plane arrays are thinned to PER_SAMPLE_MAX
+    evenly spaced ones with the last (the plotted plane sample) among them, while the
+    ensemble profiles keep every sample."""
+    assert rp.kept_samples(5).tolist() == [0, 1, 2, 3, 4]
+    k = rp.kept_samples(623)
+    assert len(k) == rp.PER_SAMPLE_MAX and k[0] == 0 and k[-1] == 622
+    assert np.all(np.diff(k) >= 4) and np.all(np.diff(k) <= 6)
+    data, _, js = compact
+    full = rp.load_compact(js)
+    assert full["plane_sample_index"].tolist() == [0, 1, 2, 3, 4]
+    import taichi_shock as ts
+
+    monkeypatch.setattr(rp, "PER_SAMPLE_MAX", 2)
+    run = tmp_path / "run"
+    ts.run_scene(ts.loads_scene(TINY), run, arch="cpu", progress=False, analyze=False)
+    _, js2 = rp.export_run(run, tmp_path / "data", machine="2 CPUs")
+    thin = rp.load_compact(js2)
+    assert thin["plane_sample_index"].tolist() == [0, 4]
+    np.testing.assert_array_equal(thin["phi_plane"], full["phi_plane"][[0, 4]])
+    np.testing.assert_array_equal(thin["phi"], full["phi"])
+    assert thin.meta["samples"] == 5
+
+
 def test_figures_numbers_and_report_from_compact_data_alone(compact, tmp_path):
     data, npz, js = compact
     # a second run at another e, so the multi-e figures have two lines

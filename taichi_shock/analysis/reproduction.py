@@ -9,7 +9,8 @@ outlive it (:func:`export_run`):
                   slab-by-slab interpolating polynomial of <v_x>) and by the project's spline,
                   components and shares, the Voronoi volume histograms upstream and
                   downstream with the 3Gamma, the x-z field of phi_v of the last sample
-                  (Figs 4-6), the particle count per slab and sample
+                  (Figs 4-6), the particle count per slab and sample (the plane arrays of at
+                  most ``PER_SAMPLE_MAX`` samples)
     <name>.json   the scalars: case, e, size, samples, the shock states, the windows, the
                   KS distances, the wall time and machine of the run, the array list
 
@@ -48,6 +49,20 @@ PROFILE_KEYS = ("slab_edges", "slab_centre", "slab_volume", "phi", "phi_harmonic
                 "T_shares")
 PER_SAMPLE_KEYS = ("phi_plane", "vx_plane")
 """(samples, slabs) arrays, stored as float32 (their own noise is far above 1e-7)."""
+PER_SAMPLE_MAX = 128
+"""At most this many samples' plane arrays (``PER_SAMPLE_KEYS`` and ``count``) are kept,
+evenly spaced and the last always among them (``plane_sample_index``: which): a full case 2
+run has 623 samples, whose plane arrays alone would be 0.5 MB; the ensemble profiles use
+every sample."""
+
+
+def kept_samples(n: int, most: int | None = None) -> np.ndarray:
+    """Indices of the samples whose plane arrays are kept: all of ``n`` up to ``most``
+    (default ``PER_SAMPLE_MAX``), else ``most`` evenly spaced ending with the last."""
+    most = PER_SAMPLE_MAX if most is None else most
+    if n <= most:
+        return np.arange(n)
+    return np.unique(np.round(np.linspace(n - 1, 0, most)[::-1]).astype(np.int64))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -89,9 +104,11 @@ def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dic
     st = compute_statistics(s)
     a = dict(st.pop("attrs"))
     arrays = {k: np.asarray(st[k], dtype=np.float64) for k in PROFILE_KEYS}
+    keep = kept_samples(s.n_samples)
     for k in PER_SAMPLE_KEYS:
-        arrays[k] = np.asarray(st[k], dtype=np.float32)
-    arrays["count"] = np.asarray(st["count"], dtype=np.int32)
+        arrays[k] = np.asarray(st[k], dtype=np.float32)[keep]
+    arrays["count"] = np.asarray(st["count"], dtype=np.int32)[keep]
+    arrays["plane_sample_index"] = keep
     for k in list(st):
         if k.startswith("hist_"):
             arrays[k] = np.asarray(st[k], dtype=np.float64)
