@@ -2,7 +2,12 @@
 stopping the others, and a second sweep skips finished runs and resumes interrupted ones."""
 
 import json
+import os
+import subprocess
+import sys
+import time
 
+import pytest
 from test_run_cli import TINY
 
 from taichi_shock.engine.backend import cuda_available
@@ -57,3 +62,52 @@ def test_sweep_resumes_an_interrupted_run_from_its_checkpoints(tmp_path):
     assert again["status"] == "done" and again["resumed"]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["steps"] == load_scene(str(scene)).numerics.steps
+
+
+def test_local_cluster_survives_a_pause():
+    """The sweep's scheduler never retires a worker for missed heartbeats (a sweep paused for
+    hours would otherwise have its workers, and their runs, killed when it continues)."""
+    from dask.distributed import Client
+
+    from taichi_shock.running.sweep import local_cluster
+
+    with local_cluster(os.cpu_count() or 1) as cluster, Client(cluster) as client:
+        assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.worker_ttl) \
+            is None
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
+def test_run_process_dies_with_its_worker(tmp_path):
+    """A run started by a worker is killed when the worker dies: no orphan keeps the run
+    file locked against the retried task's resume."""
+    pid_file = tmp_path / "child.pid"
+    code = ("import subprocess, sys, time\n"
+            "from taichi_shock.running.sweep import _die_with_parent\n"
+            "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],"
+            " preexec_fn=_die_with_parent)\n"
+            f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
+            "time.sleep(60)\n")
+    parent = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        for _ in range(200):
+            if pid_file.exists() and pid_file.read_text():
+                break
+            time.sleep(0.05)
+        child = int(pid_file.read_text())
+        os.kill(child, 0)  # alive while its parent is
+        parent.kill()
+        parent.wait()
+        for _ in range(100):
+            try:
+                os.kill(child, 0)
+                with open(f"/proc/{child}/stat") as fh:
+                    if fh.read().split(")")[-1].split()[0] == "Z":
+                        break  # killed, waiting to be reaped by init
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        else:
+            os.kill(child, 9)
+            raise AssertionError("the child outlived its parent")
+    finally:
+        parent.kill()

@@ -19,6 +19,14 @@ share a name (they would share a folder), and one whose folder ``OUT/<name>`` ex
 not empty and is not a run folder of this program (it is never replaced). With no
 scheduler address, a ``LocalCluster`` sized to this machine is started (one worker per
 ``threads_per_run`` cores).
+
+Pauses: a sweep stopped for hours (a laptop asleep, ``kill -STOP``) goes on where it was when
+it continues. Its local cluster never retires a worker for missed heartbeats (Dask's
+``distributed.scheduler.worker-ttl`` is off for it; by default the scheduler would restart
+every worker that was silent for 5 minutes, killing their runs), and each run process is
+tied to its worker (Linux: it is killed when the worker dies), so a worker that does die
+leaves no orphan run holding the run file: the task is retried and resumes from the run's
+last checkpoint.
 """
 
 from __future__ import annotations
@@ -112,6 +120,18 @@ def _same_scene(run_dir: Path, scene) -> bool:
         return False
 
 
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child, between fork and exec
+    """Linux: ask for SIGKILL when the process that started us (the worker thread waiting
+    on us) dies, so a killed worker leaves no orphan run behind."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def run_one(scene_path: str, out_dir: str, threads: int | None = None,
             extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run (or skip/resume) one scene in a subprocess; never raises for a failed run."""
@@ -141,7 +161,8 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
     with open(log, "a", encoding="utf-8") as fh:
         fh.write(f"$ {' '.join(cmd)}\n")
         fh.flush()
-        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env)
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env,
+                              preexec_fn=_die_with_parent if sys.platform == "linux" else None)
     status = "done" if proc.returncode == 0 else "failed"
     res = {"scene": name, "status": status, "returncode": proc.returncode,
            "out_dir": str(run_dir), "wall_s": time.perf_counter() - t0, "log": str(log),
@@ -162,11 +183,15 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
 
 
 def local_cluster(threads_per_run: int):
+    """A LocalCluster of one worker per ``threads_per_run`` cores whose scheduler never
+    retires a silent worker (see the module docstring: pauses)."""
+    import dask
     from dask.distributed import LocalCluster
 
     n = max(1, (os.cpu_count() or 1) // max(1, threads_per_run))
-    return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                        dashboard_address=None)
+    with dask.config.set({"distributed.scheduler.worker-ttl": None}):
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                            dashboard_address=None)
 
 
 def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str | None = None,
