@@ -59,6 +59,9 @@ def compact(tmp_path_factory):
     data = d / "data"
     npz, js = rp.export_run(run, data, machine="2 CPUs, 1 thread, alone")
     rp.export_run(run, d / "late", from_step=120)  # the last three samples only
+    with pytest.MonkeyPatch.context() as mp:  # the plane arrays of two samples only
+        mp.setattr(rp, "PER_SAMPLE_MAX", 2)
+        rp.export_run(run, d / "thin")
     with pytest.raises(RunFileError, match="no samples at or after step 201"):
         rp.export_run(run, d / "none", from_step=201)
     shutil.rmtree(run)
@@ -93,8 +96,7 @@ def test_export_is_compact_and_complete(compact):
     assert not any(k in c.arrays for k in ("position", "velocity", "phi_v"))
 
 
-def test_plane_arrays_kept_for_at_most_a_fixed_number_of_samples(compact, monkeypatch,
-                                                                 tmp_path):
+def test_plane_arrays_kept_for_at_most_a_fixed_number_of_samples(compact):
     """A full case 2 run has 623 samples: its plane arrays are thinned to PER_SAMPLE_MAX
     evenly spaced ones with the last (the plotted plane sample) among them, while the
     ensemble profiles keep every sample."""
@@ -105,15 +107,10 @@ def test_plane_arrays_kept_for_at_most_a_fixed_number_of_samples(compact, monkey
     data, _, js = compact
     full = rp.load_compact(js)
     assert full["plane_sample_index"].tolist() == [0, 1, 2, 3, 4]
-    import taichi_shock as ts
-
-    monkeypatch.setattr(rp, "PER_SAMPLE_MAX", 2)
-    run = tmp_path / "run"
-    ts.run_scene(ts.loads_scene(TINY), run, arch="cpu", progress=False, analyze=False)
-    _, js2 = rp.export_run(run, tmp_path / "data", machine="2 CPUs")
-    thin = rp.load_compact(js2)
+    thin = rp.load_compact(data.parent / "thin" / js.name)
     assert thin["plane_sample_index"].tolist() == [0, 4]
     np.testing.assert_array_equal(thin["phi_plane"], full["phi_plane"][[0, 4]])
+    np.testing.assert_array_equal(thin["count"], full["count"][[0, 4]])
     np.testing.assert_array_equal(thin["phi"], full["phi"])
     assert thin.meta["samples"] == 5
 
