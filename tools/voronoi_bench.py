@@ -2,6 +2,8 @@
 
     python tools/voronoi_bench.py                      # both configurations, 150,000 points
     python tools/voronoi_bench.py --config uniform --arch cpu --repeat 3
+    python tools/voronoi_bench.py --checkpoint RUN/checkpoints/ckpt_X.tsck \
+        --scene RUN/scene.toml --bands -45 0 50 150 300 495 --threads 1
 
 Configurations, both in the case 1 box (200 x 30 x 30 d, walls in x, periodic in y and z):
 
@@ -9,6 +11,12 @@ Configurations, both in the case 1 box (200 x 30 x 30 d, walls in x, periodic in
 * ``shock``: hard-sphere-like, unit spheres that do not overlap: phi 0.1 upstream by random
   sequential addition, phi 0.56 downstream (an fcc lattice melted by 80 parallel hard-sphere
   Monte Carlo moves of 30 % of the particles each), about 149,000 points.
+
+With ``--checkpoint`` (and the run's ``--scene`` for its domain), the Taichi backend alone on a
+real bed: for each x band between consecutive ``--bands`` edges, the cells of that band built
+with every particle a generator (as an adaptive refresh builds them), in us a cell, with the
+band's phi and the first pass's mean diagnostics (points buffered, bisectors tested, clips,
+rings + 1) and retries.
 
 Every timed call is a complete ``volumes(positions, bounds, periodic)`` (grid build, kernels,
 retries, result extraction); Taichi is warmed up (compiled) first. Prints a table and the
@@ -139,9 +147,15 @@ def main(argv=None):
                     help="save/load the 'shock' configuration here (.npy) to skip generating")
     ap.add_argument("--no-public", action="store_true",
                     help="skip pyvoro2's public compute route (slow Python duplicate scan)")
+    ap.add_argument("--checkpoint", default=None, help="a run's checkpoint: its bed, by band")
+    ap.add_argument("--scene", default=None, help="the run's scene.toml (its domain)")
+    ap.add_argument("--bands", type=float, nargs="+", default=None, metavar="X",
+                    help="band edges in d for --checkpoint")
     args = ap.parse_args(argv)
 
     sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+    if args.checkpoint:
+        return bands(args)
     from taichi_shock.benchmarks.machine import proc_stat
     from taichi_shock.domain.voronoi.host import HostVoronoi
     from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
@@ -203,6 +217,48 @@ def main(argv=None):
               f"stolen by the hypervisor {machine['steal_fraction']:.0%}, load average "
               f"{machine['load_avg_start'][0]:.1f} -> {machine['load_avg_end'][0]:.1f}")
     print(json.dumps({"machine": machine, "results": results}))
+    return 0
+
+
+def bands(args) -> int:
+    """The Taichi backend on a checkpoint's bed, band by band (see the module docstring)."""
+    from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
+    from taichi_shock.engine.backend import init_taichi
+    from taichi_shock.io.checkpoint import read_checkpoint
+    from taichi_shock.running.scene import load_scene
+
+    if not args.scene or not args.bands or len(args.bands) < 2:
+        raise SystemExit("--checkpoint needs --scene and at least two --bands edges")
+    arch = init_taichi(args.arch, "f64", threads=args.threads)
+    d = load_scene(args.scene).domain
+    x_in, x_out, w = -d.upstream_d, d.downstream_d, d.width_d
+    ck = read_checkpoint(args.checkpoint)
+    pos = np.asarray(ck.arrays["position"], float)[ck.arrays["active"] == 1]
+    pos = pos[(pos[:, 0] >= x_in) & (pos[:, 0] <= x_out)]
+    bounds = ((x_in, x_out), (-w / 2, w / 2), (-w / 2, w / 2))
+    tv = TaichiVoronoi()
+    tv.volumes(pos[:2000], bounds, PERIODIC)  # compile / load the kernel
+    rows = []
+    print(f"{args.checkpoint}: {len(pos)} particles inside the walls, {arch}, "
+          f"{args.threads or 'all'} threads")
+    for lo, hi in zip(args.bands[:-1], args.bands[1:], strict=True):
+        sub = np.flatnonzero((pos[:, 0] >= lo) & (pos[:, 0] < hi)).astype(np.int32)
+        if not len(sub):
+            continue
+        best, _, _, _ = timed(lambda sub=sub: tv.volumes(pos, bounds, PERIODIC, subset=sub),
+                              args.repeat)
+        diag = np.mean(tv.last_diag[sub] if len(tv.last_diag) == len(pos) else tv.last_diag,
+                       axis=0)
+        row = {"x": [lo, hi], "phi": float(np.pi / 6 * len(sub) / ((hi - lo) * w * w)),
+               "cells": len(sub), "us_per_cell": 1e6 * best / len(sub),
+               "buffered": diag[0], "tested": diag[1], "clips": diag[2],
+               "rings": diag[3] - 1, "retried": tv.stats.get("retried")}
+        rows.append(row)
+        print(f"  x {lo:6.1f} .. {hi:6.1f}  phi {row['phi']:.3f}  {len(sub):7d} cells  "
+              f"{row['us_per_cell']:6.2f} us a cell  buffered {diag[0]:5.1f}  tested "
+              f"{diag[1]:5.1f}  clips {diag[2]:5.1f}  rings {diag[3] - 1:4.2f}  retried "
+              f"{row['retried']}", flush=True)
+    print(json.dumps({"checkpoint": args.checkpoint, "bands": rows}, default=float))
     return 0
 
 
