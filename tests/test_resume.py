@@ -244,3 +244,44 @@ def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
     done = run_scene(shorter, run, resume=True, analyze=False, progress=False)
     assert done["status"] == "finished" and done["steps"] == 200
     assert load_scene(run / "scene.toml").numerics.steps == 200
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, reference, sig):
+    """SIGTERM (a batch system's warning before its kill) or SIGINT (Ctrl-C) ends the run at
+    the next step boundary with a checkpoint of that step: exit 128 + signal, no summary,
+    and --resume finishes it with every sample once. (The extra checkpoint compacts the
+    slots, so the continued run equals the uninterrupted one to rounding, not bitwise.)"""
+    scene, ref_dir = reference
+    cut = tmp_path / "stopped"
+    proc = subprocess.Popen(_cmd(scene, cut), env=_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not [s for s, _ in list_checkpoints(cut / "checkpoints")]:
+            assert proc.poll() is None, proc.stderr.read()[-3000:]
+            assert time.monotonic() - t0 < 600
+            time.sleep(0.005)
+        os.kill(proc.pid, sig)
+        err = proc.communicate(timeout=300)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if proc.returncode == 0:
+        pytest.skip("the run finished before the signal reached it")
+    assert proc.returncode == 128 + sig, err[-3000:]
+    assert f"stopped by {signal.Signals(sig).name} at step" in err and "--resume" in err
+    stopped_at = int(err.split(" at step ")[1].split(";")[0])
+    assert CHECKPOINT_EVERY <= stopped_at < STEPS
+    assert list_checkpoints(cut / "checkpoints")[-1][0] == stopped_at
+    assert not (cut / "summary.json").exists()
+    part = read_run(cut)  # the run file was flushed and closed: it reads to the stop
+    assert list(part.samples.step) == [s for s in read_run(ref_dir).samples.step
+                                       if s <= stopped_at]
+    _run_to_end(scene, cut, "--resume")
+    ref, done = read_run(ref_dir), read_run(cut)
+    assert list(done.samples.step) == list(ref.samples.step)
+    np.testing.assert_array_equal(done.ledger["step"], ref.ledger["step"])
+    assert json.loads((cut / "summary.json").read_text())["steps"] == STEPS

@@ -19,7 +19,8 @@ state blows up before anything is written from it (:class:`RunFailedError`, exit
 summary.json ``"status": "failed"``, the last good checkpoint kept). A full or unwritable
 disk (ENOSPC, EDQUOT, EACCES, EROFS, EFBIG) ends the run with :class:`RunStorageError`
 (one line, exit 1); checkpoints are written atomically, so the last one stays whole and
-``--resume`` continues from it.
+``--resume`` continues from it. A stop signal (SIGTERM, SIGINT, SIGHUP) ends the run at the
+end of its step with a checkpoint of that step (:class:`RunInterrupted`, exit 128 + signal).
 """
 
 from __future__ import annotations
@@ -68,6 +69,74 @@ class RunFailedError(RuntimeError):
 
 class RunStorageError(RuntimeError):
     """Writing the run's outputs failed: the disk is full or not writable."""
+
+
+class RunInterrupted(RuntimeError):
+    """A stop signal (SIGTERM, SIGINT, SIGHUP) ended the run at a step boundary, after a
+    checkpoint of that step (when the scene keeps checkpoints) and the run file's flush:
+    ``--resume`` continues from there. ``step``, ``checkpoint`` (the file, or None),
+    ``signal`` (its name) and ``signum``."""
+
+    def __init__(self, message: str, step: int, checkpoint: Path | None, signum: int):
+        import signal as _signal
+
+        super().__init__(message)
+        self.step, self.checkpoint, self.signum = step, checkpoint, int(signum)
+        self.signal = _signal.Signals(signum).name
+
+
+STOP_SIGNALS = ("SIGTERM", "SIGINT", "SIGHUP")
+"""What a batch system (SLURM's SIGTERM before the wall-time kill), Ctrl-C or a closed
+terminal sends: each ends a run at the next step boundary with a checkpoint."""
+
+
+class _StopRequests:
+    """While entered (in the main thread only: Python delivers signals there), a stop signal
+    sets ``signum`` instead of acting; a second one acts as it would have (Ctrl-C twice
+    interrupts at once)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> _StopRequests:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in STOP_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is None:
+            self.signum = signum
+            print(f"taichi-shock run: {_signal_name(signum)} received: stopping at the end of "
+                  "this step, with a checkpoint (send it again to stop at once)",
+                  file=sys.stderr, flush=True)
+            return
+        self._restore()
+        import signal
+
+        signal.raise_signal(signum)
+
+    def _restore(self) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+
+
+def _signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
 
 
 def storage_error(exc: BaseException) -> bool:
@@ -393,17 +462,23 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
     bar = _Progress(total, sim.step_count, bool(show))
     start_step = sim.step_count
     failure = None
+    stop = _StopRequests()
     try:
         try:
-            while sim.step_count < total:
-                if stop_after is not None and sim.step_count - start_step >= stop_after:
-                    break
-                # a step may leave its last half-kick to the next one's first pass; the
-                # observers' steps (samples, snapshots, checkpoints) never do
-                sim.step(settle=False)
-                monitor.record(sim.step_count, sim.ledger.active)
-                bar(sim)
-            sim.settle()
+            with stop:
+                while sim.step_count < total:
+                    if stop_after is not None and sim.step_count - start_step >= stop_after:
+                        break
+                    if stop.signum is not None:
+                        break
+                    # a step may leave its last half-kick to the next one's first pass; the
+                    # observers' steps (samples, snapshots, checkpoints) never do
+                    sim.step(settle=False)
+                    monitor.record(sim.step_count, sim.ledger.active)
+                    bar(sim)
+                sim.settle()
+                if stop.signum is not None and sim.step_count < total:
+                    _stopped(sim, o, writer, checkpoint, ckpt_dir, stop.signum)
             if sim.step_count >= total:
                 sim.check_health()  # before the final snapshot
         except SimulationHealthError as exc:
@@ -568,6 +643,27 @@ def _fail(out: Path, scene: Scene, sim, exc) -> None:
                          f"{exc.step} was written; summary.json records why", summary)
 
 
+def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int) -> None:
+    """A stop signal came: checkpoint this (settled) step unless the scene keeps none, flush
+    and close the run file, and raise :class:`RunInterrupted`. The extra checkpoint is part
+    of the trajectory (it compacts the slots, as every checkpoint does), so the resumed run
+    equals an uninterrupted one to rounding, not bit for bit."""
+    from taichi_shock.io.checkpoint import checkpoint_path
+
+    path = None
+    if o.checkpoint_interval:
+        if not checkpoint_path(ckpt_dir, sim.step_count).exists():
+            checkpoint(sim)
+        path = checkpoint_path(ckpt_dir, sim.step_count)
+    writer.set_timings(sim.timings())
+    writer.close()
+    kept = (f"checkpoint {path} written; continue with --resume" if path else
+            "the scene keeps no checkpoints (output.checkpoint_interval = 0), so a resume "
+            "starts again")
+    raise RunInterrupted(f"stopped by {_signal_name(signum)} at step {sim.step_count}; {kept}",
+                         sim.step_count, path, signum)
+
+
 def _counts(ledger) -> dict[str, int]:
     d = ledger.as_dict()
     return {k: int(d[k]) for k in ("inserted", "deleted", "active")}
@@ -680,6 +776,9 @@ def cmd_run(args) -> int:
         quiet_unraisable()
         print(f"taichi-shock run: {exc}", file=sys.stderr)
         return 1
+    except RunInterrupted as exc:
+        print(f"taichi-shock run: {exc}", file=sys.stderr)
+        return 128 + exc.signum
     keys = ("scene", "steps", "inserted", "deleted", "active", "wall_s",
             "particle_steps_per_s", "voronoi_s", "arch", "out_dir")
     print(json.dumps({k: summary.get(k) for k in keys}, default=_json_default))
