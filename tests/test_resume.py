@@ -249,9 +249,9 @@ def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, reference, sig):
-    """SIGTERM (a batch system's warning before its kill) or SIGINT (Ctrl-C) ends the run at
-    the next step boundary with a checkpoint of that step: exit 128 + signal, no summary,
-    and --resume finishes it with every sample once. (The extra checkpoint compacts the
+    """SIGTERM (a batch system's warning before its kill; twice here) or SIGINT (Ctrl-C)
+    ends the run at the next step boundary with a checkpoint of that step: exit 128 +
+    signal, no summary, and --resume finishes it with every sample once. (The extra checkpoint compacts the
     slots, so the continued run equals the uninterrupted one to rounding, not bitwise.)"""
     scene, ref_dir = reference
     cut = tmp_path / "stopped"
@@ -264,6 +264,9 @@ def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, referenc
             assert time.monotonic() - t0 < 600
             time.sleep(0.005)
         os.kill(proc.pid, sig)
+        if sig == signal.SIGTERM:  # a repeated SIGTERM changes nothing
+            time.sleep(0.05)
+            os.kill(proc.pid, sig)
         err = proc.communicate(timeout=300)[1]
     finally:
         if proc.poll() is None:

@@ -92,8 +92,9 @@ terminal sends: each ends a run at the next step boundary with a checkpoint."""
 
 class _StopRequests:
     """While entered (in the main thread only: Python delivers signals there), a stop signal
-    sets ``signum`` instead of acting; a second one acts as it would have (Ctrl-C twice
-    interrupts at once)."""
+    sets ``signum`` instead of acting. A second SIGINT acts as it would have (Ctrl-C twice
+    interrupts at once); a repeated SIGTERM or SIGHUP changes nothing (a batch system, or a
+    sweep's worker dying, may send several while the run is already stopping)."""
 
     def __init__(self):
         self.signum: int | None = None
@@ -111,15 +112,17 @@ class _StopRequests:
         return self
 
     def _handle(self, signum, frame) -> None:
-        if self.signum is None:
-            self.signum = signum
-            print(f"taichi-shock run: {_signal_name(signum)} received: stopping at the end of "
-                  "this step, with a checkpoint (send it again to stop at once)",
-                  file=sys.stderr, flush=True)
-            return
-        self._restore()
         import signal
 
+        if self.signum is None:
+            self.signum = signum
+            again = " (Ctrl-C again stops at once)" if signum == signal.SIGINT else ""
+            print(f"taichi-shock run: {_signal_name(signum)} received: stopping at the end of "
+                  f"this step, with a checkpoint{again}", file=sys.stderr, flush=True)
+            return
+        if signum != signal.SIGINT:
+            return
+        self._restore()
         signal.raise_signal(signum)
 
     def _restore(self) -> None:

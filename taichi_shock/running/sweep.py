@@ -24,9 +24,9 @@ Pauses: a sweep stopped for hours (a laptop asleep, ``kill -STOP``) goes on wher
 it continues. Its local cluster never retires a worker for missed heartbeats (Dask's
 ``distributed.scheduler.worker-ttl`` is off for it; by default the scheduler would restart
 every worker that was silent for 5 minutes, killing their runs), and each run process is
-tied to its worker (Linux: it is killed when the worker dies), so a worker that does die
-leaves no orphan run holding the run file: the task is retried and resumes from the run's
-last checkpoint.
+tied to its worker (Linux: it gets SIGTERM when the worker dies, checkpoints the step under
+way and exits), so a worker that does die leaves no orphan run holding the run file; the next
+sweep resumes it from that checkpoint.
 """
 
 from __future__ import annotations
@@ -121,13 +121,14 @@ def _same_scene(run_dir: Path, scene) -> bool:
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child, between fork and exec
-    """Linux: ask for SIGKILL when the process that started us (the worker thread waiting
-    on us) dies, so a killed worker leaves no orphan run behind."""
+    """Linux: ask for SIGTERM when the process that started us (the worker thread waiting
+    on us) dies, so a killed worker leaves no orphan run behind: the run checkpoints the
+    step under way and exits (``taichi-shock run``'s stop signals)."""
     import ctypes
     import signal
 
     try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
 
