@@ -251,8 +251,9 @@ def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
 def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, reference, sig):
     """SIGTERM (a batch system's warning before its kill; twice here) or SIGINT (Ctrl-C)
     ends the run at the next step boundary with a checkpoint of that step: exit 128 +
-    signal, no summary, and --resume finishes it with every sample once. (The extra checkpoint compacts the
-    slots, so the continued run equals the uninterrupted one to rounding, not bitwise.)"""
+    signal, no summary, and --resume finishes it with every sample once. (The extra
+    checkpoint compacts the slots, so the continued run equals the uninterrupted one to
+    rounding, not bitwise.)"""
     scene, ref_dir = reference
     cut = tmp_path / "stopped"
     proc = subprocess.Popen(_cmd(scene, cut), env=_env(), stdout=subprocess.DEVNULL,
