@@ -247,10 +247,31 @@ def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_stop_requests_catch_the_stop_signals_once(capsys):
+    """Inside the runner's loop a stop signal only sets a flag; Ctrl-C twice interrupts at
+    once, a repeated SIGTERM or SIGHUP does not; outside, the handlers are as before."""
+    from taichi_shock.running.runner import _StopRequests
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    with _StopRequests() as stop:
+        signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGTERM)
+        signal.raise_signal(signal.SIGHUP)
+        assert stop.signum == signal.SIGTERM
+    assert "SIGTERM received: stopping at the end of this step" in capsys.readouterr().err
+    with _StopRequests() as stop:
+        signal.raise_signal(signal.SIGINT)
+        assert stop.signum == signal.SIGINT
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+@pytest.mark.parametrize("sig", [signal.SIGTERM])
 def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, reference, sig):
-    """SIGTERM (a batch system's warning before its kill; twice here) or SIGINT (Ctrl-C)
-    ends the run at the next step boundary with a checkpoint of that step: exit 128 +
+    """SIGTERM (a batch system's warning before its kill; twice here; SIGINT and SIGHUP take
+    the same path) ends the run at the next step boundary with a checkpoint of that step: exit 128 +
     signal, no summary, and --resume finishes it with every sample once. (The extra
     checkpoint compacts the slots, so the continued run equals the uninterrupted one to
     rounding, not bitwise.)"""
