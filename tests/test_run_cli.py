@@ -84,6 +84,25 @@ def test_summary_and_json_line(tiny_run):
     assert behind.any() and (snap["f_qs"][behind, 0] < 0).all()  # drag decelerates
 
 
+def test_progress_file_and_the_sweep_status_line(tiny_run, tmp_path):
+    """A run keeps RUN_DIR/progress.json (rewritten about once a minute, and at its end);
+    a sweep prints one status line per run whose note says it is running."""
+    from taichi_shock.running.sweep import progress_lines
+
+    _, out, _ = tiny_run
+    p = json.loads((out / "progress.json").read_text())
+    assert p["state"] == "finished" and p["step"] == p["total"] == 120
+    assert p["scene"] == "tiny" and p["percent"] == 100.0 and p["active"] > 0
+    assert progress_lines(out.parent, ["out"]) == []  # finished: no status line
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "progress.json").write_text(json.dumps(
+        {**p, "state": "running", "step": 30, "percent": 25.0, "steps_per_s": 3.0,
+         "eta_s": 30.0, "phase": "warm-up"}))
+    [line] = progress_lines(tmp_path, ["r", "missing"])
+    assert line.startswith("r: 25.0 % (step 30 of 120, warm-up), 3.0 steps/s, 0.0 h left")
+
+
 def test_existing_folder_refused(tiny_run, tmp_path):
     scene, out, _ = tiny_run
     before = sorted(p.name for p in out.iterdir())

@@ -246,11 +246,16 @@ def default_out_dir(scene: Scene) -> Path:
 
 
 class _Progress:
-    """tqdm progress bar with steps/s, active particles and ETA; silent when disabled."""
+    """tqdm progress bar with steps/s, active particles and ETA (when enabled), and, either
+    way, ``RUN_DIR/progress.json`` rewritten about every ``PROGRESS_EVERY_S`` seconds: what a
+    sweep, or a user without the terminal, reads while the run goes on."""
 
-    def __init__(self, total: int, initial: int, enabled: bool):
+    def __init__(self, total: int, initial: int, enabled: bool, path: Path | None = None,
+                 scene: str = ""):
         self.bar = None
+        self.total, self.path, self.scene = total, path, scene
         self.every = max(1, total // 500)
+        self._mark = (time.monotonic(), initial)  # the last progress.json: (time, step)
         if enabled:
             from tqdm import tqdm
 
@@ -258,16 +263,43 @@ class _Progress:
                             file=sys.stderr, mininterval=0.5, smoothing=0.1)
 
     def __call__(self, sim) -> None:
-        if self.bar is None or sim.step_count % self.every:
+        if sim.step_count % self.every:
             return
-        self.bar.n = sim.step_count
-        self.bar.set_postfix(active=sim.state.n, phase=sim.phase, refresh=False)
-        self.bar.refresh()
+        if self.bar is not None:
+            self.bar.n = sim.step_count
+            self.bar.set_postfix(active=sim.state.n, phase=sim.phase, refresh=False)
+            self.bar.refresh()
+        if self.path is not None and time.monotonic() - self._mark[0] >= PROGRESS_EVERY_S:
+            self.write(sim)
+
+    def write(self, sim, state: str = "running") -> None:
+        """progress.json now: step of total, phase, active particles, steps/s since the last
+        write and the time left at that rate."""
+        if self.path is None:
+            return
+        now = time.monotonic()
+        t0, s0 = self._mark
+        rate = (sim.step_count - s0) / (now - t0) if now > t0 and sim.step_count > s0 else None
+        left = (self.total - sim.step_count) / rate if rate else None
+        doc = {"scene": self.scene, "state": state, "step": sim.step_count,
+               "total": self.total, "percent": 100.0 * sim.step_count / max(self.total, 1),
+               "phase": sim.phase, "active": int(sim.state.n), "steps_per_s": rate,
+               "eta_s": left, "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+        try:
+            atomic_write_text(self.path, json.dumps(doc, indent=1))
+        except OSError:  # a progress note is never worth stopping a run for
+            pass
+        self._mark = (now, sim.step_count)
 
     def close(self, sim) -> None:
         if self.bar is not None:
             self.bar.n = sim.step_count
             self.bar.close()
+        self.write(sim, "finished" if sim.step_count >= self.total else "stopped")
+
+
+PROGRESS_EVERY_S = 60.0
+"""How often a run rewrites its ``progress.json``."""
 
 
 def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool = False,
@@ -462,7 +494,7 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
         sim.add_observer("checkpoint", Periodic(o.checkpoint_interval), checkpoint)
 
     show = o.progress if progress is None else progress
-    bar = _Progress(total, sim.step_count, bool(show))
+    bar = _Progress(total, sim.step_count, bool(show), out / "progress.json", scene.name)
     start_step = sim.step_count
     failure = None
     stop = _StopRequests()

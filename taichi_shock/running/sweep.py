@@ -195,11 +195,43 @@ def local_cluster(threads_per_run: int):
                             dashboard_address=None)
 
 
+def progress_lines(out_dir: str | Path, names: list[str]) -> list[str]:
+    """One line per run of ``names`` under ``out_dir`` whose ``progress.json`` says it is
+    running: percent, step of total, phase, steps/s and the time left at that rate."""
+    lines = []
+    for name in names:
+        try:
+            p = json.loads((Path(out_dir) / name / "progress.json").read_text())
+        except (OSError, ValueError):
+            continue
+        if p.get("state") != "running":
+            continue
+        rate, eta = p.get("steps_per_s"), p.get("eta_s")
+        lines.append(f"{name}: {p['percent']:.1f} % (step {p['step']} of {p['total']}, "
+                     f"{p['phase']}), {rate:.1f} steps/s, {eta / 3600:.1f} h left at that "
+                     f"rate (as of {p['updated']})" if rate and eta is not None else
+                     f"{name}: {p['percent']:.1f} % (step {p['step']} of {p['total']}, "
+                     f"{p['phase']}, as of {p['updated']})")
+    return lines
+
+
+def _report_progress(out_dir: Path, names: list[str], every_s: float, done) -> None:
+    """Print :func:`progress_lines` to stderr every ``every_s`` seconds until ``done``."""
+    while not done.wait(every_s):
+        stamp = time.strftime("%H:%M", time.localtime())
+        for line in progress_lines(out_dir, names):
+            print(f"[sweep {stamp}] {line}", file=sys.stderr, flush=True)
+
+
 def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str | None = None,
-          threads_per_run: int | None = None, extra: tuple[str, ...] = ()) -> list[dict]:
+          threads_per_run: int | None = None, extra: tuple[str, ...] = (),
+          progress_every_s: float = 600.0) -> list[dict]:
     """Run every scene; returns one result per scene (status done/skipped/failed/invalid).
-    Raises :class:`SweepError` before starting anything when :func:`check_sweep` finds a
-    problem."""
+    Every ``progress_every_s`` seconds (0: never) one line per running run goes to stderr
+    (:func:`progress_lines`). Raises :class:`SweepError` before starting anything when
+    :func:`check_sweep` finds a problem."""
+    import threading
+
     from dask.distributed import Client, as_completed
 
     problems = check_sweep([str(s) for s in scenes], out_dir)
@@ -211,6 +243,16 @@ def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str 
     cluster = None if scheduler else local_cluster(threads)
     client = Client(scheduler) if scheduler else Client(cluster)
     results = []
+    names = []
+    for sc in scenes:
+        try:
+            names.append(load_scene(str(sc)).name)
+        except SceneError:
+            pass
+    done = threading.Event()
+    if progress_every_s and progress_every_s > 0:
+        threading.Thread(target=_report_progress, args=(out, names, progress_every_s, done),
+                         daemon=True).start()
     try:
         futures = [client.submit(run_one, str(s), str(out), threads, tuple(extra),
                                  key=f"run-{Path(s).stem}-{i}", pure=False)
@@ -223,6 +265,7 @@ def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str 
             results.append(r)
             print(json.dumps(r, default=str), flush=True)
     finally:
+        done.set()
         client.close()
         if cluster is not None:
             cluster.close()
@@ -240,6 +283,8 @@ def register(sub) -> None:
                    metavar="N", help="CPU threads per run (default 2)")
     p.add_argument("--steps", type=steps_arg("--steps"), metavar="N",
                    help="override every run's length in steps (>= 1)")
+    p.add_argument("--status-every", type=float, default=600.0, metavar="S",
+                   help="print each running run's progress every S seconds (600; 0: never)")
     p.set_defaults(func=cmd_sweep)
 
 
@@ -256,7 +301,8 @@ def cmd_sweep(args) -> int:
         return 2
     extra = ("--steps", str(args.steps)) if args.steps else ()
     try:
-        results = sweep(args.scenes, args.out, args.scheduler, args.threads_per_run, extra)
+        results = sweep(args.scenes, args.out, args.scheduler, args.threads_per_run, extra,
+                        progress_every_s=args.status_every)
     except SweepError as exc:  # the folders changed since the check above
         print("\n".join(f"taichi-shock sweep: {p}" for p in exc.problems), file=sys.stderr)
         return 2
