@@ -49,6 +49,12 @@ FIGURE_TYPES = [
 ]
 
 
+
+def _span(values, fmt: str) -> str:
+    """'lo to hi' of the values in ``fmt``, or the one value when they all print alike."""
+    lo, hi = format(min(values), fmt), format(max(values), fmt)
+    return lo if lo == hi else f"{lo} to {hi}"
+
 def cmd_export(args) -> int:
     rc = 0
     for run in args.runs:
@@ -177,7 +183,7 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
         v = "agrees (KS < 0.02)" if max(ks) < 0.02 else (
             "not resolved: KS above 0.02 (too few upstream cells for the comparison)")
         out.append(("upstream Voronoi histogram matches 3Gamma at phi0",
-                    f"KS {min(ks):.3f} to {max(ks):.3f}", v))
+                    f"KS {_span(ks, '.3f')}", v))
 
     # downstream variance rises as e falls
     t = _trend(rs, "var_phi_v_downstream")
@@ -190,7 +196,7 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     dv = [r["plane_deviation_rms"] for r in rs if r["plane_deviation_rms"] is not None]
     nz = [r["plane_noise_rms"] for r in rs if r["plane_noise_rms"] is not None]
     if dv:
-        code = (f"{min(dv):.1%} to {max(dv):.1%} rms (counting noise of a slab "
+        code = (f"{_span(dv, '.1%')} rms (counting noise of a slab "
                 f"{_fmt(max(nz) if nz else None, '.1%')})")
         # a plane of a reduced cross-section holds few particles (its counting noise) and
         # its clusters can span it: its deviations cannot test the paper's 30 d x 30 d ones
@@ -228,7 +234,7 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
         if sh:
             ok = min(sh) >= 0.51 and max(sh) <= 0.87
             out.append(("T_x carries 56-82 % of the fluctuation energy",
-                        f"{min(sh):.0%} to {max(sh):.0%} at the peak",
+                        f"{_span(sh, '.0%')} at the peak",
                         "agrees (within 5 points)" if ok else "disagrees: outside 51-87 %"))
     if case == 3:
         pts = [(r["e"], r["peak_T"]) for r in rs if r["peak_T"] is not None]
@@ -248,8 +254,8 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
         if ratios:
             ok = 2.5 <= min(ratios) and max(ratios) <= 4.5
             out.append(("peak T 3 to 4 times smaller than case 1's",
-                        f"case 1 / case 2: {min(ratios):.2f} to {max(ratios):.2f}",
-                        "agrees" if ok else "disagrees: outside 2.5-4.5"))
+                        f"case 1 / case 2: {_span(ratios, '.2f')}",
+                        "agrees (within 2.5-4.5)" if ok else "disagrees: outside 2.5-4.5"))
         else:
             out.append(("peak T 3 to 4 times smaller than case 1's", "-",
                         "not resolved: no case 1 run at the same e"))
