@@ -29,6 +29,7 @@ COMMANDS: list[tuple[str, str]] = [
     ("analyze", "taichi_shock.analysis.run_analysis"),
     ("render", "taichi_shock.io.images"),
     ("sweep", "taichi_shock.running.sweep"),
+    ("status", "taichi_shock.running.sweep"),
 ]
 
 

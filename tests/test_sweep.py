@@ -111,3 +111,41 @@ def test_run_process_dies_with_its_worker(tmp_path):
             raise AssertionError("the child outlived its parent")
     finally:
         parent.kill()
+
+
+def test_status_reads_each_run_folder(tmp_path, capsys):
+    """`taichi-shock status OUT` says where each run stands from its files alone."""
+    from taichi_shock.cli import main
+    from taichi_shock.running.sweep import sweep_status
+
+    out = tmp_path / "runs"
+
+    def folder(name, **files):
+        d = out / name
+        (d / "checkpoints").mkdir(parents=True)
+        (d / ".taichi_shock_run").write_text("{}")
+        for k, v in files.items():
+            (d / k.replace("_", ".")).write_text(json.dumps(v))
+        return d
+
+    folder("done", summary_json={"status": "finished", "steps": 120, "wall_s": 7200,
+                                 "analyzed": True})
+    folder("bad", summary_json={"status": "failed", "steps": 60, "reason": "blow-up"})
+    note = {"state": "running", "step": 30, "total": 120, "percent": 25.0,
+            "phase": "warm-up", "steps_per_s": 3.0, "eta_s": 30.0, "updated": "now"}
+    folder("going", progress_json=note)
+    old = folder("gone", progress_json=note)
+    os.utime(old / "progress.json", (time.time() - 3600, time.time() - 3600))
+    folder("empty")
+    (out / "notes").mkdir()  # not a run folder: left out
+    rows = {r["run"]: r for r in sweep_status(out)}
+    assert set(rows) == {"done", "bad", "going", "gone", "empty"}
+    assert rows["done"]["state"] == "finished" and rows["bad"]["reason"] == "blow-up"
+    assert rows["going"]["state"] == "running" and rows["gone"]["state"] == "stale"
+    assert rows["empty"]["state"] == "empty"
+    assert main(["status", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "done: finished at step 120, 2.0 h" in text
+    assert "going: running, 25.0 % (step 30 of 120, warm-up), 3.0 steps/s" in text
+    assert "gone: stale" in text and "probably gone" in text
+    assert main(["status", str(tmp_path / "none")]) == 2

@@ -215,6 +215,70 @@ def progress_lines(out_dir: str | Path, names: list[str]) -> list[str]:
     return lines
 
 
+def run_status(run_dir: str | Path, stale_s: float = 600.0) -> dict[str, Any]:
+    """Where one run folder stands, from its files alone: ``finished`` or ``failed``
+    (summary.json), ``running`` or ``stopped`` (progress.json; ``running`` whose note is
+    older than ``stale_s`` is ``stale``: its process is probably gone), else ``checkpoint``
+    (only checkpoints) or ``empty``."""
+    d = Path(run_dir)
+    out: dict[str, Any] = {"run": d.name}
+    try:
+        summ = json.loads((d / "summary.json").read_text())
+        out.update(state=summ.get("status", "finished"), step=summ.get("steps"),
+                   wall_s=summ.get("wall_s"), analyzed=summ.get("analyzed"),
+                   reason=summ.get("reason"))
+        return out
+    except (OSError, ValueError):
+        pass
+    ck = list_checkpoints(d / "checkpoints")
+    out["checkpoint"] = ck[-1][0] if ck else None
+    try:
+        p = json.loads((d / "progress.json").read_text())
+        age = time.time() - (d / "progress.json").stat().st_mtime
+        state = p.get("state")
+        if state == "running" and age > stale_s:
+            state = "stale"
+        out.update(state=state, step=p.get("step"), total=p.get("total"),
+                   percent=p.get("percent"), phase=p.get("phase"),
+                   steps_per_s=p.get("steps_per_s"), eta_s=p.get("eta_s"),
+                   updated=p.get("updated"), age_s=age)
+        return out
+    except (OSError, ValueError):
+        pass
+    out["state"] = "checkpoint" if ck else "empty"
+    return out
+
+
+def sweep_status(out_dir: str | Path) -> list[dict[str, Any]]:
+    """:func:`run_status` of every run folder in ``out_dir``, by name."""
+    out = Path(out_dir)
+    if not out.is_dir():
+        raise FileNotFoundError(f"{out}: no such folder")
+    return [run_status(d) for d in sorted(out.iterdir()) if d.is_dir() and is_run_folder(d)]
+
+
+def _status_text(r: dict[str, Any]) -> str:
+    state = r["state"]
+    if state in ("finished", "failed"):
+        wall = f", {r['wall_s'] / 3600:.1f} h" if r.get("wall_s") else ""
+        extra = f" ({r['reason']})" if r.get("reason") else \
+            ("" if r.get("analyzed", True) else ", not analysed")
+        return f"{r['run']}: {state} at step {r['step']}{wall}{extra}"
+    if state in ("running", "stale", "stopped"):
+        rate = (f", {r['steps_per_s']:.1f} steps/s, {r['eta_s'] / 3600:.1f} h left"
+                if r.get("steps_per_s") and r.get("eta_s") is not None and state == "running"
+                else "")
+        ck = f"; last checkpoint at step {r['checkpoint']}" if r.get("checkpoint") else ""
+        when = (f" (no note for {r['age_s'] / 60:.0f} min: its process is probably gone)"
+                if state == "stale" else f" (as of {r['updated']})")
+        return (f"{r['run']}: {state}, {r['percent']:.1f} % (step {r['step']} of "
+                f"{r['total']}, {r['phase']}){rate}{ck}{when}")
+    if state == "checkpoint":
+        return (f"{r['run']}: last checkpoint at step {r['checkpoint']} (no progress note: "
+                "stopped, or made by a version without one)")
+    return f"{r['run']}: nothing written yet"
+
+
 def _report_progress(out_dir: Path, names: list[str], every_s: float, done) -> None:
     """Print :func:`progress_lines` to stderr every ``every_s`` seconds until ``done``."""
     while not done.wait(every_s):
@@ -286,6 +350,27 @@ def register(sub) -> None:
     p.add_argument("--status-every", type=float, default=600.0, metavar="S",
                    help="print each running run's progress every S seconds (600; 0: never)")
     p.set_defaults(func=cmd_sweep)
+    q = sub.add_parser("status", help="where each run of a sweep folder stands (from its "
+                       "files: summary, progress note, checkpoints)")
+    q.add_argument("out", nargs="?", default="runs/sweep", help="the sweep's --out folder")
+    q.add_argument("--json", action="store_true", help="one JSON list instead of lines")
+    q.set_defaults(func=cmd_status)
+
+
+def cmd_status(args) -> int:
+    try:
+        rows = sweep_status(args.out)
+    except FileNotFoundError as exc:
+        print(f"taichi-shock status: {exc}", file=sys.stderr)
+        return 2
+    if args.json:
+        print(json.dumps(rows, default=str))
+    else:
+        for r in rows:
+            print(_status_text(r))
+        if not rows:
+            print(f"{args.out}: no run folders")
+    return 0
 
 
 def cmd_sweep(args) -> int:
