@@ -78,18 +78,21 @@ def test_local_cluster_survives_a_pause():
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")
 def test_run_process_dies_with_its_worker(tmp_path):
-    """A run started by a worker is killed when the worker dies: no orphan keeps the run
-    file locked against the retried task's resume."""
+    """A run started by a worker (TAICHI_SHOCK_PARENT_PID set) gets SIGTERM when the worker
+    dies: no orphan keeps the run file locked against the next resume."""
     pid_file = tmp_path / "child.pid"
-    code = ("import subprocess, sys, time\n"
-            "from taichi_shock.running.sweep import _die_with_parent\n"
-            "p = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],"
-            " preexec_fn=_die_with_parent)\n"
-            f"open({str(pid_file)!r}, 'w').write(str(p.pid))\n"
+    child = ("import os, time\n"
+             "from taichi_shock.running.runner import PARENT_ENV, die_with_parent\n"
+             "die_with_parent(int(os.environ[PARENT_ENV]))\n"
+             f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+             "time.sleep(60)\n")
+    code = ("import os, subprocess, sys, time\n"
+            "env = dict(os.environ, TAICHI_SHOCK_PARENT_PID=str(os.getpid()))\n"
+            f"p = subprocess.Popen([sys.executable, '-c', {child!r}], env=env)\n"
             "time.sleep(60)\n")
     parent = subprocess.Popen([sys.executable, "-c", code])
     try:
-        for _ in range(200):
+        for _ in range(600):  # the child has asked for the signal, and says so
             if pid_file.exists() and pid_file.read_text():
                 break
             time.sleep(0.05)

@@ -136,6 +136,30 @@ class _StopRequests:
         self._restore()
 
 
+PARENT_ENV = "TAICHI_SHOCK_PARENT_PID"
+"""Set by a sweep's worker to its pid: ``taichi-shock run`` then ends with it
+(:func:`die_with_parent`)."""
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Linux: have the kernel send this process SIGTERM when the thread that started it
+    ends (``PR_SET_PDEATHSIG``), so a run whose sweep worker died checkpoints its step and
+    exits instead of running on as an orphan that holds the run file; if ``parent_pid`` is
+    already gone, SIGTERM now. Set by the process itself at start (a ``preexec_fn`` is not
+    safe in a threaded worker)."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def _signal_name(signum: int) -> str:
     import signal
 
@@ -784,6 +808,8 @@ def cmd_run(args) -> int:
     from taichi_shock.io.hdf5 import RunFileError
 
     cpus = parse_cpus(args.cpus, "--cpus") if args.cpus else None  # before any output
+    if os.environ.get(PARENT_ENV, "").isdigit():  # started by a sweep's worker
+        die_with_parent(int(os.environ[PARENT_ENV]))
 
     try:
         scene = load_scene(args.scene)

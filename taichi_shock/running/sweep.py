@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from taichi_shock.io.checkpoint import list_checkpoints
-from taichi_shock.running.runner import int_arg, is_run_folder, steps_arg
+from taichi_shock.running.runner import PARENT_ENV, int_arg, is_run_folder, steps_arg
 from taichi_shock.running.scene import SceneError, load_scene
 
 
@@ -120,19 +120,6 @@ def _same_scene(run_dir: Path, scene) -> bool:
         return False
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child, between fork and exec
-    """Linux: ask for SIGTERM when the process that started us (the worker thread waiting
-    on us) dies, so a killed worker leaves no orphan run behind: the run checkpoints the
-    step under way and exits (``taichi-shock run``'s stop signals)."""
-    import ctypes
-    import signal
-
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def run_one(scene_path: str, out_dir: str, threads: int | None = None,
             extra: tuple[str, ...] = ()) -> dict[str, Any]:
     """Run (or skip/resume) one scene in a subprocess; never raises for a failed run."""
@@ -157,13 +144,13 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
     env.pop("TAICHI_SHOCK_CPUS", None)
     if threads:
         env["TAICHI_SHOCK_THREADS"] = str(threads)
+    env[PARENT_ENV] = str(os.getpid())  # the run ends with this worker (die_with_parent)
     t0 = time.perf_counter()
     log = run_dir.parent / f"{name}.log"
     with open(log, "a", encoding="utf-8") as fh:
         fh.write(f"$ {' '.join(cmd)}\n")
         fh.flush()
-        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env,
-                              preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+        proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env)
     status = "done" if proc.returncode == 0 else "failed"
     res = {"scene": name, "status": status, "returncode": proc.returncode,
            "out_dir": str(run_dir), "wall_s": time.perf_counter() - t0, "log": str(log),
