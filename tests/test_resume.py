@@ -250,16 +250,16 @@ def test_an_unfinished_run_ends_at_a_shorter_length(tmp_path):
 def test_stop_requests_catch_the_stop_signals_once(capsys):
     """Inside the runner's loop a stop signal only sets a flag; Ctrl-C twice interrupts at
     once, a repeated SIGTERM or SIGHUP does not; outside, the handlers are as before."""
-    from taichi_shock.running.runner import _StopRequests
+    from taichi_shock.running.signals import StopRequests
 
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
-    with _StopRequests() as stop:
+    with StopRequests() as stop:
         signal.raise_signal(signal.SIGTERM)
         signal.raise_signal(signal.SIGTERM)
         signal.raise_signal(signal.SIGHUP)
         assert stop.signum == signal.SIGTERM
     assert "SIGTERM received: stopping at the end of this step" in capsys.readouterr().err
-    with _StopRequests() as stop:
+    with StopRequests() as stop:
         signal.raise_signal(signal.SIGINT)
         assert stop.signum == signal.SIGINT
         with pytest.raises(KeyboardInterrupt):

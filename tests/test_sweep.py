@@ -82,7 +82,7 @@ def test_run_process_dies_with_its_worker(tmp_path):
     dies: no orphan keeps the run file locked against the next resume."""
     pid_file = tmp_path / "child.pid"
     child = ("import os, time\n"
-             "from taichi_shock.running.runner import PARENT_ENV, die_with_parent\n"
+             "from taichi_shock.running.signals import PARENT_ENV, die_with_parent\n"
              "die_with_parent(int(os.environ[PARENT_ENV]))\n"
              f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
              "time.sleep(60)\n")

@@ -38,6 +38,7 @@ import numpy as np
 
 from taichi_shock.engine.backend import compile_settings, cpu_settings
 from taichi_shock.running.scene import Scene, SceneError, load_scene
+from taichi_shock.running.signals import PARENT_ENV, StopRequests, die_with_parent, signal_name
 
 SAMPLE_FIELDS = ("position", "velocity", "phi_v")
 """What a statistics sample stores per particle (run.h5 ``/samples``)."""
@@ -83,87 +84,6 @@ class RunInterrupted(RuntimeError):
         super().__init__(message)
         self.step, self.checkpoint, self.signum = step, checkpoint, int(signum)
         self.signal = _signal.Signals(signum).name
-
-
-STOP_SIGNALS = ("SIGTERM", "SIGINT", "SIGHUP")
-"""What a batch system (SLURM's SIGTERM before the wall-time kill), Ctrl-C or a closed
-terminal sends: each ends a run at the next step boundary with a checkpoint."""
-
-
-class _StopRequests:
-    """While entered (in the main thread only: Python delivers signals there), a stop signal
-    sets ``signum`` instead of acting. A second SIGINT acts as it would have (Ctrl-C twice
-    interrupts at once); a repeated SIGTERM or SIGHUP changes nothing (a batch system, or a
-    sweep's worker dying, may send several while the run is already stopping)."""
-
-    def __init__(self):
-        self.signum: int | None = None
-        self._old: dict[int, Any] = {}
-
-    def __enter__(self) -> _StopRequests:
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for name in STOP_SIGNALS:
-                sig = getattr(signal, name, None)
-                if sig is not None:
-                    self._old[sig] = signal.signal(sig, self._handle)
-        return self
-
-    def _handle(self, signum, frame) -> None:
-        import signal
-
-        if self.signum is None:
-            self.signum = signum
-            again = " (Ctrl-C again stops at once)" if signum == signal.SIGINT else ""
-            print(f"taichi-shock run: {_signal_name(signum)} received: stopping at the end of "
-                  f"this step, with a checkpoint{again}", file=sys.stderr, flush=True)
-            return
-        if signum != signal.SIGINT:
-            return
-        self._restore()
-        signal.raise_signal(signum)
-
-    def _restore(self) -> None:
-        import signal
-
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
-
-    def __exit__(self, *exc) -> None:
-        self._restore()
-
-
-PARENT_ENV = "TAICHI_SHOCK_PARENT_PID"
-"""Set by a sweep's worker to its pid: ``taichi-shock run`` then ends with it
-(:func:`die_with_parent`)."""
-
-
-def die_with_parent(parent_pid: int | None = None) -> None:
-    """Linux: have the kernel send this process SIGTERM when the thread that started it
-    ends (``PR_SET_PDEATHSIG``), so a run whose sweep worker died checkpoints its step and
-    exits instead of running on as an orphan that holds the run file; if ``parent_pid`` is
-    already gone, SIGTERM now. Set by the process itself at start (a ``preexec_fn`` is not
-    safe in a threaded worker)."""
-    if sys.platform != "linux":
-        return
-    import ctypes
-    import signal
-
-    try:
-        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        return
-    if parent_pid is not None and os.getppid() != parent_pid:
-        os.kill(os.getpid(), signal.SIGTERM)
-
-
-def _signal_name(signum: int) -> str:
-    import signal
-
-    return signal.Signals(signum).name
 
 
 def storage_error(exc: BaseException) -> bool:
@@ -521,7 +441,7 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
     bar = _Progress(total, sim.step_count, bool(show), out / "progress.json", scene.name)
     start_step = sim.step_count
     failure = None
-    stop = _StopRequests()
+    stop = StopRequests()
     try:
         try:
             with stop:
@@ -719,7 +639,7 @@ def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int) -> None:
     kept = (f"checkpoint {path} written; continue with --resume" if path else
             "the scene keeps no checkpoints (output.checkpoint_interval = 0), so a resume "
             "starts again")
-    raise RunInterrupted(f"stopped by {_signal_name(signum)} at step {sim.step_count}; {kept}",
+    raise RunInterrupted(f"stopped by {signal_name(signum)} at step {sim.step_count}; {kept}",
                          sim.step_count, path, signum)
 
 

@@ -40,8 +40,9 @@ from pathlib import Path
 from typing import Any
 
 from taichi_shock.io.checkpoint import list_checkpoints
-from taichi_shock.running.runner import PARENT_ENV, int_arg, is_run_folder, steps_arg
+from taichi_shock.running.runner import int_arg, is_run_folder, steps_arg
 from taichi_shock.running.scene import SceneError, load_scene
+from taichi_shock.running.signals import PARENT_ENV
 
 
 class SweepError(ValueError):

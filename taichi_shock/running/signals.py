@@ -1,0 +1,94 @@
+"""Stop signals for long runs: a run that ends cleanly when asked to, and dies with its sweep.
+
+* :class:`StopRequests`: while the runner's loop runs, SIGTERM (what a batch system sends
+  before its wall-time kill), SIGINT (Ctrl-C) and SIGHUP only set a flag; the runner then
+  checkpoints the step under way and stops (``taichi_shock.running.runner.RunInterrupted``).
+* :func:`die_with_parent`: a run started by a sweep's worker asks the kernel for SIGTERM when
+  that worker dies, so it stops the same way instead of running on as an orphan.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any
+
+STOP_SIGNALS = ("SIGTERM", "SIGINT", "SIGHUP")
+"""What a batch system (SLURM's SIGTERM before the wall-time kill), Ctrl-C or a closed
+terminal sends: each ends a run at the next step boundary with a checkpoint."""
+
+
+class StopRequests:
+    """While entered (in the main thread only: Python delivers signals there), a stop signal
+    sets ``signum`` instead of acting. A second SIGINT acts as it would have (Ctrl-C twice
+    interrupts at once); a repeated SIGTERM or SIGHUP changes nothing (a batch system, or a
+    sweep's worker dying, may send several while the run is already stopping)."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> StopRequests:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for name in STOP_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        import signal
+
+        if self.signum is None:
+            self.signum = signum
+            again = " (Ctrl-C again stops at once)" if signum == signal.SIGINT else ""
+            print(f"taichi-shock run: {signal_name(signum)} received: stopping at the end of "
+                  f"this step, with a checkpoint{again}", file=sys.stderr, flush=True)
+            return
+        if signum != signal.SIGINT:
+            return
+        self._restore()
+        signal.raise_signal(signum)
+
+    def _restore(self) -> None:
+        import signal
+
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        self._old.clear()
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+
+
+PARENT_ENV = "TAICHI_SHOCK_PARENT_PID"
+"""Set by a sweep's worker to its pid: ``taichi-shock run`` then ends with it
+(:func:`die_with_parent`)."""
+
+
+def die_with_parent(parent_pid: int | None = None) -> None:
+    """Linux: have the kernel send this process SIGTERM when the thread that started it
+    ends (``PR_SET_PDEATHSIG``), so a run whose sweep worker died checkpoints its step and
+    exits instead of running on as an orphan that holds the run file; if ``parent_pid`` is
+    already gone, SIGTERM now. Set by the process itself at start (a ``preexec_fn`` is not
+    safe in a threaded worker)."""
+    if sys.platform != "linux":
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if parent_pid is not None and os.getppid() != parent_pid:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def signal_name(signum: int) -> str:
+    import signal
+
+    return signal.Signals(signum).name
