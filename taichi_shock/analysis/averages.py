@@ -143,15 +143,22 @@ def ensemble_average(values: np.ndarray, x: np.ndarray, slabs: Slabs) -> np.ndar
     return ratio(*slab_sums(values, x, slabs))
 
 
+def volume_fractions_of_counts(counts: np.ndarray,
+                               slabs: Slabs) -> tuple[np.ndarray, np.ndarray]:
+    """Eq 27 from the counts N_l per sample and slab (L, n_slabs): (the plane values
+    V_p N_l / V_slab, shape (L, n_slabs); the ensemble <phi> = V_p <N> / V_slab)."""
+    return (PARTICLE_VOLUME * counts / slabs.volumes[None, :],
+            PARTICLE_VOLUME * counts.mean(axis=0) / slabs.volumes)
+
+
 def plane_volume_fraction(x: np.ndarray, offset: np.ndarray, slabs: Slabs) -> np.ndarray:
     """Eq 27 (left): V_p N_l / V_slab per sample and slab, shape (L, n_slabs)."""
-    return PARTICLE_VOLUME * slab_counts(x, offset, slabs) / slabs.volumes[None, :]
+    return volume_fractions_of_counts(slab_counts(x, offset, slabs), slabs)[0]
 
 
 def ensemble_volume_fraction(x: np.ndarray, offset: np.ndarray, slabs: Slabs) -> np.ndarray:
     """Eq 27 (right): <phi> = V_p <N> / V_slab, <N> the mean count over the L samples."""
-    counts = slab_counts(x, offset, slabs)
-    return PARTICLE_VOLUME * counts.mean(axis=0) / slabs.volumes
+    return volume_fractions_of_counts(slab_counts(x, offset, slabs), slabs)[1]
 
 
 def harmonic_volume_fraction(phi_v: np.ndarray, x: np.ndarray, slabs: Slabs) -> np.ndarray:

@@ -113,8 +113,9 @@ def compact_statistics(run_dir: Path, from_step: int | None = None) -> tuple[dic
         if k.startswith("hist_"):
             arrays[k] = np.asarray(st[k], dtype=np.float64)
     slabs = Slabs(np.asarray(st["slab_edges"]), s.width * s.width)
-    tp = paper_temperature_of_blocks(
-        lambda: ((b.position[:, 0], b.velocity) for b in s.blocks()), slabs)
+    tp = paper_temperature_of_blocks(  # the slab means of v are the statistics' <v>
+        lambda: ((b.position[:, 0], b.velocity) for b in s.blocks()), slabs,
+        means=st["velocity_mean"])
     arrays["T_paper"] = tp.total
     arrays["T_paper_components"] = tp.components
     arrays["T_paper_shares"] = tp.shares

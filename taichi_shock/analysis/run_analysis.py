@@ -31,6 +31,7 @@ from taichi_shock.analysis.averages import (
     ratio,
     slab_counts,
     slab_sums,
+    volume_fractions_of_counts,
 )
 from taichi_shock.analysis.temperature import temperature_of_blocks, temperature_peak
 from taichi_shock.analysis.three_gamma import (
@@ -212,11 +213,12 @@ def compute_statistics(s: SampleFile, slab_width: float = SLAB_WIDTH, plane_samp
         x = b.position[:, 0]
         counts.append(slab_counts(x, b.offset, slabs))
         vx_plane.append(plane_average(b.velocity[:, 0], x, b.offset, slabs))
-        vs, c = slab_sums(b.velocity, x, slabs)
-        vel_sum += vs
+        # one slab index for the five sums: v_x, v_y, v_z, phi_v, 1/phi_v
+        sums, c = slab_sums(np.column_stack([b.velocity, b.phi_v, 1.0 / b.phi_v]), x, slabs)
+        vel_sum += sums[:, :3]
+        phi_v_sum += sums[:, 3]
+        inv_sum += sums[:, 4]
         cnt += c
-        phi_v_sum += slab_sums(b.phi_v, x, slabs)[0]
-        inv_sum += slab_sums(1.0 / b.phi_v, x, slabs)[0]
         for k, (w0, w1) in windows.items():
             window_phi_v[k].append(b.phi_v[(x >= w0) & (x < w1)])
     count = np.concatenate(counts)
@@ -236,8 +238,7 @@ def compute_statistics(s: SampleFile, slab_width: float = SLAB_WIDTH, plane_samp
     out["slab_centre"] = slabs.centres
     out["slab_volume"] = slabs.volumes
     out["count"] = count
-    out["phi"] = PARTICLE_VOLUME * count.mean(axis=0) / slabs.volumes
-    out["phi_plane"] = PARTICLE_VOLUME * count / slabs.volumes[None, :]
+    out["phi_plane"], out["phi"] = volume_fractions_of_counts(count, slabs)
     out["phi_harmonic"] = ratio(cnt.astype(float), inv_sum)
     out["velocity_mean"] = ratio(vel_sum, cnt)
     out["vx_plane"] = np.concatenate(vx_plane)

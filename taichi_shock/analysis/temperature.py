@@ -28,7 +28,7 @@ import numpy as np
 from scipy.interpolate import BSpline
 from scipy.linalg import LinAlgError, cho_factor, cho_solve
 
-from taichi_shock.analysis.averages import Slabs, _ratio
+from taichi_shock.analysis.averages import Slabs, _ratio, ratio, slab_sums
 
 KNOT_SPACING = 1.0
 """Default spacing of the spline's interior knots, in d. Behind the shock <v_x> falls by
@@ -185,12 +185,12 @@ class GranularTemperature:
 def _slab_means(blocks: Blocks, slabs: Slabs) -> np.ndarray:
     """Ensemble mean of each velocity component per slab, shape (n_slabs, 3)."""
     tot = np.zeros((slabs.n, 3))
-    cnt = np.zeros(slabs.n)
-    for _, v, s in _in_slabs(blocks, slabs):
-        cnt += np.bincount(s, minlength=slabs.n)
-        for j in range(3):
-            tot[:, j] += np.bincount(s, weights=v[:, j], minlength=slabs.n)
-    return _ratio(tot, cnt[:, None])
+    cnt = np.zeros(slabs.n, dtype=np.int64)
+    for x, v in blocks():
+        t, c = slab_sums(v, x, slabs)
+        tot += t
+        cnt += c
+    return ratio(tot, cnt)
 
 
 def _slab_lookup(slabs: Slabs, values: np.ndarray) -> Callable:
@@ -274,15 +274,17 @@ def slab_polynomial_mean(centres: np.ndarray, mean: np.ndarray):
     return fit
 
 
-def paper_temperature_of_blocks(blocks: Blocks, slabs: Slabs) -> GranularTemperature:
+def paper_temperature_of_blocks(blocks: Blocks, slabs: Slabs,
+                                means: np.ndarray | None = None) -> GranularTemperature:
     """Granular temperature as the paper defines it (eqs 31-32, section III C): T_1 about an
     interpolating polynomial fitted slab by slab to the ensemble-averaged <v_x>(x)
     (:func:`slab_polynomial_mean`), evaluated at each particle's x; T_2 and T_3 about the slab
     ensemble means of v_y and v_z (two passes over the blocks). The project's default,
     :func:`temperature_of_blocks`, detrends all three by a 1 d-knot spline instead; the two
     differ where <v_x> changes within a slab faster than a quadratic through the slab means
-    follows (at the shock)."""
-    means = _slab_means(blocks, slabs)
+    follows (at the shock). ``means``: the slab ensemble means of v (n_slabs, 3), when the
+    caller has them already (one pass fewer)."""
+    means = _slab_means(blocks, slabs) if means is None else np.asarray(means, dtype=float)
     poly = slab_polynomial_mean(slabs.centres, means[:, 0])
 
     def fit_x(q):

@@ -79,11 +79,9 @@ class RunInterrupted(RuntimeError):
     ``signal`` (its name) and ``signum``."""
 
     def __init__(self, message: str, step: int, checkpoint: Path | None, signum: int):
-        import signal as _signal
-
         super().__init__(message)
         self.step, self.checkpoint, self.signum = step, checkpoint, int(signum)
-        self.signal = _signal.Signals(signum).name
+        self.signal = signal_name(signum)
 
 
 def storage_error(exc: BaseException) -> bool:
@@ -629,11 +627,9 @@ def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int) -> None:
     equals an uninterrupted one to rounding, not bit for bit."""
     from taichi_shock.io.checkpoint import checkpoint_path
 
-    path = None
-    if o.checkpoint_interval:
-        if not checkpoint_path(ckpt_dir, sim.step_count).exists():
-            checkpoint(sim)
-        path = checkpoint_path(ckpt_dir, sim.step_count)
+    path = checkpoint_path(ckpt_dir, sim.step_count) if o.checkpoint_interval else None
+    if path is not None and not path.exists():
+        checkpoint(sim)
     writer.set_timings(sim.timings())
     writer.close()
     kept = (f"checkpoint {path} written; continue with --resume" if path else
