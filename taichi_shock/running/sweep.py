@@ -183,26 +183,6 @@ def local_cluster(threads_per_run: int):
                             dashboard_address=None)
 
 
-def progress_lines(out_dir: str | Path, names: list[str]) -> list[str]:
-    """One line per run of ``names`` under ``out_dir`` whose ``progress.json`` says it is
-    running: percent, step of total, phase, steps/s and the time left at that rate."""
-    lines = []
-    for name in names:
-        try:
-            p = json.loads((Path(out_dir) / name / "progress.json").read_text())
-        except (OSError, ValueError):
-            continue
-        if p.get("state") != "running":
-            continue
-        rate, eta = p.get("steps_per_s"), p.get("eta_s")
-        lines.append(f"{name}: {p['percent']:.1f} % (step {p['step']} of {p['total']}, "
-                     f"{p['phase']}), {rate:.1f} steps/s, {eta / 3600:.1f} h left at that "
-                     f"rate (as of {p['updated']})" if rate and eta is not None else
-                     f"{name}: {p['percent']:.1f} % (step {p['step']} of {p['total']}, "
-                     f"{p['phase']}, as of {p['updated']})")
-    return lines
-
-
 def run_status(run_dir: str | Path, stale_s: float = 600.0) -> dict[str, Any]:
     """Where one run folder stands, from its files alone: ``finished`` or ``failed``
     (summary.json), ``running`` or ``stopped`` (progress.json; ``running`` whose note is
@@ -245,7 +225,9 @@ def sweep_status(out_dir: str | Path) -> list[dict[str, Any]]:
     return [run_status(d) for d in sorted(out.iterdir()) if d.is_dir() and is_run_folder(d)]
 
 
-def _status_text(r: dict[str, Any]) -> str:
+def _status_text(r: dict[str, Any], with_state: bool = True) -> str:
+    """One line for a :func:`run_status` row (a running one without its state with
+    ``with_state=False``: the sweep's own progress lines)."""
     state = r["state"]
     if state in ("finished", "failed"):
         wall = f", {r['wall_s'] / 3600:.1f} h" if r.get("wall_s") else ""
@@ -259,12 +241,21 @@ def _status_text(r: dict[str, Any]) -> str:
         ck = f"; last checkpoint at step {r['checkpoint']}" if r.get("checkpoint") else ""
         when = (f" (no note for {r['age_s'] / 60:.0f} min: its process is probably gone)"
                 if state == "stale" else f" (as of {r['updated']})")
-        return (f"{r['run']}: {state}, {r['percent']:.1f} % (step {r['step']} of "
+        head = f"{state}, " if with_state else ""
+        return (f"{r['run']}: {head}{r['percent']:.1f} % (step {r['step']} of "
                 f"{r['total']}, {r['phase']}){rate}{ck}{when}")
     if state == "checkpoint":
         return (f"{r['run']}: last checkpoint at step {r['checkpoint']} (no progress note: "
                 "stopped, or made by a version without one)")
     return f"{r['run']}: nothing written yet"
+
+
+def progress_lines(out_dir: str | Path, names: list[str]) -> list[str]:
+    """One line per run of ``names`` under ``out_dir`` whose ``progress.json`` says it is
+    running (:func:`run_status`): percent, step of total, phase, steps/s and the time left
+    at that rate."""
+    rows = (run_status(Path(out_dir) / name) for name in names)
+    return [_status_text(r, with_state=False) for r in rows if r["state"] == "running"]
 
 
 def _report_progress(out_dir: Path, names: list[str], every_s: float, done) -> None:
