@@ -268,6 +268,27 @@ def test_stop_requests_catch_the_stop_signals_once(capsys):
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
+def test_the_run_command_exits_with_128_plus_the_signal_outside_the_loop():
+    """Around the runner's loop (``taichi-shock run``), SIGTERM and SIGHUP raise SystemExit(128 +
+    signal), so a SIGTERM repeated after the loop stopped, or one during the analysis, ends the
+    command with the status a stop in the loop gives, its files closed."""
+    from taichi_shock.running.signals import StopRequests, exit_on_stop_signals
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP)}
+    with exit_on_stop_signals():
+        with StopRequests() as stop:
+            signal.raise_signal(signal.SIGTERM)
+        assert stop.signum == signal.SIGTERM
+        with pytest.raises(SystemExit) as exc:
+            signal.raise_signal(signal.SIGTERM)  # the repeat, after the loop
+        assert exc.value.code == 128 + signal.SIGTERM
+        with pytest.raises(SystemExit) as exc:
+            signal.raise_signal(signal.SIGHUP)
+        assert exc.value.code == 128 + signal.SIGHUP
+    assert {s: signal.getsignal(s) for s in before} == before
+
+
+@pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals")
 @pytest.mark.parametrize("sig", [signal.SIGTERM])
 def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, reference, sig):
     """SIGTERM (a batch system's warning before its kill; twice here; SIGINT and SIGHUP take

@@ -3,12 +3,16 @@
 * :class:`StopRequests`: while the runner's loop runs, SIGTERM (what a batch system sends
   before its wall-time kill), SIGINT (Ctrl-C) and SIGHUP only set a flag; the runner then
   checkpoints the step under way and stops (``taichi_shock.running.runner.RunInterrupted``).
+* :func:`exit_on_stop_signals`: ``taichi-shock run`` outside that loop (building the scene,
+  the analysis, and after the stop) turns SIGTERM and SIGHUP into ``SystemExit(128 + signal)``,
+  so the files it has open close and its exit status is the same whenever the signal comes.
 * :func:`die_with_parent`: a run started by a sweep's worker asks the kernel for SIGTERM when
   that worker dies, so it stops the same way instead of running on as an orphan.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 from typing import Any
@@ -62,6 +66,37 @@ class StopRequests:
 
     def __exit__(self, *exc) -> None:
         self._restore()
+
+
+@contextlib.contextmanager
+def exit_on_stop_signals(then_ignore: bool = False):
+    """While entered (main thread only), SIGTERM and SIGHUP raise ``SystemExit(128 + signal)``
+    instead of killing the process: ``finally`` blocks run, open files close, and the exit
+    status is what a shell reports for a process killed by that signal. The runner's loop
+    overrides this with :class:`StopRequests` and restores it after; a SIGTERM repeated just
+    after a stop then ends the process with the same status. On leaving, the old handlers
+    come back, or with ``then_ignore`` (a command whose status is decided, before the
+    interpreter's teardown) the signals are ignored."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def _exit(signum, frame):
+        raise SystemExit(128 + signum)
+
+    old = {}
+    for name in ("SIGTERM", "SIGHUP"):
+        sig = getattr(signal, name, None)
+        if sig is not None:
+            old[sig] = signal.signal(sig, _exit)
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, signal.SIG_IGN if then_ignore else handler)
 
 
 PARENT_ENV = "TAICHI_SHOCK_PARENT_PID"
