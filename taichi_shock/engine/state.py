@@ -220,8 +220,8 @@ class ParticleState:
         for j in range(k):
             i = start + j
             for c in ti.static(range(3)):
-                self.position[i][c] = pos[j, c]
-                self.velocity[i][c] = vel[j, c]
+                self.position[i][c] = ti.cast(pos[j, c], self.dtype)  # f64 in, the state's out
+                self.velocity[i][c] = ti.cast(vel[j, c], self.dtype)
                 self.force[i][c] = 0.0
             self.phi_v[i] = 0.0
             self.x_vcheck[i] = ti.Vector([VCHECK_UNSET, VCHECK_UNSET, VCHECK_UNSET])

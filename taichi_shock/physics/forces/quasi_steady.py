@@ -59,7 +59,8 @@ def rowe_factor(re):
     """Finite-Re correction (Rowe): 1 + 0.15 Re^0.687 below Re = 1000, 0.01833 Re above."""
     f = 0.01833 * re
     if re < RE_SWITCH:
-        f = 1.0 + 0.15 * rowe_power(re)  # re^0.687 from tables, a few ulp from pow
+        # re^0.687 from tables, a few ulp from pow; f64, so cast to the state's precision
+        f = 1.0 + 0.15 * ti.cast(rowe_power(re), float)
     return f
 
 
