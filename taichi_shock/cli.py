@@ -172,5 +172,17 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def console() -> None:
+    """The ``taichi-shock`` command: :func:`main` with SIGTERM and SIGHUP turned into
+    ``SystemExit(128 + signal)`` (files close, the status is the signal's), then ignored
+    while the interpreter tears down, so a repeated SIGTERM cannot turn a decided status
+    (a run stopped with its checkpoint) into a kill."""
+    from taichi_shock.running.signals import exit_on_stop_signals
+
+    with exit_on_stop_signals(then_ignore=True):
+        status = main()
+    sys.exit(status)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

@@ -252,6 +252,15 @@ def test_stop_requests_catch_the_stop_signals_once(capsys):
     once, a repeated SIGTERM or SIGHUP does not; outside, the handlers are as before."""
     from taichi_shock.running.signals import StopRequests
 
+    # Python's own Ctrl-C handler, whatever the test process inherited (a worker may ignore it)
+    inherited = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        _stop_requests_catch_the_stop_signals_once(capsys, StopRequests)
+    finally:
+        signal.signal(signal.SIGINT, inherited)
+
+
+def _stop_requests_catch_the_stop_signals_once(capsys, StopRequests):
     before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
     with StopRequests() as stop:
         signal.raise_signal(signal.SIGTERM)

@@ -38,13 +38,7 @@ import numpy as np
 
 from taichi_shock.engine.backend import compile_settings, cpu_settings
 from taichi_shock.running.scene import Scene, SceneError, load_scene
-from taichi_shock.running.signals import (
-    PARENT_ENV,
-    StopRequests,
-    die_with_parent,
-    exit_on_stop_signals,
-    signal_name,
-)
+from taichi_shock.running.signals import PARENT_ENV, StopRequests, die_with_parent, signal_name
 
 SAMPLE_FIELDS = ("position", "velocity", "phi_v")
 """What a statistics sample stores per particle (run.h5 ``/samples``)."""
@@ -725,17 +719,11 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
 
 def cmd_run(args) -> int:
     from taichi_shock.engine.backend import parse_cpus
-
-    cpus = parse_cpus(args.cpus, "--cpus") if args.cpus else None  # before any output
-    with exit_on_stop_signals(then_ignore=True):  # nor cut short the interpreter's teardown
-        return _run_command(args, cpus)
-
-
-def _run_command(args, cpus) -> int:
     from taichi_shock.engine.health import SimulationHealthError
     from taichi_shock.io.checkpoint import CheckpointError
     from taichi_shock.io.hdf5 import RunFileError
 
+    cpus = parse_cpus(args.cpus, "--cpus") if args.cpus else None  # before any output
     if os.environ.get(PARENT_ENV, "").isdigit():  # started by a sweep's worker
         die_with_parent(int(os.environ[PARENT_ENV]))
 

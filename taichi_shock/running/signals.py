@@ -3,9 +3,10 @@
 * :class:`StopRequests`: while the runner's loop runs, SIGTERM (what a batch system sends
   before its wall-time kill), SIGINT (Ctrl-C) and SIGHUP only set a flag; the runner then
   checkpoints the step under way and stops (``taichi_shock.running.runner.RunInterrupted``).
-* :func:`exit_on_stop_signals`: ``taichi-shock run`` outside that loop (building the scene,
-  the analysis, and after the stop) turns SIGTERM and SIGHUP into ``SystemExit(128 + signal)``,
-  so the files it has open close and its exit status is the same whenever the signal comes.
+* :func:`exit_on_stop_signals`: the ``taichi-shock`` command outside that loop (building a
+  scene, an analysis, a sweep, and after a run's stop) turns SIGTERM and SIGHUP into
+  ``SystemExit(128 + signal)``, so its open files close and its exit status is the same
+  whenever the signal comes.
 * :func:`die_with_parent`: a run started by a sweep's worker asks the kernel for SIGTERM when
   that worker dies, so it stops the same way instead of running on as an orphan.
 """
