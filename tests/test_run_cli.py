@@ -93,6 +93,7 @@ def test_progress_file_and_the_sweep_status_line(tiny_run, tmp_path):
     p = json.loads((out / "progress.json").read_text())
     assert p["state"] == "finished" and p["step"] == p["total"] == 120
     assert p["scene"] == "tiny" and p["percent"] == 100.0 and p["active"] > 0
+    assert isinstance(p["pid"], int) and p["host"]  # status asks this process whether it lives
     assert progress_lines(out.parent, ["out"]) == []  # finished: no status line
     run = tmp_path / "r"
     run.mkdir()

@@ -3,6 +3,7 @@ stopping the others, and a second sweep skips finished runs and resumes interrup
 
 import json
 import os
+import socket
 import subprocess
 import sys
 import time
@@ -137,18 +138,27 @@ def test_status_reads_each_run_folder(tmp_path, capsys):
     note = {"state": "running", "step": 30, "total": 120, "percent": 25.0,
             "phase": "warm-up", "steps_per_s": 3.0, "eta_s": 30.0, "updated": "now"}
     folder("going", progress_json=note)
-    old = folder("gone", progress_json=note)
-    os.utime(old / "progress.json", (time.time() - 3600, time.time() - 3600))
+    here = {"pid": os.getpid(), "host": socket.gethostname()}
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    for name, extra in (("gone", {}), ("slow", here), ("dead", {**here, "pid": dead.pid})):
+        old = folder(name, progress_json={**note, **extra})
+        os.utime(old / "progress.json", (time.time() - 3600, time.time() - 3600))
     folder("empty")
     (out / "notes").mkdir()  # not a run folder: left out
     rows = {r["run"]: r for r in sweep_status(out)}
-    assert set(rows) == {"done", "bad", "going", "gone", "empty"}
+    assert set(rows) == {"done", "bad", "going", "gone", "slow", "dead", "empty"}
     assert rows["done"]["state"] == "finished" and rows["bad"]["reason"] == "blow-up"
     assert rows["going"]["state"] == "running" and rows["gone"]["state"] == "stale"
+    # an old note: its process asked on this host (alive: still running; gone: stale)
+    assert rows["slow"]["state"] == "running" and rows["slow"]["alive"] is True
+    assert rows["dead"]["state"] == "stale" and rows["dead"]["alive"] is False
     assert rows["empty"]["state"] == "empty"
     assert main(["status", str(out)]) == 0
     text = capsys.readouterr().out
     assert "done: finished at step 120, 2.0 h" in text
     assert "going: running, 25.0 % (step 30 of 120, warm-up), 3.0 steps/s" in text
     assert "gone: stale" in text and "probably gone" in text
+    assert "slow: running" in text and "its process alive" in text
+    assert "dead: stale" in text and "its process is gone)" in text
     assert main(["status", str(tmp_path / "none")]) == 2

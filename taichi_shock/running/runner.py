@@ -29,6 +29,7 @@ import errno
 import json
 import os
 import shutil
+import socket
 import sys
 import time
 from pathlib import Path
@@ -226,7 +227,8 @@ class _Progress:
         doc = {"scene": self.scene, "state": state, "step": sim.step_count,
                "total": self.total, "percent": 100.0 * sim.step_count / max(self.total, 1),
                "phase": sim.phase, "active": int(sim.state.n), "steps_per_s": rate,
-               "eta_s": left, "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
+               "eta_s": left, "updated": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+               "pid": os.getpid(), "host": socket.gethostname()}
         try:
             atomic_write_text(self.path, json.dumps(doc, indent=1))
         except OSError:  # a progress note is never worth stopping a run for

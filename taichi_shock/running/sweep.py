@@ -185,9 +185,10 @@ def local_cluster(threads_per_run: int):
 
 def run_status(run_dir: str | Path, stale_s: float = 600.0) -> dict[str, Any]:
     """Where one run folder stands, from its files alone: ``finished`` or ``failed``
-    (summary.json), ``running`` or ``stopped`` (progress.json; ``running`` whose note is
-    older than ``stale_s`` is ``stale``: its process is probably gone), else ``checkpoint``
-    (only checkpoints) or ``empty``."""
+    (summary.json), ``running`` or ``stopped`` (progress.json), else ``checkpoint`` (only
+    checkpoints) or ``empty``. A ``running`` note older than ``stale_s`` is ``stale`` when
+    its process is gone (``alive`` False: asked on the host that wrote it) or, from another
+    host, probably gone (``alive`` None); a live process keeps ``running`` (a slow one)."""
     d = Path(run_dir)
     out: dict[str, Any] = {"run": d.name}
     try:
@@ -204,17 +205,35 @@ def run_status(run_dir: str | Path, stale_s: float = 600.0) -> dict[str, Any]:
         p = json.loads((d / "progress.json").read_text())
         age = time.time() - (d / "progress.json").stat().st_mtime
         state = p.get("state")
+        alive = None
         if state == "running" and age > stale_s:
-            state = "stale"
+            alive = _alive(p.get("pid"), p.get("host"))
+            if alive is not True:
+                state = "stale"
         out.update(state=state, step=p.get("step"), total=p.get("total"),
                    percent=p.get("percent"), phase=p.get("phase"),
                    steps_per_s=p.get("steps_per_s"), eta_s=p.get("eta_s"),
-                   updated=p.get("updated"), age_s=age)
+                   updated=p.get("updated"), age_s=age, alive=alive)
         return out
     except (OSError, ValueError):
         pass
     out["state"] = "checkpoint" if ck else "empty"
     return out
+
+
+def _alive(pid, host) -> bool | None:
+    """Whether process ``pid`` still exists, when ``host`` is this machine; else None."""
+    import socket
+
+    if not isinstance(pid, int) or host != socket.gethostname():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # it exists, owned by someone else
+        return True
+    return True
 
 
 def sweep_status(out_dir: str | Path) -> list[dict[str, Any]]:
@@ -239,8 +258,13 @@ def _status_text(r: dict[str, Any], with_state: bool = True) -> str:
                 if r.get("steps_per_s") and r.get("eta_s") is not None and state == "running"
                 else "")
         ck = f"; last checkpoint at step {r['checkpoint']}" if r.get("checkpoint") else ""
-        when = (f" (no note for {r['age_s'] / 60:.0f} min: its process is probably gone)"
-                if state == "stale" else f" (as of {r['updated']})")
+        when = f" (as of {r['updated']})"
+        if state == "stale":
+            when = (f" (no note for {r['age_s'] / 60:.0f} min: its process "
+                    + ("is gone)" if r.get("alive") is False else "is probably gone)"))
+        elif r.get("alive"):
+            when = (f" (as of {r['updated']}, {r['age_s'] / 60:.0f} min ago: slow, its process "
+                    "alive)")
         head = f"{state}, " if with_state else ""
         return (f"{r['run']}: {head}{r['percent']:.1f} % (step {r['step']} of "
                 f"{r['total']}, {r['phase']}){rate}{ck}{when}")
