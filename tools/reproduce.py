@@ -172,9 +172,22 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     phie = rs[0]["phie"]
     code = f"{', '.join(_fmt(v, '.3f') for v in ph)} against phi_e = {phie:.4f}"
     dev = max(abs(v / phie - 1) for v in ph if v is not None)
-    v = ("agrees (within 2 %)" if dev <= 0.02 else
-         f"disagrees: {dev:.0%} below phi_e (the domain ends inside the relaxation zone)"
-         if lens and any(x is None for x in lens) else f"disagrees: {dev:.0%} off phi_e")
+    worst = max((r for r in rs if r["phi_downstream"] is not None),
+                key=lambda r: abs(r["phi_downstream"] / phie - 1))
+    left = worst.get("slip_left_downstream")
+    if dev <= 0.02:
+        v = "agrees (within 2 %)"
+    elif left is not None and left > 0.005:
+        # phi <v_x> = phi0 u0 holds everywhere; phi_e is its value at u_e, so the slip still
+        # left in the downstream window is what keeps <phi> below phi_e there
+        v = (f"disagrees: {dev:.1%} below phi_e (e = {worst['e']:g}): the slip is not fully "
+             f"relaxed in the downstream window ({left:.1%} of it left), and continuity, "
+             f"phi0 u0 / <v_x> = {worst['phi_continuity_downstream']:.4f}, gives the measured "
+             "<phi>")
+    elif lens and any(x is None for x in lens):
+        v = f"disagrees: {dev:.0%} below phi_e (the domain ends inside the relaxation zone)"
+    else:
+        v = f"disagrees: {dev:.1%} off phi_e"
     out.append(("<phi> tends to phi_e for every e", code, v))
 
     # upstream histogram
@@ -216,7 +229,7 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
         out.append((paper_s, code, v))
 
     # temperature
-    code_T = ", ".join(_fmt(r["peak_T"], ".3g") for r in rs) + f" a0^2 (e = {es})"
+    code_T = ", ".join(_fmt(r["peak_T"], "#.3g") for r in rs) + f" a0^2 (e = {es})"
     t = _trend(rs, "peak_T")
     if case == 1:
         v = ("not resolved: fewer than three e" if t is None else
@@ -554,7 +567,7 @@ def report(runs, rows: list[dict], figs: list[Path], fig_dir: Path, md_dir: Path
             L.append(
                 f"| {r['e']:g} | {r['samples']} | {_fmt(r['relaxation_length_d'], '.0f')} | "
                 f"{_fmt(r['phi_downstream'], '.3f')} / {r['phie']:.4f} | "
-                f"{_fmt(r['peak_T'], '.3g')} | {_fmt(r['peak_T_x_d'], '.1f')} | "
+                f"{_fmt(r['peak_T'], '#.3g')} | {_fmt(r['peak_T_x_d'], '.1f')} | "
                 f"{_fmt(r['tx_share_at_peak'], '.2f')} | "
                 f"{_fmt(r['var_phi_v_downstream'], '.3g')} "
                 f"({_fmt(r['var_phi_v_downstream_scaled'], '.2f')}) | "

@@ -331,6 +331,19 @@ def relaxation_length(centre: np.ndarray, vx: np.ndarray, u1: float,
     return float(centre[below[0]]) if len(below) else math.nan
 
 
+def slip_left(centre: np.ndarray, vx: np.ndarray, u1: float, window) -> tuple[float, float]:
+    """(fraction, <v_x>): the slip <v_x> - u1 left in the x ``window`` (mean of its slabs),
+    as a fraction of the slip in the first slab behind the shock (as
+    :func:`relaxation_length` measures it), and that window's <v_x>; NaN when empty."""
+    down = centre > 0
+    win = (centre >= window[0]) & (centre < window[1])
+    if not down.any() or not win.any():
+        return math.nan, math.nan
+    first = int(np.argmax(down))
+    v = float(np.mean(vx[win]))
+    return (v - u1) / (vx[first] - u1), v
+
+
 def sub_slab_peak(T: np.ndarray, centre: np.ndarray, x_min: float = 0.0) -> tuple[float, float]:
     """(T_peak, x_peak): the largest slab value downstream of the shock, located by the vertex
     of the parabola through the peak slab and its neighbours."""
@@ -364,6 +377,7 @@ def run_numbers(c: Compact) -> dict:
     ts_peak, xs_peak = sub_slab_peak(c["T"], centre)
     i_peak = int(np.nanargmin(np.abs(centre - x_peak))) if math.isfinite(x_peak) else None
     shares = c["T_paper_shares"]
+    slip = slip_left(centre, c["velocity_mean"][:, 0], m["u1"], (d0, d1))
 
     def f(v):
         return None if v is None or not math.isfinite(v) else float(v)
@@ -373,6 +387,8 @@ def run_numbers(c: Compact) -> dict:
         "name": m["name"],
         "relaxation_length_d": f(relaxation_length(centre, c["velocity_mean"][:, 0], m["u1"])),
         "phi_downstream": f(a["phi_downstream"]), "phie": f(m["phie"]),
+        "slip_left_downstream": f(slip[0]),
+        "phi_continuity_downstream": f(m["phi0"] * m["u0"] / slip[1]),
         "peak_T": f(t_peak), "peak_T_x_d": f(x_peak),
         "tx_share_at_peak": f(shares[i_peak, 0]) if i_peak is not None else None,
         "peak_T_spline": f(ts_peak), "peak_T_x_d_spline": f(xs_peak),
