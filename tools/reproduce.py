@@ -49,11 +49,11 @@ FIGURE_TYPES = [
 ]
 
 
-
 def _span(values, fmt: str) -> str:
     """'lo to hi' of the values in ``fmt``, or the one value when they all print alike."""
     lo, hi = format(min(values), fmt), format(max(values), fmt)
     return lo if lo == hi else f"{lo} to {hi}"
+
 
 def cmd_export(args) -> int:
     rc = 0
@@ -171,9 +171,9 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     ph = [r["phi_downstream"] for r in rs]
     phie = rs[0]["phie"]
     code = f"{', '.join(_fmt(v, '.3f') for v in ph)} against phi_e = {phie:.4f}"
-    dev = max(abs(v / phie - 1) for v in ph if v is not None)
     worst = max((r for r in rs if r["phi_downstream"] is not None),
                 key=lambda r: abs(r["phi_downstream"] / phie - 1))
+    dev = abs(worst["phi_downstream"] / phie - 1)
     left = worst.get("slip_left_downstream")
     if dev <= 0.02:
         v = "agrees (within 2 %)"

@@ -322,26 +322,31 @@ def relaxation_length(centre: np.ndarray, vx: np.ndarray, u1: float,
                       fraction: float = RELAX_FRACTION) -> float:
     """First slab centre behind the shock where the slip <v_x> - u1 has fallen below
     ``fraction`` of its value in the first slab behind the shock (NaN: not inside)."""
-    down = centre > 0
-    if not down.any():
+    rel = _slip_fraction(centre, vx, u1)
+    if rel is None:
         return math.nan
-    first = int(np.argmax(down))
-    rel = (vx - u1) / (vx[first] - u1)
-    below = np.nonzero(down & (rel < fraction))[0]
+    below = np.nonzero((centre > 0) & (rel < fraction))[0]
     return float(centre[below[0]]) if len(below) else math.nan
 
 
-def slip_left(centre: np.ndarray, vx: np.ndarray, u1: float, window) -> tuple[float, float]:
-    """(fraction, <v_x>): the slip <v_x> - u1 left in the x ``window`` (mean of its slabs),
-    as a fraction of the slip in the first slab behind the shock (as
-    :func:`relaxation_length` measures it), and that window's <v_x>; NaN when empty."""
+def _slip_fraction(centre: np.ndarray, vx: np.ndarray, u1: float) -> np.ndarray | None:
+    """Per slab, the slip <v_x> - u1 as a fraction of its value in the first slab behind the
+    shock (None: no slab behind it)."""
     down = centre > 0
-    win = (centre >= window[0]) & (centre < window[1])
-    if not down.any() or not win.any():
-        return math.nan, math.nan
+    if not down.any():
+        return None
     first = int(np.argmax(down))
-    v = float(np.mean(vx[win]))
-    return (v - u1) / (vx[first] - u1), v
+    return (vx - u1) / (vx[first] - u1)
+
+
+def slip_left(centre: np.ndarray, vx: np.ndarray, u1: float, window) -> tuple[float, float]:
+    """(fraction, <v_x>): the slip left in the x ``window`` (mean of its slabs), as
+    :func:`relaxation_length` measures it, and that window's <v_x>; NaN when empty."""
+    rel = _slip_fraction(centre, vx, u1)
+    win = (centre >= window[0]) & (centre < window[1])
+    if rel is None or not win.any():
+        return math.nan, math.nan
+    return float(np.mean(rel[win])), float(np.mean(vx[win]))
 
 
 def sub_slab_peak(T: np.ndarray, centre: np.ndarray, x_min: float = 0.0) -> tuple[float, float]:

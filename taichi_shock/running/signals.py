@@ -34,14 +34,7 @@ class StopRequests:
         self._old: dict[int, Any] = {}
 
     def __enter__(self) -> StopRequests:
-        import signal
-        import threading
-
-        if threading.current_thread() is threading.main_thread():
-            for name in STOP_SIGNALS:
-                sig = getattr(signal, name, None)
-                if sig is not None:
-                    self._old[sig] = signal.signal(sig, self._handle)
+        self._old = _install(STOP_SIGNALS, self._handle)
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -79,25 +72,31 @@ def exit_on_stop_signals(then_ignore: bool = False):
     come back, or with ``then_ignore`` (a command whose status is decided, before the
     interpreter's teardown) the signals are ignored."""
     import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
 
     def _exit(signum, frame):
         raise SystemExit(128 + signum)
 
-    old = {}
-    for name in ("SIGTERM", "SIGHUP"):
-        sig = getattr(signal, name, None)
-        if sig is not None:
-            old[sig] = signal.signal(sig, _exit)
+    old = _install(("SIGTERM", "SIGHUP"), _exit)
     try:
         yield
     finally:
         for sig, handler in old.items():
             signal.signal(sig, signal.SIG_IGN if then_ignore else handler)
+
+
+def _install(names, handler) -> dict[int, Any]:
+    """``handler`` for the named signals this platform has, in the main thread only (Python
+    delivers signals there; elsewhere nothing changes); returns the handlers it replaced."""
+    import signal
+    import threading
+
+    old: dict[int, Any] = {}
+    if threading.current_thread() is threading.main_thread():
+        for name in names:
+            sig = getattr(signal, name, None)
+            if sig is not None:
+                old[sig] = signal.signal(sig, handler)
+    return old
 
 
 PARENT_ENV = "TAICHI_SHOCK_PARENT_PID"
