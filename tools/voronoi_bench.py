@@ -16,7 +16,10 @@ With ``--checkpoint`` (and the run's ``--scene`` for its domain), the Taichi bac
 real bed: for each x band between consecutive ``--bands`` edges, the cells of that band built
 with every particle a generator (as an adaptive refresh builds them), in us a cell, with the
 band's phi and the first pass's mean diagnostics (points buffered, bisectors tested, clips,
-rings + 1) and retries.
+rings + 1) and retries. ``--topology STEPS`` adds, per band, the share of its cells whose
+combinatorics change when the bed drifts ballistically for STEPS steps of the run at the
+checkpoint's velocities (the Delaunay tetrahedra of the cell's particle, from Qhull, change):
+what a refresh that reused the previous cell's structure could keep.
 
 Every timed call is a complete ``volumes(positions, bounds, periodic)`` (grid build, kernels,
 retries, result extraction); Taichi is warmed up (compiled) first. Prints a table and the
@@ -149,6 +152,9 @@ def main(argv=None):
                     help="skip pyvoro2's public compute route (slow Python duplicate scan)")
     ap.add_argument("--checkpoint", default=None, help="a run's checkpoint: its bed, by band")
     ap.add_argument("--scene", default=None, help="the run's scene.toml (its domain)")
+    ap.add_argument("--topology", type=int, default=None, metavar="STEPS",
+                    help="with --bands: the share of each band's cells whose topology changes "
+                         "in STEPS steps of ballistic drift")
     ap.add_argument("--bands", type=float, nargs="+", default=None, metavar="X",
                     help="band edges in d for --checkpoint")
     args = ap.parse_args(argv)
@@ -220,6 +226,40 @@ def main(argv=None):
     return 0
 
 
+PAD = 5.0  # d of neighbours and images around a band for its triangulation
+
+
+def _tetrahedra(pts, ids, width):
+    """Delaunay tetrahedra (sorted particle ids, periodic images in y and z tagged by their
+    shift) of ``pts`` in a box periodic in y and z of side ``width`` centred on 0."""
+    from scipy.spatial import Delaunay
+
+    pts = pts.copy()
+    pts[:, 1:] = (pts[:, 1:] + width / 2) % width - width / 2
+    allp, alli = [pts], [ids]
+    for k, (sy, sz) in enumerate([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)
+                                  if (a, b) != (0, 0)]):
+        img = pts + np.array([0.0, sy * width, sz * width])
+        near = np.all(np.abs(img[:, 1:]) < width / 2 + PAD, axis=1)
+        allp.append(img[near])
+        alli.append(ids[near] + (k + 1) * (1 << 40))
+    ids_all = np.concatenate(alli)
+    tets = np.sort(ids_all[Delaunay(np.concatenate(allp)).simplices], axis=1)
+    return set(map(tuple, tets))
+
+
+def topology_change(pos, drift, sub, width) -> float:
+    """The share of the cells ``sub`` whose Delaunay tetrahedra change when every particle
+    moves by ``drift`` (triangulated with the particles and images within PAD of the band:
+    a cell's tetrahedra are its own and its images', so only the originals are counted)."""
+    lo, hi = pos[sub, 0].min(), pos[sub, 0].max()
+    near = np.flatnonzero((pos[:, 0] > lo - PAD) & (pos[:, 0] < hi + PAD))
+    before = _tetrahedra(pos[near], near, width)
+    after = _tetrahedra(pos[near] + drift[near], near, width)
+    changed = {q for t in before ^ after for q in t if q < (1 << 40)}
+    return len(changed & set(sub.tolist())) / len(sub)
+
+
 def bands(args) -> int:
     """The Taichi backend on a checkpoint's bed, band by band (see the module docstring)."""
     from taichi_shock.domain.voronoi.taichi_cells import TaichiVoronoi
@@ -233,8 +273,14 @@ def bands(args) -> int:
     d = load_scene(args.scene).domain
     x_in, x_out, w = -d.upstream_d, d.downstream_d, d.width_d
     ck = read_checkpoint(args.checkpoint)
-    pos = np.asarray(ck.arrays["position"], float)[ck.arrays["active"] == 1]
-    pos = pos[(pos[:, 0] >= x_in) & (pos[:, 0] <= x_out)]
+    act = ck.arrays["active"] == 1
+    pos = np.asarray(ck.arrays["position"], float)[act]
+    vel = np.asarray(ck.arrays["velocity"], float)[act]
+    inside = (pos[:, 0] >= x_in) & (pos[:, 0] <= x_out)
+    pos, vel = pos[inside], vel[inside]
+    drift = None
+    if args.topology:
+        drift = args.topology * ck.meta["time"] / ck.meta["step"] * vel
     bounds = ((x_in, x_out), (-w / 2, w / 2), (-w / 2, w / 2))
     tv = TaichiVoronoi()
     tv.volumes(pos[:2000], bounds, PERIODIC)  # compile / load the kernel
@@ -253,11 +299,14 @@ def bands(args) -> int:
                "cells": len(sub), "us_per_cell": 1e6 * best / len(sub),
                "buffered": diag[0], "tested": diag[1], "clips": diag[2],
                "rings": diag[3] - 1, "retried": tv.stats.get("retried")}
+        if drift is not None:
+            row["topology_changed"] = topology_change(pos, drift, sub, w)
         rows.append(row)
         print(f"  x {lo:6.1f} .. {hi:6.1f}  phi {row['phi']:.3f}  {len(sub):7d} cells  "
               f"{row['us_per_cell']:6.2f} us a cell  buffered {diag[0]:5.1f}  tested "
               f"{diag[1]:5.1f}  clips {diag[2]:5.1f}  rings {diag[3] - 1:4.2f}  retried "
-              f"{row['retried']}", flush=True)
+              f"{row['retried']}" + (f"  topology changed {100 * row['topology_changed']:.1f} %"
+                                     if drift is not None else ""), flush=True)
     print(json.dumps({"checkpoint": args.checkpoint, "bands": rows}, default=float))
     return 0
 
