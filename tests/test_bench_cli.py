@@ -361,3 +361,25 @@ def test_dem_parts_tool_rejects_bad_arguments(capsys):
             dem_parts.main(argv)
         assert exc.value.code == 2
         assert message in capsys.readouterr().err
+
+
+def test_refresh_study_scenes_carry_the_variant_seed_and_overrides(tmp_path):
+    """``tools/refresh_study.py run``'s scenes: full or adaptive per interval, the seed and
+    any ``--set`` override in the scene and its name, the rest of the base unchanged."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    from refresh_study import write_scenes
+
+    from taichi_shock.running.scene import load_scene
+
+    base = Path(__file__).resolve().parents[1] / "scenes" / "case2_reduced_e0.7.toml"
+    full = write_scenes(str(base), [30], tmp_path, overrides={"numerics.flow_throughs": 4.0})
+    seeded = write_scenes(str(base), [10, 30], tmp_path, adaptive=0.02, seed=777)
+    assert [p.stem for p in full + seeded] == [
+        "case2_reduced_e0.7_N30", "case2_reduced_e0.7_A10_tol0.02_s777",
+        "case2_reduced_e0.7_A30_tol0.02_s777"]
+    f, a = load_scene(full[0]), load_scene(seeded[1])
+    assert (f.voronoi.refresh, f.voronoi.interval, f.numerics.flow_throughs) == ("full", 30, 4.0)
+    assert (a.voronoi.refresh, a.voronoi.tolerance_d, a.numerics.seed) == ("adaptive", 0.02, 777)
+    ref = load_scene(base)
+    assert a.numerics.flow_throughs == ref.numerics.flow_throughs == 3.0
+    assert f.gas == a.gas == ref.gas and f.numerics.seed == ref.numerics.seed

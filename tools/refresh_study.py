@@ -5,16 +5,13 @@
         --intervals 10 30 100 300 1000 --out runs/nstudy      # the runs (a Dask sweep)
     python tools/refresh_study.py run  --intervals 10 30 --adaptive 0.002 \
         --out runs/nstudy                                       # adaptive refresh variants
-    python tools/refresh_study.py run  --intervals 30 --adaptive 0.02 --scaling drag \
-        --reference-phi 0.5 --out runs/nstudy                   # the drag-weighted tolerance
     python tools/refresh_study.py plot --out runs/nstudy --fig docs/refresh_interval.png
 
 ``run`` writes one scene per interval N (the base scene with ``voronoi.interval = N`` and a
 name ending in ``_N<N>``, every cell rebuilt: ``voronoi.refresh = "full"``); with ``--adaptive
 TOL`` it writes the adaptive-refresh variants instead (``voronoi.refresh = "adaptive"``,
 ``tolerance_d = TOL``, names ending in ``_A<N>_tol<TOL>``), and runs them with ``taichi-shock
-sweep`` (reruns skip finished runs). ``--scaling drag --reference-phi P`` weighs the adaptive
-tolerance by the drag's sensitivity (names end in ``_drag<P>``); ``--seed S`` (names end in
+sweep`` (reruns skip finished runs). ``--seed S`` (names end in
 ``_s<S>``) repeats a variant with another inflow, for the runs' own noise; ``--set KEY=VALUE``
 overrides any other scene key (a longer ``numerics.flow_throughs``, say). ``plot`` reads
 each run's /statistics and draws <phi>(x), <v_x>(x), T(x) and var(phi_v)(x) for every N, and
@@ -41,8 +38,7 @@ PROFILES = (("phi", "<phi>"), ("vx", "<v_x> / a0"), ("T", "T / a0^2"),
 
 
 def write_scenes(base: str, intervals: list[int], out: Path,
-                 adaptive: float | None = None, scaling: str = "none",
-                 reference_phi: float = 0.5, seed: int | None = None,
+                 adaptive: float | None = None, seed: int | None = None,
                  overrides: dict | None = None) -> list[Path]:
     scene = load_scene(base).with_overrides(dict(overrides or {}))
     out.mkdir(parents=True, exist_ok=True)
@@ -51,12 +47,8 @@ def write_scenes(base: str, intervals: list[int], out: Path,
         if adaptive is None:
             over = {"voronoi.refresh": "full", "scene.name": f"{scene.name}_N{n}"}
         else:
-            name = f"{scene.name}_A{n}_tol{adaptive:g}"
-            if scaling == "drag":
-                name += f"_drag{reference_phi:g}"
             over = {"voronoi.refresh": "adaptive", "voronoi.tolerance_d": adaptive,
-                    "voronoi.scaling": scaling, "voronoi.reference_phi": reference_phi,
-                    "scene.name": name}
+                    "scene.name": f"{scene.name}_A{n}_tol{adaptive:g}"}
         if seed is not None:
             over["numerics.seed"] = seed
             over["scene.name"] += f"_s{seed}"
@@ -90,8 +82,6 @@ def _label(attrs) -> str:
     label = f"N = {n}"
     if str(attrs.get("voronoi.refresh", "full")) == "adaptive":
         label = f"adaptive N = {n}, tol {float(attrs['voronoi.tolerance_d']):g} d"
-        if str(attrs.get("voronoi.scaling", "none")) == "drag":
-            label += f", drag-weighted at phi {float(attrs['voronoi.reference_phi']):g}"
     return label + f", seed {int(attrs['numerics.seed'])}"
 
 
@@ -136,10 +126,6 @@ def main() -> None:
     ap.add_argument("--intervals", type=int, nargs="+", default=[10, 30, 100, 300, 1000])
     ap.add_argument("--adaptive", type=float, default=None, metavar="TOL",
                     help="write adaptive-refresh variants with this tolerance (d)")
-    ap.add_argument("--scaling", choices=("none", "drag"), default="none",
-                    help="the adaptive tolerance's weighting (voronoi.scaling)")
-    ap.add_argument("--reference-phi", type=float, default=0.5,
-                    help="voronoi.reference_phi of the drag weighting")
     ap.add_argument("--seed", type=int, default=None, help="numerics.seed of the variants")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scene key of the base (TOML value), may repeat")
@@ -156,7 +142,7 @@ def main() -> None:
             key, _, value = kv.partition("=")
             overrides[key] = tomllib.loads(f"v = {value}")["v"]
         scenes = write_scenes(args.base, args.intervals, out / "scenes", args.adaptive,
-                              args.scaling, args.reference_phi, args.seed, overrides)
+                              args.seed, overrides)
         cmd = [sys.executable, "-m", "taichi_shock.cli", "sweep", *map(str, scenes),
                "--out", str(out / "runs")]
         if args.threads_per_run:

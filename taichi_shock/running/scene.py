@@ -147,8 +147,6 @@ class VoronoiConfig:
     slab_d: float
     reach_d: float
     full_every: int
-    scaling: str
-    reference_phi: float
 
 
 @_config("inflow")

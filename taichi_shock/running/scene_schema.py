@@ -225,14 +225,6 @@ SCHEMA: dict[str, list[Key]] = {
            "d", lo=1, hi=100),
         _k("full_every", int, 100, "Adaptive refresh: every this many refreshes rebuild all "
            "cells anyway.", "refreshes", lo=1, hi=1e9),
-        _k("scaling", str, "none", "Adaptive refresh: 'none' (every slab's relative "
-           "displacement counts as it is) or 'drag' (weighted by how much it moves the drag "
-           "at the slab's volume fraction, against a cell at reference_phi: dilute cells are "
-           "rebuilt less often for the same drag error; docs/refresh_interval.md).",
-           choices=("none", "drag")),
-        _k("reference_phi", F, 0.5, "Adaptive refresh with scaling = 'drag': the volume "
-           "fraction at and above which the displacement counts in full.", "-", lo=0.01,
-           hi=0.9),
     ],
     "inflow": [
         _k("batch_width_d", F, 5.0, "Width of each batch of particles generated upstream of "

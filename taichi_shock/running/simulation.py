@@ -166,9 +166,7 @@ class Simulation:
         self.voronoi = VoronoiVolumeFraction(make_backend(vc.backend), p.x_in, p.x_out, w,
                                              outside_value=p.phi0, policy=vc.refresh,
                                              tolerance_d=vc.tolerance_d, slab_d=vc.slab_d,
-                                             reach_d=vc.reach_d, full_every=vc.full_every,
-                                             scaling=vc.scaling,
-                                             reference_phi=vc.reference_phi)
+                                             reach_d=vc.reach_d, full_every=vc.full_every)
         self.profile = bool(profile)
         self.timer = PhaseTimer(sync=ti.sync if self.profile and self.arch != "cpu" else None)
         self.observers: list[Observer] = []

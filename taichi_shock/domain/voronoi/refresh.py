@@ -17,24 +17,6 @@ from taichi_shock.engine.geometry import SPHERE_VOLUME
 from taichi_shock.engine.state import VCHECK_UNSET
 
 REFRESH_POLICIES = ("adaptive", "full")
-TOLERANCE_SCALINGS = ("none", "drag")
-"""How the adaptive refresh weighs a window's relative displacement (``voronoi.scaling``):
-``none``, as it is; ``drag``, by :func:`drag_weight` of the window's volume fraction."""
-
-
-def drag_weight(phi, reference_phi: float) -> np.ndarray:
-    """How much a stale cell at volume fraction ``phi`` errs in its drag, per unit relative
-    displacement, against one at ``reference_phi`` (at most 1, at least 0).
-
-    A displacement delta of the generators around a cell of size L = (pi/6 / phi)^(1/3) d
-    changes its volume by about delta / L relative, so its phi_v by as much, and the drag's
-    Wen-Yu factor (1 - phi)^-3.7 by 3.7 phi / (1 - phi) times that. The weight is the ratio of
-    phi^(4/3) / (1 - phi) to its value at ``reference_phi``, capped at 1 (denser cells count
-    their displacement as they are): a dilute cell may drift further for the same drag error,
-    1/40 as far at phi = 0.05 as at 0.5."""
-    phi = np.clip(np.asarray(phi, dtype=np.float64), 0.0, 0.99)
-    ref = reference_phi ** (4.0 / 3.0) / (1.0 - reference_phi)
-    return np.minimum(phi ** (4.0 / 3.0) / (1.0 - phi) / ref, 1.0)
 
 
 def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
@@ -119,24 +101,14 @@ class VoronoiVolumeFraction:
       for or periodic) rebuilds all cells, and one whose volumes do not sum to the domain
       volume within 3 * tolerance_d is redone in full.
       Samples and snapshots ask for ``full=True``: statistics of phi_v use exact volumes.
-      With ``scaling = "drag"`` each window's displacement is weighted by
-      :func:`drag_weight` of its volume fraction (counted: particles times a sphere's volume
-      over the window's volume), so ``tolerance_d`` holds the drag error of a kept cell at
-      what it is for a cell at ``reference_phi`` and denser.
     """
 
     def __init__(self, backend: VoronoiBackend, x_in: float, x_out: float, width: float,
                  outside_value: float = 0.0, policy: str = "full", tolerance_d: float = 0.02,
-                 slab_d: float = 2.0, reach_d: float = 2.0, full_every: int = 100,
-                 scaling: str = "none", reference_phi: float = 0.5):
+                 slab_d: float = 2.0, reach_d: float = 2.0, full_every: int = 100):
         if policy not in REFRESH_POLICIES:
             raise ValueError(f"voronoi refresh policy must be one of {REFRESH_POLICIES}, "
                              f"got {policy!r}")
-        if scaling not in TOLERANCE_SCALINGS:
-            raise ValueError(f"voronoi tolerance scaling must be one of {TOLERANCE_SCALINGS}, "
-                             f"got {scaling!r}")
-        if not 0.0 < reference_phi < 1.0:
-            raise ValueError(f"voronoi reference_phi must be in (0, 1), got {reference_phi!r}")
         self.backend = backend
         half = width / 2.0
         self.width = float(width)
@@ -149,11 +121,6 @@ class VoronoiVolumeFraction:
         self.nslab = max(1, int(math.ceil((x_out - x_in) / self.slab)))
         self.reach = max(1, int(math.ceil(reach_d / self.slab)))
         self.full_every = max(1, int(full_every))
-        self.scaling = scaling
-        self.reference_phi = float(reference_phi)
-        # each slab's volume (the last one may be narrower) for the windows' volume fraction
-        lo = x_in + self.slab * np.arange(self.nslab)
-        self._slab_volume = (np.minimum(lo + self.slab, x_out) - lo) * self.width**2
         self.calls = 0
         self.seconds = 0.0
         self.cells_built = 0  # cells built over all calls (adaptive: a fraction of them)
@@ -265,11 +232,7 @@ class VoronoiVolumeFraction:
         near = min(k + 1, ns)
         wall[:near] = np.abs(np.nan_to_num(mean[:near, 0]))
         wall[ns - near:] = np.maximum(wall[ns - near:], np.abs(np.nan_to_num(mean[ns - near:, 0])))
-        moved = rms + wall
-        if self.scaling == "drag":
-            phi_window = c * SPHERE_VOLUME / _window_sum(self._slab_volume, k)
-            moved = moved * drag_weight(phi_window, self.reference_phi)
-        self.accumulated += moved
+        self.accumulated += rms + wall
         # entries and exits (through the walls) change the set of generators
         return (_window_sum(event, k) > 0) | (self.accumulated > self.tolerance)
 
@@ -300,8 +263,7 @@ class VoronoiVolumeFraction:
                 setattr(self, k, type(getattr(self, k))(v))
 
     def stats(self) -> dict:
-        return {"policy": self.policy, "scaling": self.scaling, "calls": self.calls,
-                "cells_built": self.cells_built,
+        return {"policy": self.policy, "calls": self.calls, "cells_built": self.cells_built,
                 "cells_seen": self.cells_seen,
                 "built_fraction": self.cells_built / self.cells_seen if self.cells_seen else 0.0,
                 "full_refreshes": self.full_refreshes, "guard_refreshes": self.guard_refreshes}
