@@ -11,13 +11,12 @@
 name ending in ``_N<N>``, every cell rebuilt: ``voronoi.refresh = "full"``); with ``--adaptive
 TOL`` it writes the adaptive-refresh variants instead (``voronoi.refresh = "adaptive"``,
 ``tolerance_d = TOL``, names ending in ``_A<N>_tol<TOL>``), and runs them with ``taichi-shock
-sweep`` (reruns skip finished runs). ``--seed S`` (names end in
-``_s<S>``) repeats a variant with another inflow, for the runs' own noise; ``--set KEY=VALUE``
-overrides any other scene key (a longer ``numerics.flow_throughs``, say). ``plot`` reads
-each run's /statistics and draws <phi>(x), <v_x>(x), T(x) and var(phi_v)(x) for every N, and
-prints the largest deviation of each profile from the run with the smallest N (in units of
-that profile's maximum; full refreshes first), with each run's wall and Voronoi seconds and
-the share of cells it built.
+sweep`` (reruns skip finished runs). ``--seed S`` (names end in ``_s<S>``) repeats a variant
+with another inflow, for the runs' own noise; ``--set KEY=VALUE`` overrides any other scene key
+(a longer ``numerics.flow_throughs``, say). ``plot`` reads each run's /statistics and draws
+<phi>(x), <v_x>(x), T(x) and var(phi_v)(x) for every N, and prints the largest deviation of
+each profile from the run with the smallest N (in units of that profile's maximum; full
+refreshes first), with each run's wall and Voronoi seconds and the share of cells it built.
 """
 
 from __future__ import annotations
@@ -129,20 +128,17 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=None, help="numerics.seed of the variants")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a scene key of the base (TOML value), may repeat")
-    ap.add_argument("--threads-per-run", type=int, default=None)
+    ap.add_argument("--threads-per-run", type=int, default=None,
+                    help="CPU threads per run (taichi-shock sweep's; default 2)")
     ap.add_argument("--out", default="runs/nstudy")
     ap.add_argument("--fig", default="docs/refresh_interval.png")
     args = ap.parse_args()
     out = Path(args.out)
     if args.what == "run":
-        import tomllib
+        from taichi_shock.running.runner import parse_overrides
 
-        overrides = {}
-        for kv in args.set:
-            key, _, value = kv.partition("=")
-            overrides[key] = tomllib.loads(f"v = {value}")["v"]
         scenes = write_scenes(args.base, args.intervals, out / "scenes", args.adaptive,
-                              args.seed, overrides)
+                              args.seed, parse_overrides(args.set))
         cmd = [sys.executable, "-m", "taichi_shock.cli", "sweep", *map(str, scenes),
                "--out", str(out / "runs")]
         if args.threads_per_run:
