@@ -326,8 +326,8 @@ def test_dem_parts_tool(tmp_path, capsys):
 
     out = tmp_path / "parts.json"
     assert dem_parts.main(["--scene", str(DEFAULT_SCENE), "--form-steps", "20", "--repeat", "2",
-                           "--dense-from", "20", "--dilute-below", "0", "--laws", "--json",
-                           str(out)]) == 0
+                           "--dense-from", "20", "--dilute-below", "0", "--laws",
+                           "--law-launches", "--json", str(out)]) == 0
     assert "force pass, contacts + gas laws" in capsys.readouterr().out
     r = json.loads(out.read_text())
     ms = r["ms"]
@@ -339,6 +339,11 @@ def test_dem_parts_tool(tmp_path, capsys):
         ms["force pass, contacts + gas laws"] - ms["force pass, contacts alone"])
     for law in dem_parts.LAWS:  # the default scene has all three
         assert f"{law} alone in the pass (difference)" in ms, law
+    launches = r["law_launches_ms"]  # each law as a launch of its own, interleaved
+    assert sorted(launches) == sorted(
+        [f"gas launch, {k}" for k in ("all laws", "no law")]
+        + [f"gas launch, {law} alone" for law in dem_parts.LAWS])
+    assert all(v > 0 for v in launches.values())
     # every list entry is a candidate within the cutoff: at most the 27 cells' slots
     assert 0 < r["list_entries_per_row"] <= r["candidates_per_particle"]
     v = r["voronoi"]

@@ -3,7 +3,7 @@
 
     python tools/dem_parts.py --scene RUN/scene.toml --checkpoint RUN/checkpoints/CKPT.tsck \\
         [--threads 1] [--repeat 15] [--no-gas-peer] [--laws] [--dense-from 40] \\
-        [--dilute-below 10] [--json OUT.json]
+        [--dilute-below 10] [--law-launches] [--json OUT.json]
 
 ``taichi-shock bench --scene`` times whole steps by phase; this splits the phases into the
 calls the step makes, each called ``--repeat`` times on the checkpoint's bed (after a short
@@ -17,7 +17,10 @@ warm-up that compiles every kernel), medians in ms:
   particle in the same pass), and the same pass without the gas laws on a second
   Simulation of the same bed (``--no-gas-peer`` skips it): their difference is the gas
   laws' cost; with ``--laws`` also each law alone in the pass (quasi-steady drag, pressure
-  gradient, inviscid-unsteady with its history), a Simulation each;
+  gradient, inviscid-unsteady with its history), a Simulation each; with ``--law-launches``
+  each law as a launch of its own on the same bed (``GasForces.apply`` with that law alone,
+  with all of the scene's, and with none: the active count), the launches interleaved call by
+  call, which a shared machine's drift between Simulations does not reach;
 - the first half-kick and drift (with a zero time step: the same work, the bed unmoved);
 - the Voronoi volumes: every cell, and the subsets of the dense bed downstream (x > 40 d,
   ``--dense-from``) and of the dilute bed upstream of it (x < 10 d, ``--dilute-below``), in
@@ -119,9 +122,11 @@ def _shift(c, o, axis):
 
 def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool = True,
           dense_from: float = 40.0, dilute_below: float = 10.0, form_steps: int = 0,
-          per_law: bool = False) -> dict:
+          per_law: bool = False, law_launches: bool = False) -> dict:
     """The parts' medians (module docstring) as a dict."""
     sim, bed = _bed(scene, checkpoint, threads, form_steps)
+    if law_launches:
+        launches = _law_launch_ms(sim, scene, repeat)
     dem, nl, st = sim.dem, sim.dem.nlist, sim.state
     n = st.n
     dem._rebuild()
@@ -165,6 +170,8 @@ def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool
     b0 = dem.rebuilds
     sim.run(100)
     res["rebuild_every_steps"] = 100 / max(1, dem.rebuilds - b0)
+    if law_launches:
+        res["law_launches_ms"] = launches
     del sim
     if gas_peer or per_law:
         sim2, _ = _bed(scene, checkpoint, threads, form_steps, laws=())
@@ -183,8 +190,33 @@ def parts(scene, checkpoint=None, threads=None, repeat: int = 15, gas_peer: bool
     return res
 
 
+def _law_launch_ms(sim, scene, repeat: int) -> dict:
+    """Median ms of ``GasForces.apply`` on ``sim``'s bed with each of the scene's gas laws
+    alone, with all of them and with none, the launches interleaved call by call. Each call
+    advances the inviscid-unsteady history by a step, as the force pass does."""
+    import dataclasses
+
+    import taichi as ti
+
+    from taichi_shock.physics.forces import GasForces
+
+    on = [law for law in LAWS if getattr(scene.forces, law)]
+    sets = {"all laws": on, **{f"{law} alone": [law] for law in on}, "no law": []}
+    gas = {k: GasForces(sim.state, sim.params, dataclasses.replace(
+        scene.forces, **{law: law in keep for law in LAWS})) for k, keep in sets.items()}
+    times = {k: [] for k in gas}
+    for rnd in range(repeat + 1):
+        for k, g in gas.items():
+            t0 = time.perf_counter()
+            g.apply()
+            ti.sync()
+            if rnd:  # the first round compiles
+                times[k].append(1e3 * (time.perf_counter() - t0))
+    return {f"gas launch, {k}": statistics.median(v) for k, v in times.items()}
+
+
 def format_parts(r: dict) -> str:
-    w = max(len(k) for k in r["ms"])
+    w = max(len(k) for k in {**r["ms"], **r.get("law_launches_ms", {})})
     L = [f"dem_parts {r['scene']}: bed {r['bed']}, {r['particles']} particles, threads "
          f"{r['threads'] or 'default'}, medians of {r['repeat']} calls",
          f"  {r['list_entries_per_row']:.2f} list entries a row, "
@@ -192,7 +224,7 @@ def format_parts(r: dict) -> str:
          f"{r['touching_pairs']} touching pairs, a list build every "
          f"{r['rebuild_every_steps']:.1f} steps",
          f"  {'part':<{w}} {'ms':>8}"]
-    for k, v in r["ms"].items():
+    for k, v in {**r["ms"], **r.get("law_launches_ms", {})}.items():
         L.append(f"  {k:<{w}} {v:8.2f}")
     L.append("  Voronoi                 cells        ms   us/cell")
     for k, v in r["voronoi"].items():
@@ -216,6 +248,8 @@ def main(argv=None) -> int:
                     help="skip the force pass without gas laws (a second Simulation)")
     ap.add_argument("--laws", action="store_true",
                     help="also each gas law alone in the pass (a Simulation each)")
+    ap.add_argument("--law-launches", action="store_true",
+                    help="also each gas law as a launch of its own, interleaved on the bed")
     ap.add_argument("--json", type=Path, default=None, help="write the result here too")
     a = ap.parse_args(argv)
     for flag, path in (("--scene", a.scene), ("--checkpoint", a.checkpoint)):
@@ -226,7 +260,7 @@ def main(argv=None) -> int:
     from taichi_shock.running.scene import load_scene
 
     r = parts(load_scene(a.scene), a.checkpoint, a.threads, a.repeat, not a.no_gas_peer,
-              a.dense_from, a.dilute_below, a.form_steps, a.laws)
+              a.dense_from, a.dilute_below, a.form_steps, a.laws, a.law_launches)
     print(format_parts(r))
     if a.json:
         a.json.write_text(json.dumps(r, indent=1) + "\n")
