@@ -108,26 +108,29 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
     """
     max_p = planes.shape[1]
     max_t = tris.shape[1]
-    max_e = edges.shape[1]
+    max_e = edges.shape[1] - 1  # and a spare row, where non-boundary edges are written
     st = 0
     clipped = 0
     n_rm = 0
     kept_r2 = ti.cast(0.0, F64)  # farthest kept vertex (the new farthest is this or a new one)
+    # Branch-free (which vertices lie beyond is too irregular to predict): every vertex is
+    # written to the next free row of the removed list and only a removed one advances it.
     for t in range(n_tris):
         s = nrm[0] * verts[b, t, 0] + nrm[1] * verts[b, t, 1] + nrm[2] * verts[b, t, 2] - dd
         verts[b, t, 4] = s
-        if s > tolp:
-            rml[b, n_rm] = t
-            n_rm += 1
-        else:
-            kept_r2 = ti.max(kept_r2, verts[b, t, 3])
+        out = s > tolp
+        rml[b, n_rm] = t
+        n_rm += ti.select(out, 1, 0)
+        kept_r2 = ti.max(kept_r2, ti.select(out, 0.0, verts[b, t, 3]))
     if n_rm > 0:
         clipped = 1
         if n_planes >= max_p:
             st = PLANE_OVERFLOW
         else:
             # boundary of the removed patch: the edges of its triangles whose twin triangle
-            # is kept, and the new vertex on each
+            # is kept, and the new vertex on each. Branch-free as above: every edge and its
+            # vertex go to the next free row (the spare one once max_e are taken), and only a
+            # boundary edge advances it.
             n_e = 0
             for u in range(n_rm):
                 tu = rml[b, u]
@@ -136,21 +139,20 @@ def _clip(b, nrm, dd, tolp, n_tris, n_planes, r2max, planes: ti.template(),
                     eb = tris[b, tu, (e + 1) % 3]
                     tk = ti.cast(etri[b, eb * max_p + ea], I32)
                     dk = verts[b, tk, 4]
-                    if dk <= tolp:
-                        if n_e < max_e:
-                            edges[b, n_e, 0] = ea
-                            edges[b, n_e, 1] = eb
-                            # dr > tolp >= dk; a kept end that lies beyond the plane (within
-                            # the tolerance) is taken itself
-                            dr = verts[b, tu, 4]
-                            w = ti.min(ti.max(dk / (dk - dr), 0.0), 1.0)
-                            r2 = ti.cast(0.0, F64)
-                            for q in ti.static(range(3)):
-                                c = verts[b, tk, q] + w * (verts[b, tu, q] - verts[b, tk, q])
-                                nv[b, n_e, q] = c
-                                r2 += c * c
-                            nv[b, n_e, 3] = r2
-                        n_e += 1
+                    row = ti.min(n_e, max_e)
+                    edges[b, row, 0] = ea
+                    edges[b, row, 1] = eb
+                    # on a boundary edge dr > tolp >= dk; a kept end that lies beyond the plane
+                    # (within the tolerance) is taken itself
+                    dr = verts[b, tu, 4]
+                    w = ti.min(ti.max(dk / (dk - dr), 0.0), 1.0)
+                    r2 = ti.cast(0.0, F64)
+                    for q in ti.static(range(3)):
+                        c = verts[b, tk, q] + w * (verts[b, tu, q] - verts[b, tk, q])
+                        nv[b, row, q] = c
+                        r2 += c * c
+                    nv[b, row, 3] = r2
+                    n_e += ti.select(dk <= tolp, 1, 0)
             if n_e > max_e or n_tris - n_rm + n_e > max_t:
                 st = TRIANGLE_OVERFLOW
             elif n_e < 3:
