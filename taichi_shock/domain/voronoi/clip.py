@@ -367,27 +367,34 @@ def build_cell(i, b, pos: ti.template(), cell_start: ti.template(), fp: ti.templ
                                                   dt=F64) + shift - p
                                     r2 = r.dot(r)
                                     near = r2 <= r1sq
-                                    if mode == 0 and not near:
+                                    inside = r2 <= 4.0 * r2max
+                                    if mode <= 1 and n_cand < max_k:
+                                        # block 1, buffered: branch-free as in _clip, the
+                                        # point written to the next free row and kept there
+                                        # when it is one of this pass's (mode 0: within r1,
+                                        # mode 1: beyond it) inside the security sphere
+                                        keep = inside and near
+                                        if mode == 1:
+                                            keep = inside and not near
+                                        cand[b, n_cand, 0] = r[0]
+                                        cand[b, n_cand, 1] = r[1]
+                                        cand[b, n_cand, 2] = r[2]
+                                        cand[b, n_cand, 3] = r2
+                                        n_cand += ti.select(keep, 1, 0)
+                                        n_far += ti.select(mode == 0 and not near, 1, 0)
+                                    elif mode == 0 and not near:
                                         n_far += 1
-                                    elif r2 <= 4.0 * r2max and (mode != 1 or not near):
-                                        if mode <= 1 and n_cand < max_k:
-                                            cand[b, n_cand, 0] = r[0]
-                                            cand[b, n_cand, 1] = r[1]
-                                            cand[b, n_cand, 2] = r[2]
-                                            cand[b, n_cand, 3] = r2
-                                            n_cand += 1
-                                        else:
-                                            # later rings (or a full buffer): clip at once
-                                            n_test += 1
-                                            res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
-                                                        n_tris, n_planes, r2max, planes,
-                                                        tris, verts, edges, nxt, rml,
-                                                        etri, nv)
-                                            n_tris = int(res[0])
-                                            n_planes = int(res[1])
-                                            st = int(res[2])
-                                            r2max = res[3]
-                                            n_clip += int(res[4])
+                                    elif inside and (mode != 1 or not near):
+                                        # later rings (or a full buffer): clip at once
+                                        n_test += 1
+                                        res = _clip(b, r, 0.5 * r2, tol * ti.sqrt(r2),
+                                                    n_tris, n_planes, r2max, planes, tris,
+                                                    verts, edges, nxt, rml, etri, nv)
+                                        n_tris = int(res[0])
+                                        n_planes = int(res[1])
+                                        st = int(res[2])
+                                        r2max = res[3]
+                                        n_clip += int(res[4])
                         dz += dz_step
         # nearest first by repeated selection of the minimum (cheaper than sorting: only the
         # ~15-20 that pass the security test are picked)
