@@ -194,16 +194,15 @@ def _law_launch_ms(sim, scene, repeat: int) -> dict:
     """Median ms of ``GasForces.apply`` on ``sim``'s bed with each of the scene's gas laws
     alone, with all of them and with none, the launches interleaved call by call. Each call
     advances the inviscid-unsteady history by a step, as the force pass does."""
-    import dataclasses
-
     import taichi as ti
 
+    from taichi_shock.benchmarks.shock_bench import with_gas_laws
     from taichi_shock.physics.forces import GasForces
 
     on = [law for law in LAWS if getattr(scene.forces, law)]
     sets = {"all laws": on, **{f"{law} alone": [law] for law in on}, "no law": []}
-    gas = {k: GasForces(sim.state, sim.params, dataclasses.replace(
-        scene.forces, **{law: law in keep for law in LAWS})) for k, keep in sets.items()}
+    gas = {k: GasForces(sim.state, sim.params, with_gas_laws(scene, keep).forces)
+           for k, keep in sets.items()}
     times = {k: [] for k in gas}
     for rnd in range(repeat + 1):
         for k, g in gas.items():
@@ -216,7 +215,8 @@ def _law_launch_ms(sim, scene, repeat: int) -> dict:
 
 
 def format_parts(r: dict) -> str:
-    w = max(len(k) for k in {**r["ms"], **r.get("law_launches_ms", {})})
+    ms = {**r["ms"], **r.get("law_launches_ms", {})}
+    w = max(len(k) for k in ms)
     L = [f"dem_parts {r['scene']}: bed {r['bed']}, {r['particles']} particles, threads "
          f"{r['threads'] or 'default'}, medians of {r['repeat']} calls",
          f"  {r['list_entries_per_row']:.2f} list entries a row, "
@@ -224,7 +224,7 @@ def format_parts(r: dict) -> str:
          f"{r['touching_pairs']} touching pairs, a list build every "
          f"{r['rebuild_every_steps']:.1f} steps",
          f"  {'part':<{w}} {'ms':>8}"]
-    for k, v in {**r["ms"], **r.get("law_launches_ms", {})}.items():
+    for k, v in ms.items():
         L.append(f"  {k:<{w}} {v:8.2f}")
     L.append("  Voronoi                 cells        ms   us/cell")
     for k, v in r["voronoi"].items():
