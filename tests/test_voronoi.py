@@ -134,3 +134,25 @@ def test_case1_size_tessellation_completes():
     v = HostVoronoi().volumes(p, bounds, PERIODIC)
     assert np.all(v > 0)
     assert abs(v.sum() - box_volume(bounds)) <= 1e-9 * box_volume(bounds)
+
+
+def test_topology_change_share_of_voronoi_bench():
+    """``tools/voronoi_bench.py --topology``: no motion and a small common translation
+    (which carries some particles across the periodic faces) change no cell's Delaunay
+    tetrahedra; a random drift of a twentieth of the spacing changes most of them."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import voronoi_bench
+
+    bounds = ((0.0, 20.0), (-8.0, 8.0), (-8.0, 8.0))
+    pos = uniform(3000, bounds, 4)
+    sub = np.flatnonzero((pos[:, 0] > 8.0) & (pos[:, 0] < 12.0))
+    change = voronoi_bench.topology_change
+    assert change(pos, np.zeros_like(pos), sub, 16.0) == 0.0
+    shift = np.broadcast_to([0.3, 0.25, -0.2], pos.shape)  # some cross the y and z faces
+    assert np.any(np.abs(pos[:, 1:] + shift[:, 1:]) > 8.0)
+    assert change(pos, shift, sub, 16.0) == 0.0
+    drift = np.random.default_rng(5).normal(0.0, 0.05, pos.shape)
+    assert change(pos, drift, sub, 16.0) > 0.5

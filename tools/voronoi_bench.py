@@ -231,11 +231,10 @@ PAD = 5.0  # d of neighbours and images around a band for its triangulation
 
 def _tetrahedra(pts, ids, width):
     """Delaunay tetrahedra (sorted particle ids, periodic images in y and z tagged by their
-    shift) of ``pts`` in a box periodic in y and z of side ``width`` centred on 0."""
+    shift) of ``pts`` in a box periodic in y and z of side ``width`` centred on 0. ``pts``
+    are not wrapped here: a particle that drifted across a face keeps its tag."""
     from scipy.spatial import Delaunay
 
-    pts = pts.copy()
-    pts[:, 1:] = (pts[:, 1:] + width / 2) % width - width / 2
     allp, alli = [pts], [ids]
     for k, (sy, sz) in enumerate([(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)
                                   if (a, b) != (0, 0)]):
@@ -252,10 +251,14 @@ def topology_change(pos, drift, sub, width) -> float:
     """The share of the cells ``sub`` whose Delaunay tetrahedra change when every particle
     moves by ``drift`` (triangulated with the particles and images within PAD of the band:
     a cell's tetrahedra are its own and its images', so only the originals are counted)."""
+    from taichi_shock.domain.voronoi.backends import wrap_into
+
     lo, hi = pos[sub, 0].min(), pos[sub, 0].max()
     near = np.flatnonzero((pos[:, 0] > lo - PAD) & (pos[:, 0] < hi + PAD))
-    before = _tetrahedra(pos[near], near, width)
-    after = _tetrahedra(pos[near] + drift[near], near, width)
+    half = width / 2
+    base = wrap_into(pos[near], ((-np.inf, np.inf), (-half, half), (-half, half)), PERIODIC)
+    before = _tetrahedra(base, near, width)
+    after = _tetrahedra(base + drift[near], near, width)  # unwrapped: the same images
     changed = {q for t in before ^ after for q in t if q < (1 << 40)}
     return len(changed & set(sub.tolist())) / len(sub)
 
