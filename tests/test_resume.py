@@ -340,3 +340,66 @@ def test_stop_signal_checkpoints_the_step_and_resume_finishes(tmp_path, referenc
     assert list(done.samples.step) == list(ref.samples.step)
     np.testing.assert_array_equal(done.ledger["step"], ref.ledger["step"])
     assert json.loads((cut / "summary.json").read_text())["steps"] == STEPS
+
+
+def test_time_limit_checkpoints_the_step_and_resume_finishes(tmp_path, reference, monkeypatch):
+    """Once ``time_limit_s`` has passed (``--time-limit``), the run stops before its next step
+    as at a stop signal: a checkpoint of the step it is at, no summary, ``RunInterrupted``
+    with the time limit as its reason and exit status 75; ``resume`` finishes it with every
+    sample once. The runner's clock is replaced by one that advances a second a step, so the
+    stop falls on a known step."""
+    import types
+
+    import taichi_shock.running.runner as runner
+    from taichi_shock.running.simulation import Simulation
+
+    clock = [0.0]
+    monkeypatch.setattr(runner, "time", types.SimpleNamespace(
+        monotonic=lambda: clock[0], time=time.time, strftime=time.strftime, gmtime=time.gmtime,
+        perf_counter=time.perf_counter))
+    step = Simulation.step
+
+    def one_second_a_step(self, *args, **kwargs):
+        clock[0] += 1.0
+        return step(self, *args, **kwargs)
+
+    monkeypatch.setattr(Simulation, "step", one_second_a_step)
+    scene_file, ref_dir = reference
+    scene = load_scene(str(scene_file))
+    cut = tmp_path / "limited"
+    with pytest.raises(runner.RunInterrupted) as exc:
+        runner.run_scene(scene, cut, progress=False, analyze=False, time_limit_s=100.5)
+    stop = exc.value
+    assert (stop.reason, stop.signum, stop.exit_status) == ("time limit", None, 75)
+    assert stop.step == 101 and "at its time limit at step 101" in str(stop)
+    assert list_checkpoints(cut / "checkpoints")[-1][0] == 101 == stop.step
+    assert stop.checkpoint == list_checkpoints(cut / "checkpoints")[-1][1]
+    assert not (cut / "summary.json").exists()
+    assert json.loads((cut / "progress.json").read_text())["state"] == "stopped"
+    monkeypatch.undo()
+    summary = runner.run_scene(scene, cut, resume=True, progress=False, analyze=False)
+    assert summary["steps"] == STEPS
+    assert list(read_run(cut).samples.step) == list(read_run(ref_dir).samples.step)
+
+
+@pytest.mark.parametrize("bad", [0, -5.0, float("nan"), float("inf"), True, "90m"])
+def test_time_limit_must_be_positive_seconds(tmp_path, bad):
+    from taichi_shock.running.runner import run_scene
+
+    with pytest.raises(ValueError, match="time_limit_s must be a number of seconds"):
+        run_scene(load_scene(None), tmp_path / "run", time_limit_s=bad)
+    assert not (tmp_path / "run").exists()
+
+
+def test_durations_parse_as_a_batch_system_writes_them():
+    from taichi_shock.running.runner import parse_duration
+
+    good = {"5400": 5400, "90m": 5400, "2h30m": 9000, "1d12h": 129600, "45s": 45,
+            "1.5h": 5400, "02:30:00": 9000, "1-00:00:01": 86401, "05:30": 330, " 2H ": 7200}
+    assert {t: parse_duration(t) for t in good} == good
+    for bad in ("", "abc", "2x", "-5", "1e9", "h", "m30", "1:2:3:4"):
+        with pytest.raises(ValueError, match="expected a duration such as"):
+            parse_duration(bad)
+    for bad in ("0", "0s", "00:00:00", "5000d"):
+        with pytest.raises(ValueError, match=r"must be a duration in \(0, 1e\+08\] s"):
+            parse_duration(bad)

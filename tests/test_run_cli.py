@@ -126,6 +126,15 @@ def test_invalid_scene_refused_before_work(tmp_path):
     assert r.returncode == 2 and "no such scene file" in r.stderr
 
 
+def test_bad_time_limit_refused_before_work(tmp_path):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY)
+    out = tmp_path / "never"
+    r = run_cli(str(scene), "--out", str(out), "--time-limit", "90x")
+    assert r.returncode == 2 and "--time-limit" in r.stderr and "2h30m" in r.stderr
+    assert not out.exists()
+
+
 def test_set_override_validated(tmp_path):
     scene = tmp_path / "tiny.toml"
     scene.write_text(TINY)

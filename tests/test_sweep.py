@@ -12,6 +12,7 @@ import pytest
 from test_run_cli import TINY
 
 from taichi_shock.engine.backend import cuda_available
+from taichi_shock.io.checkpoint import list_checkpoints
 from taichi_shock.running.sweep import plan_run, sweep
 
 
@@ -162,3 +163,38 @@ def test_status_reads_each_run_folder(tmp_path, capsys):
     assert "slow: running" in text and "its process alive" in text
     assert "dead: stale" in text and "its process is gone)" in text
     assert main(["status", str(tmp_path / "none")]) == 2
+
+
+def test_a_sweeps_time_limit_stops_its_runs_resumably(tmp_path, monkeypatch):
+    """With a deadline, a run gets ``--time-limit`` of what is left: a run that outlasts it
+    ends "stopped" (exit 75, its checkpoint kept) and the next sweep resumes it; a run whose
+    turn comes with less than MIN_START_S left is "not started"."""
+    from test_resume import SCENE
+
+    import taichi_shock.running.sweep as sw
+
+    scene = tmp_path / "long.toml"
+    scene.write_text(SCENE.replace("steps = 310", "steps = 4000"))
+    out = tmp_path / "runs"
+    late = sw.run_one(str(scene), str(out), 1, (), time.time() + sw.MIN_START_S - 1.0)
+    assert late["status"] == "not started" and "time limit" in late["reason"]
+    assert not (out / "resume-tiny").exists()
+    monkeypatch.setattr(sw, "MIN_START_S", 0.0)  # run_one runs in this process here
+    cut = sw.run_one(str(scene), str(out), 1, (), time.time() + 1.0)
+    assert (cut["status"], cut["reason"], cut["returncode"]) == ("stopped", "time limit", 75)
+    assert "--time-limit" in (out / "resume-tiny.log").read_text()
+    stopped_at = list_checkpoints(out / "resume-tiny" / "checkpoints")[-1][0]
+    assert stopped_at < 4000 and not (out / "resume-tiny" / "summary.json").exists()
+    assert plan_run(str(scene), out)[2] == ["--resume"]
+    done = sw.run_one(str(scene), str(out), 1)
+    assert done["status"] == "done" and done["resumed"]
+    assert json.loads((out / "resume-tiny" / "summary.json").read_text())["steps"] == 4000
+
+
+def test_stopped_runs_are_not_failures():
+    from taichi_shock.running.sweep import _stop_reason
+
+    assert _stop_reason(75) == "time limit"
+    assert _stop_reason(143) == _stop_reason(-15) == "SIGTERM"
+    assert _stop_reason(130) == "SIGINT" and _stop_reason(129) == "SIGHUP"
+    assert _stop_reason(0) is None and _stop_reason(1) is None and _stop_reason(137) is None

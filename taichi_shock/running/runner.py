@@ -20,7 +20,8 @@ summary.json ``"status": "failed"``, the last good checkpoint kept). A full or u
 disk (ENOSPC, EDQUOT, EACCES, EROFS, EFBIG) ends the run with :class:`RunStorageError`
 (one line, exit 1); checkpoints are written atomically, so the last one stays whole and
 ``--resume`` continues from it. A stop signal (SIGTERM, SIGINT, SIGHUP) ends the run at the
-end of its step with a checkpoint of that step (:class:`RunInterrupted`, exit 128 + signal).
+end of its step with a checkpoint of that step (:class:`RunInterrupted`, exit 128 + signal);
+so does the end of its ``time_limit_s`` (``--time-limit``, exit :data:`EXIT_TIME_LIMIT`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from __future__ import annotations
 import errno
 import json
 import os
+import re
 import shutil
 import socket
 import sys
@@ -52,6 +54,13 @@ MARKER_FORMAT = "taichi_shock-run-folder"
 MAX_STEPS = 10**10
 """Largest ``steps`` override (as ``numerics.steps``)."""
 
+EXIT_TIME_LIMIT = 75
+"""Exit status of a run stopped by its time limit: unfinished, resumable (sysexits.h
+EX_TEMPFAIL, "try again later")."""
+
+MAX_TIME_LIMIT_S = 1.0e8
+"""Largest time limit (about three years)."""
+
 STORAGE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EROFS, errno.EFBIG}
 """OSErrors that mean the disk is full or not writable (not a bug: one line, exit 1)."""
 
@@ -74,15 +83,45 @@ class RunStorageError(RuntimeError):
 
 
 class RunInterrupted(RuntimeError):
-    """A stop signal (SIGTERM, SIGINT, SIGHUP) ended the run at a step boundary, after a
-    checkpoint of that step (when the scene keeps checkpoints) and the run file's flush:
-    ``--resume`` continues from there. ``step``, ``checkpoint`` (the file, or None),
-    ``signal`` (its name) and ``signum``."""
+    """A stop signal (SIGTERM, SIGINT, SIGHUP) or the run's time limit ended the run at a
+    step boundary, after a checkpoint of that step (when the scene keeps checkpoints) and
+    the run file's flush: ``--resume`` continues from there. ``step``, ``checkpoint`` (the
+    file, or None), ``signum`` and ``signal`` (its name; both None at the time limit),
+    ``reason`` (the signal's name or ``"time limit"``) and ``exit_status`` (128 + signal, or
+    :data:`EXIT_TIME_LIMIT`)."""
 
-    def __init__(self, message: str, step: int, checkpoint: Path | None, signum: int):
+    def __init__(self, message: str, step: int, checkpoint: Path | None,
+                 signum: int | None = None):
         super().__init__(message)
-        self.step, self.checkpoint, self.signum = step, checkpoint, int(signum)
-        self.signal = signal_name(signum)
+        self.step, self.checkpoint = step, checkpoint
+        self.signum = None if signum is None else int(signum)
+        self.signal = None if signum is None else signal_name(signum)
+        self.reason = self.signal or "time limit"
+        self.exit_status = EXIT_TIME_LIMIT if signum is None else 128 + self.signum
+
+
+def parse_duration(text: str) -> float:
+    """Seconds in a duration written as a number of seconds (``5400``), with units
+    (``90m``, ``2h30m``, ``1d12h``, ``45s``, ``1.5h``) or as SLURM's ``--time``
+    (``[D-]HH:MM:SS``, ``MM:SS``). Raises ValueError naming the forms for anything else or
+    for a duration outside (0, :data:`MAX_TIME_LIMIT_S`]."""
+    t = str(text).strip().lower()
+    num = r"(\d+(?:\.\d*)?|\.\d+)"
+    units = re.fullmatch(rf"(?:{num}d)?(?:{num}h)?(?:{num}m)?(?:{num}s?)?", t)
+    clock = re.fullmatch(r"(?:(\d+)-)?(?:(\d+):)?(\d+):(\d+(?:\.\d*)?)", t)
+    seconds = None
+    if t and units:
+        d, h, m, s = (float(g) if g else 0.0 for g in units.groups())
+        seconds = ((d * 24 + h) * 60 + m) * 60 + s
+    elif clock:
+        d, h, m, s = (float(g) if g else 0.0 for g in clock.groups())
+        seconds = ((d * 24 + h) * 60 + m) * 60 + s
+    if seconds is None:
+        raise ValueError(f"expected a duration such as 5400, 90m, 2h30m or 02:30:00, got "
+                         f"{text!r}")
+    if not 0.0 < seconds <= MAX_TIME_LIMIT_S:
+        raise ValueError(f"must be a duration in (0, {MAX_TIME_LIMIT_S:.0e}] s, got {text!r}")
+    return seconds
 
 
 def storage_error(exc: BaseException) -> bool:
@@ -250,7 +289,7 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
               overwrite: bool = False, steps: int | None = None, arch: str | None = None,
               precision: str | None = None, progress: bool | None = None,
               analyze: bool = True, stop_after: int | None = None,
-              cpus=None) -> dict[str, Any]:
+              cpus=None, time_limit_s: float | None = None) -> dict[str, Any]:
     """Run ``scene`` with its outputs into ``out_dir``; returns the summary dictionary.
 
     ``cpus`` pins the run's Taichi threads, one per CPU (:class:`Simulation`); the summary
@@ -258,6 +297,11 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
 
     ``stop_after`` ends the call after that many steps of this call without finishing the
     run (no summary.json) — used to test resuming.
+
+    ``time_limit_s`` (seconds of this call's wall time, counted from its start, set-up and
+    compilation included): once it has passed, the run stops at the end of the step under
+    way as at a stop signal, with a checkpoint of that step, and raises
+    :class:`RunInterrupted` (``reason`` ``"time limit"``); ``resume=True`` continues it.
 
     Raises :class:`RunFolderError` (the folder cannot be used, nothing written),
     :class:`RunFailedError` (the health check stopped the run; summary.json says why) and
@@ -267,10 +311,16 @@ def run_scene(scene: Scene, out_dir: str | Path | None = None, *, resume: bool =
     if steps is not None and (isinstance(steps, bool) or not isinstance(steps, (int, np.integer))
                               or not 1 <= steps <= MAX_STEPS):
         raise ValueError(f"steps must be an integer in [1, {MAX_STEPS:.0e}], got {steps!r}")
+    if time_limit_s is not None and (isinstance(time_limit_s, bool) or not isinstance(
+            time_limit_s, (int, float, np.integer, np.floating))
+            or not 0.0 < time_limit_s <= MAX_TIME_LIMIT_S):
+        raise ValueError(f"time_limit_s must be a number of seconds in (0, "
+                         f"{MAX_TIME_LIMIT_S:.0e}], got {time_limit_s!r}")
+    deadline = None if time_limit_s is None else time.monotonic() + float(time_limit_s)
     out = Path(out_dir) if out_dir is not None else default_out_dir(scene)
     try:
         return _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress,
-                          analyze, stop_after, cpus)
+                          analyze, stop_after, cpus, deadline)
     except (OSError, RuntimeError) as exc:
         if isinstance(exc, (RunFolderError, RunFailedError)) or not storage_error(exc):
             raise
@@ -298,7 +348,7 @@ def _storage_message(out: Path, exc: OSError) -> str:
 
 
 def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, analyze,
-               stop_after, cpus) -> dict[str, Any]:
+               stop_after, cpus, deadline) -> dict[str, Any]:
     from taichi_shock.engine.health import SimulationHealthError
     from taichi_shock.io import truncate_outputs
     from taichi_shock.io.checkpoint import load_latest_checkpoint, write_checkpoint
@@ -442,6 +492,7 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
     start_step = sim.step_count
     failure = None
     stop = StopRequests()
+    timed_out = False
     try:
         try:
             with stop:
@@ -450,13 +501,16 @@ def _run_scene(scene, out, resume, overwrite, steps, arch, precision, progress, 
                         break
                     if stop.signum is not None:
                         break
+                    if deadline is not None and time.monotonic() >= deadline:
+                        timed_out = True
+                        break
                     # a step may leave its last half-kick to the next one's first pass; the
                     # observers' steps (samples, snapshots, checkpoints) never do
                     sim.step(settle=False)
                     monitor.record(sim.step_count, sim.ledger.active)
                     bar(sim)
                 sim.settle()
-                if stop.signum is not None and sim.step_count < total:
+                if (stop.signum is not None or timed_out) and sim.step_count < total:
                     _stopped(sim, o, writer, checkpoint, ckpt_dir, stop.signum)
             if sim.step_count >= total:
                 sim.check_health()  # before the final snapshot
@@ -622,9 +676,10 @@ def _fail(out: Path, scene: Scene, sim, exc) -> None:
                          f"{exc.step} was written; summary.json records why", summary)
 
 
-def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int) -> None:
-    """A stop signal came: checkpoint this (settled) step unless the scene keeps none, flush
-    and close the run file, and raise :class:`RunInterrupted`. The extra checkpoint is part
+def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int | None) -> None:
+    """A stop signal came (``signum``), or the time limit passed (None): checkpoint this
+    (settled) step unless the scene keeps none, flush and close the run file, and raise
+    :class:`RunInterrupted`. The extra checkpoint is part
     of the trajectory (it compacts the slots, as every checkpoint does), so the resumed run
     equals an uninterrupted one to rounding, not bit for bit."""
     from taichi_shock.io.checkpoint import checkpoint_path
@@ -637,8 +692,9 @@ def _stopped(sim, o, writer, checkpoint, ckpt_dir: Path, signum: int) -> None:
     kept = (f"checkpoint {path} written; continue with --resume" if path else
             "the scene keeps no checkpoints (output.checkpoint_interval = 0), so a resume "
             "starts again")
-    raise RunInterrupted(f"stopped by {signal_name(signum)} at step {sim.step_count}; {kept}",
-                         sim.step_count, path, signum)
+    why = "at its time limit" if signum is None else f"by {signal_name(signum)}"
+    raise RunInterrupted(f"stopped {why} at step {sim.step_count}; {kept}", sim.step_count,
+                         path, signum)
 
 
 def _counts(ledger) -> dict[str, int]:
@@ -679,7 +735,25 @@ def register(sub) -> None:
                    help="override one scene key (TOML value), may repeat")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-analyze", action="store_true", help="skip the analysis at the end")
+    p.add_argument("--time-limit", type=duration_arg("--time-limit"), metavar="DURATION",
+                   help="stop at the first step after DURATION of wall time (5400, 90m, "
+                        "2h30m, 02:30:00), with a checkpoint of that step, exit "
+                        f"{EXIT_TIME_LIMIT}; continue with --resume")
     p.set_defaults(func=cmd_run)
+
+
+def duration_arg(option: str):
+    """argparse type: :func:`parse_duration` (else exit 2 naming ``option``)."""
+    import argparse
+
+    def parse(text: str) -> float:
+        try:
+            return parse_duration(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = option  # argparse names the option in its message
+    return parse
 
 
 def int_arg(option: str, lo: int, hi: int):
@@ -741,7 +815,7 @@ def cmd_run(args) -> int:
         summary = run_scene(scene, args.out, resume=args.resume, overwrite=args.overwrite,
                             steps=args.steps, arch=args.arch, precision=args.precision,
                             progress=not args.no_progress, analyze=not args.no_analyze,
-                            cpus=cpus)
+                            cpus=cpus, time_limit_s=args.time_limit)
     except RunFolderError as exc:
         print(f"taichi-shock run: {exc}", file=sys.stderr)
         return 2
@@ -757,7 +831,7 @@ def cmd_run(args) -> int:
         return 1
     except RunInterrupted as exc:
         print(f"taichi-shock run: {exc}", file=sys.stderr)
-        return 128 + exc.signum
+        return exc.exit_status
     keys = ("scene", "steps", "inserted", "deleted", "active", "wall_s",
             "particle_steps_per_s", "voronoi_s", "arch", "out_dir")
     print(json.dumps({k: summary.get(k) for k in keys}, default=_json_default))

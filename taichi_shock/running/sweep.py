@@ -14,6 +14,12 @@ skipped). A run that failed
 (summary.json ``"status": "failed"``) is reported as failed again without rerunning while
 its scene is unchanged, and rerun from the start once the scene file changed.
 
+With a time limit (``time_limit_s``, ``--time-limit``) each run gets what is left of it when
+it starts (``taichi-shock run --time-limit``: it stops at a step's end with a checkpoint), and
+a run whose turn comes with less than :data:`MIN_START_S` left is not started; the next
+sweep goes on from there. Results: ``done``, ``skipped``, ``stopped`` (by the time limit or a
+stop signal, with its checkpoint: ``reason``), ``not started``, ``failed`` or ``invalid``.
+
 Before anything starts, :func:`check_sweep` refuses (exit 2) a sweep in which two scenes
 share a name (they would share a folder), and one whose folder ``OUT/<name>`` exists, is
 not empty and is not a run folder of this program (it is never replaced). With no
@@ -40,9 +46,18 @@ from pathlib import Path
 from typing import Any
 
 from taichi_shock.io.checkpoint import list_checkpoints
-from taichi_shock.running.runner import int_arg, is_run_folder, steps_arg
+from taichi_shock.running.runner import (
+    EXIT_TIME_LIMIT,
+    duration_arg,
+    int_arg,
+    is_run_folder,
+    steps_arg,
+)
 from taichi_shock.running.scene import SceneError, load_scene
-from taichi_shock.running.signals import PARENT_ENV
+from taichi_shock.running.signals import PARENT_ENV, STOP_SIGNALS
+
+MIN_START_S = 60.0
+"""A sweep with a time limit starts no run with less than this left of it."""
 
 
 class SweepError(ValueError):
@@ -122,8 +137,10 @@ def _same_scene(run_dir: Path, scene) -> bool:
 
 
 def run_one(scene_path: str, out_dir: str, threads: int | None = None,
-            extra: tuple[str, ...] = ()) -> dict[str, Any]:
-    """Run (or skip/resume) one scene in a subprocess; never raises for a failed run."""
+            extra: tuple[str, ...] = (), deadline: float | None = None) -> dict[str, Any]:
+    """Run (or skip/resume) one scene in a subprocess; never raises for a failed run.
+    ``deadline`` (``time.time()`` seconds): the run gets ``--time-limit`` of what is left,
+    and is not started with less than :data:`MIN_START_S` left."""
     out = Path(out_dir)
     try:
         name, run_dir, flags = plan_run(scene_path, out)
@@ -136,6 +153,13 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
     if flags and flags[0] in ("FAILED", "REFUSED"):
         return {"scene": name, "status": "failed", "out_dir": str(run_dir),
                 "error": flags[1], "rerun": False}
+    if deadline is not None:
+        left = deadline - time.time()
+        if left < MIN_START_S:
+            return {"scene": name, "status": "not started", "out_dir": str(run_dir),
+                    "reason": f"the sweep's time limit ({max(left, 0.0):.0f} s left)",
+                    "resumed": "--resume" in flags}
+        extra = (*extra, "--time-limit", f"{max(left, 1.0):.0f}")
     run_dir.parent.mkdir(parents=True, exist_ok=True)
     cmd = [sys.executable, "-m", "taichi_shock.cli", "run", scene_path, "--out", str(run_dir),
            "--no-progress", *flags, *extra]
@@ -152,11 +176,14 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
         fh.write(f"$ {' '.join(cmd)}\n")
         fh.flush()
         proc = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=fh, text=True, env=env)
-    status = "done" if proc.returncode == 0 else "failed"
+    stopped = _stop_reason(proc.returncode)
+    status = "done" if proc.returncode == 0 else ("stopped" if stopped else "failed")
     res = {"scene": name, "status": status, "returncode": proc.returncode,
            "out_dir": str(run_dir), "wall_s": time.perf_counter() - t0, "log": str(log),
            "resumed": "--resume" in flags}
-    if proc.returncode != 0:
+    if stopped:
+        res["reason"] = stopped
+    elif proc.returncode != 0:
         try:
             summary = json.loads((run_dir / "summary.json").read_text())
             if summary.get("status") == "failed":
@@ -169,6 +196,20 @@ def run_one(scene_path: str, out_dir: str, threads: int | None = None,
         except json.JSONDecodeError:
             pass
     return res
+
+
+def _stop_reason(returncode: int) -> str | None:
+    """Why a run process ended unfinished but resumable: ``"time limit"``, or the name of the
+    stop signal it exited for (128 + signal) or was killed by (-signal); None otherwise."""
+    import signal
+
+    if returncode == EXIT_TIME_LIMIT:
+        return "time limit"
+    for name in STOP_SIGNALS:
+        sig = getattr(signal, name, None)
+        if sig is not None and returncode in (128 + sig, -sig):
+            return name
+    return None
 
 
 def local_cluster(threads_per_run: int):
@@ -292,11 +333,12 @@ def _report_progress(out_dir: Path, names: list[str], every_s: float, done) -> N
 
 def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str | None = None,
           threads_per_run: int | None = None, extra: tuple[str, ...] = (),
-          progress_every_s: float = 600.0) -> list[dict]:
-    """Run every scene; returns one result per scene (status done/skipped/failed/invalid).
-    Every ``progress_every_s`` seconds (0: never) one line per running run goes to stderr
-    (:func:`progress_lines`). Raises :class:`SweepError` before starting anything when
-    :func:`check_sweep` finds a problem."""
+          progress_every_s: float = 600.0, time_limit_s: float | None = None) -> list[dict]:
+    """Run every scene; returns one result per scene (status done/skipped/stopped/not
+    started/failed/invalid). Every ``progress_every_s`` seconds (0: never) one line per
+    running run goes to stderr (:func:`progress_lines`). ``time_limit_s``: the sweep's wall
+    time from this call (see the module docstring). Raises :class:`SweepError` before
+    starting anything when :func:`check_sweep` finds a problem."""
     import threading
 
     from dask.distributed import Client, as_completed
@@ -304,6 +346,7 @@ def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str 
     problems = check_sweep([str(s) for s in scenes], out_dir)
     if problems:
         raise SweepError(problems)
+    deadline = None if time_limit_s is None else time.time() + float(time_limit_s)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     threads = threads_per_run or min(2, os.cpu_count() or 1)
@@ -321,7 +364,7 @@ def sweep(scenes: list[str], out_dir: str | Path = "runs/sweep", scheduler: str 
         threading.Thread(target=_report_progress, args=(out, names, progress_every_s, done),
                          daemon=True).start()
     try:
-        futures = [client.submit(run_one, str(s), str(out), threads, tuple(extra),
+        futures = [client.submit(run_one, str(s), str(out), threads, tuple(extra), deadline,
                                  key=f"run-{Path(s).stem}-{i}", pure=False)
                    for i, s in enumerate(scenes)]
         for fut in as_completed(futures):
@@ -352,6 +395,11 @@ def register(sub) -> None:
                    help="override every run's length in steps (>= 1)")
     p.add_argument("--status-every", type=float, default=600.0, metavar="S",
                    help="print each running run's progress every S seconds (600; 0: never)")
+    p.add_argument("--time-limit", type=duration_arg("--time-limit"), metavar="DURATION",
+                   help="the sweep's wall time (5400, 90m, 2h30m, 02:30:00): each run stops "
+                        "at it with a checkpoint, none starts with less than "
+                        f"{MIN_START_S:.0f} s left; exit {EXIT_TIME_LIMIT} when any run is "
+                        "left unfinished; the next sweep goes on")
     p.set_defaults(func=cmd_sweep)
     q = sub.add_parser("status", help="where each run of a sweep folder stands (from its "
                        "files: summary, progress note, checkpoints)")
@@ -390,11 +438,13 @@ def cmd_sweep(args) -> int:
     extra = ("--steps", str(args.steps)) if args.steps else ()
     try:
         results = sweep(args.scenes, args.out, args.scheduler, args.threads_per_run, extra,
-                        progress_every_s=args.status_every)
+                        progress_every_s=args.status_every, time_limit_s=args.time_limit)
     except SweepError as exc:  # the folders changed since the check above
         print("\n".join(f"taichi-shock sweep: {p}" for p in exc.problems), file=sys.stderr)
         return 2
-    failed = [r for r in results if r["status"] == "failed"]
-    print(json.dumps({"runs": len(results), "failed": len(failed),
-                      "skipped": sum(r["status"] == "skipped" for r in results)}))
-    return 1 if failed else 0
+    count = {k: sum(r["status"] == k for r in results)
+             for k in ("failed", "stopped", "not started", "skipped")}
+    print(json.dumps({"runs": len(results), **count}))
+    if count["failed"]:
+        return 1
+    return EXIT_TIME_LIMIT if count["stopped"] or count["not started"] else 0
