@@ -109,16 +109,12 @@ def parse_duration(text: str) -> float:
     num = r"(\d+(?:\.\d*)?|\.\d+)"
     units = re.fullmatch(rf"(?:{num}d)?(?:{num}h)?(?:{num}m)?(?:{num}s?)?", t)
     clock = re.fullmatch(r"(?:(\d+)-)?(?:(\d+):)?(\d+):(\d+(?:\.\d*)?)", t)
-    seconds = None
-    if t and units:
-        d, h, m, s = (float(g) if g else 0.0 for g in units.groups())
-        seconds = ((d * 24 + h) * 60 + m) * 60 + s
-    elif clock:
-        d, h, m, s = (float(g) if g else 0.0 for g in clock.groups())
-        seconds = ((d * 24 + h) * 60 + m) * 60 + s
-    if seconds is None:
+    found = (units if t else None) or clock
+    if found is None:
         raise ValueError(f"expected a duration such as 5400, 90m, 2h30m or 02:30:00, got "
                          f"{text!r}")
+    d, h, m, s = (float(g) if g else 0.0 for g in found.groups())
+    seconds = ((d * 24 + h) * 60 + m) * 60 + s
     if not 0.0 < seconds <= MAX_TIME_LIMIT_S:
         raise ValueError(f"must be a duration in (0, {MAX_TIME_LIMIT_S:.0e}] s, got {text!r}")
     return seconds
