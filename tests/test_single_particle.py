@@ -3,6 +3,8 @@ closed forms of docs/model.md, relaxation to the post-shock gas, the CLI contrac
 
 import dataclasses
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -96,3 +98,18 @@ def test_particle_cli_rejects_bad_input(tmp_path, argv):
     with pytest.raises(SystemExit) as exc:
         raise SystemExit(main(["particle", "--out", str(tmp_path), *argv]))
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("case, duration", [(1, 150.0), (3, 700.0)])
+def test_representative_particle_relaxation_distance(cpu64, case, duration):
+    """One particle with phi from continuity (docs/model.md section 3) relaxes where the
+    reproduction report says it does, beside the DEM's lengths (tools/reproduce.py); a step
+    twice the documented one moves the distance by well under 1 d."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import reproduce
+
+    hist = simulate(case, duration=duration, dt=0.1 if case == 3 else 0.04,
+                    unset_phi_v="continuity")
+    x5 = hist.relaxation_distance(0.05)
+    assert x5 == pytest.approx(reproduce.REPRESENTATIVE_RELAX[case], abs=1.0)
+    assert np.isnan(hist.relaxation_distance(1e-6))  # not reached inside the history

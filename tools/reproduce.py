@@ -146,6 +146,10 @@ def _rows_of(rows: list[dict], case: int) -> tuple[str | None, list[dict]]:
 
 
 PAPER_RELAX = {1: 50.0, 2: 200.0, 3: 400.0}
+REPRESENTATIVE_RELAX = {1: 43.0, 2: 173.0, 3: 313.0}
+"""The representative particle's relaxation length (5 % of the slip left), d: one particle
+with the same force laws and phi from continuity, `taichi-shock particle --case N
+--volume-fraction continuity` (docs/model.md section 3 gives the commands)."""
 
 
 def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -164,7 +168,15 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
         v = ("agrees (within 30 %; a little shorter is expected: averaging (1 - phi_v)^-3.7 "
              "over fluctuating phi_v strengthens the drag)")
     else:
+        rep = REPRESENTATIVE_RELAX[case]
+        short = [1 - x / rep for x in fin]
         v = "disagrees: more than 30 % from the paper's length"
+        if len(fin) == len(lens) and all(0 <= s <= 0.3 for s in short):
+            v += (f"; the representative particle of the same force laws relaxes in "
+                  f"{rep:.0f} d, and the DEM's mean {_span([100 * s for s in short], '.0f')} % "
+                  "sooner, as expected (averaging (1 - phi_v)^-3.7 over fluctuating phi_v "
+                  "strengthens the drag): the gap to the paper's length is already in "
+                  "one particle of these laws, not in the DEM")
     out.append((f"relaxation length (5 % of the slip) about {paper:.0f} d", code, v))
 
     # phi tends to phie

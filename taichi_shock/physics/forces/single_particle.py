@@ -44,6 +44,10 @@ DEFAULT_DURATION = 20.0
 START_X = -1.0
 """Initial centre position: the particle's front is one radius upstream of the shock."""
 
+RELAX_REFERENCE_TIME = 2.0
+"""Time (d/a0) after which the slip is measured for the relaxation distance: the inviscid
+forces have decayed by then (their kernel as exp(-2 t))."""
+
 HISTORY_COLUMNS = ("t", "x", "vx", "psi", "f_total", "f_qs", "f_pg", "f_iu")
 """Columns of the force history (x components, engine units: force = acceleration)."""
 
@@ -98,6 +102,18 @@ class ForceHistory:
         g = GasConstants.from_params(self.params)
         return {"frozen_closed_form_pg": pressure_gradient_impulse(g),
                 "frozen_closed_form_iu": inviscid_unsteady_impulse(g)}
+
+    def relaxation_distance(self, fraction: float, t_ref: float = RELAX_REFERENCE_TIME) -> float:
+        """x (d behind the shock) where the slip v - u1 first falls below ``fraction`` of its
+        value at ``t_ref`` (after the inviscid phase); NaN when it stays above inside the
+        history."""
+        t, x, v = self.data["t"], self.data["x"], self.data["vx"]
+        u1 = float(self.params.gas.u1)
+        k = int(np.searchsorted(t, t_ref))
+        if k >= len(t) or v[k] == u1:
+            return math.nan
+        below = np.nonzero((t > t_ref) & ((v - u1) / (v[k] - u1) < fraction))[0]
+        return float(x[below[0]]) if len(below) else math.nan
 
     def write_csv(self, path: Path) -> None:
         cols = np.column_stack([self.data[c] for c in HISTORY_COLUMNS])
@@ -263,6 +279,10 @@ def register(subparsers) -> None:
     p.set_defaults(func=cmd_particle)
 
 
+def _finite_or_none(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
 def cmd_particle(args: argparse.Namespace) -> int:
     from taichi_shock.engine.backend import init_taichi
 
@@ -299,6 +319,8 @@ def cmd_particle(args: argparse.Namespace) -> int:
         "duration": hist.meta["duration"], "dt": hist.meta["dt"], "steps": hist.meta["steps"],
         **hist.impulses(), **hist.closed_forms(),
         "final_velocity": float(hist["vx"][-1]), "u0": g.u0, "u1": g.u1,
+        "relaxation_distance_d": None if args.frozen else {
+            f"{f:g}": _finite_or_none(hist.relaxation_distance(f)) for f in (0.05, 0.01)},
         "files": [str(csv_path), str(fig_path), str(json_path)],
     }
     json_path.write_text(json.dumps(result, indent=2) + "\n")
@@ -313,5 +335,10 @@ def cmd_particle(args: argparse.Namespace) -> int:
         print(f"  closed forms   pg {result['frozen_closed_form_pg']: .6e}, "
               f"iu {result['frozen_closed_form_iu']: .6e}")
     print(f"  final velocity {result['final_velocity']:.6f} a0 (u0 = {g.u0:g}, u1 = {g.u1:.5f})")
+    if not args.frozen:
+        rd = result["relaxation_distance_d"]
+        print("  slip v - u1 down to 5 % / 1 % of its value at t = 2 at x = "
+              + " / ".join("not reached" if rd[k] is None else f"{rd[k]:.1f}"
+                           for k in ("0.05", "0.01")) + " d behind the shock")
     print(f"  wrote {csv_path}, {fig_path}, {json_path}")
     return 0
