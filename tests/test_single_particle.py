@@ -100,7 +100,7 @@ def test_particle_cli_rejects_bad_input(tmp_path, argv):
     assert exc.value.code == 2
 
 
-@pytest.mark.parametrize("case, duration", [(1, 150.0), (3, 700.0)])
+@pytest.mark.parametrize("case, duration", [(1, 400.0), (3, 2200.0)])
 def test_representative_particle_relaxation_distance(cpu64, case, duration):
     """One particle with phi from continuity (docs/model.md section 3) relaxes where the
     reproduction report says it does, beside the DEM's lengths (tools/reproduce.py); a step
@@ -112,4 +112,6 @@ def test_representative_particle_relaxation_distance(cpu64, case, duration):
                     unset_phi_v="continuity")
     x5 = hist.relaxation_distance(0.05)
     assert x5 == pytest.approx(reproduce.REPRESENTATIVE_RELAX[case], abs=1.0)
+    x1 = hist.relaxation_distance(0.01)
+    assert x1 == pytest.approx(reproduce.REPRESENTATIVE_RELAX_1PCT[case], abs=1.0)
     assert np.isnan(hist.relaxation_distance(1e-6))  # not reached inside the history

@@ -150,6 +150,10 @@ REPRESENTATIVE_RELAX = {1: 43.0, 2: 173.0, 3: 313.0}
 """The representative particle's relaxation length (5 % of the slip left), d: one particle
 with the same force laws and phi from continuity, `taichi-shock particle --case N
 --volume-fraction continuity` (docs/model.md section 3 gives the commands)."""
+REPRESENTATIVE_RELAX_1PCT = {1: 58.0, 2: 328.0, 3: 657.0}
+"""The same particle's distance to 1 % of the slip left, d."""
+PAPER_X_OUT = {1: 150.0, 2: 500.0, 3: 500.0}
+"""The outflow plane of the paper's domains, d behind the shock."""
 
 
 def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -196,6 +200,10 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
              f"relaxed in the downstream window ({left:.1%} of it left), and continuity, "
              f"phi0 u0 / <v_x> = {worst['phi_continuity_downstream']:.4f}, gives the measured "
              "<phi>")
+        one = REPRESENTATIVE_RELAX_1PCT[case]
+        if one > PAPER_X_OUT[case]:
+            v += (f"; one particle of these laws keeps 1 % of its slip until {one:.0f} d, "
+                  f"past the outflow at {PAPER_X_OUT[case]:.0f} d")
     elif lens and any(x is None for x in lens):
         v = f"disagrees: {dev:.0%} below phi_e (the domain ends inside the relaxation zone)"
     else:
