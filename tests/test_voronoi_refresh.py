@@ -274,3 +274,20 @@ def test_periodic_full_rebuild_counts_from_the_last_full_refresh(cpu64, bed):
     assert vf.full_refreshes == 2  # two since the sample's
     vf.refresh(state)
     assert vf.full_refreshes == 3  # the third since it
+
+
+def test_retried_and_host_cells_are_counted(cpu64, bed):
+    """Cells the Taichi backend redid with larger storage, or left to the host, are counted
+    in the refresh's totals (and so in a run's summary and the shock bench), never hidden."""
+    state, vf = make(bed)
+    vf.refresh(state)
+    assert vf.stats()["cells_retried"] == 0 and vf.stats()["cells_from_host"] == 0
+    tiny = TaichiVoronoi(max_planes=12, max_triangles=16, max_candidates=32, retry_factor=1)
+    state, vf = make(bed, backend=tiny)
+    vf.refresh(state)
+    first = vf.stats()
+    assert first["cells_retried"] == tiny.stats["retried"] > 0
+    assert first["cells_from_host"] == tiny.stats["host"] > 0
+    np.testing.assert_allclose(phi(state), full_phi(bed), rtol=1e-12)
+    vf.load_state_dict(vf.state_dict())  # the totals travel in checkpoints
+    assert vf.stats()["cells_from_host"] == first["cells_from_host"]

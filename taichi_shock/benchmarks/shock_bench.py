@@ -67,6 +67,8 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
 
     sim.timer = PhaseTimer(sync=sim.timer.sync)  # profile: synchronised on a GPU
     ps0, builds0, s0 = sim.particle_steps, sim.dem.rebuilds, sim.step_count
+    vor0 = {k: getattr(sim.voronoi, k, 0) for k in ("cells_built", "cells_retried",
+                                                    "cells_from_host")}
     if sim.arch == "cuda":
         ti.sync()
     t0 = time.perf_counter()
@@ -102,6 +104,8 @@ def bench_scene(scene: Scene, checkpoint: str | Path | None = None, steps: int =
         "list_builds": sim.dem.rebuilds - builds0,
         "voronoi_backend": getattr(sim.voronoi.backend, "name", "?"),
         "voronoi_fallback": getattr(sim.voronoi.backend, "fallback_reason", None),
+        # the timed steps' cells: built, redone with larger storage, taken from the host
+        **{f"voronoi_{k}": getattr(sim.voronoi, k, 0) - v for k, v in vor0.items()},
         "phases": phases,
         "gas_in_dem_phase": bool(sim.fused and sim.gas is not None),
         "dt": sim.params.dt,
@@ -214,7 +218,10 @@ def format_result(r: dict) -> str:
              f"  {r['ms_per_step']:.3f} ms/step, {r['ns_per_particle_step']:.1f} ns per "
              f"particle-step, {r['particle_steps_per_s']:.3g} particle-steps/s",
              f"  DEM phase alone: {r['dem_particle_steps_per_s']:.3g} particle-steps/s, "
-             f"{r['list_builds']} list builds; Voronoi backend {r['voronoi_backend']}",
+             f"{r['list_builds']} list builds; Voronoi backend {r['voronoi_backend']}"
+             + (f" ({r['voronoi_fallback']})" if r.get("voronoi_fallback") else "")
+             + f", {r['voronoi_cells_built']} cells built, {r['voronoi_cells_retried']} "
+             f"retried, {r['voronoi_cells_from_host']} from the host",
              "  phase        ms/step   ns/particle-step   share"]
     for ph, v in r["phases"].items():
         if ph == "gas" and r.get("gas_in_dem_phase"):

@@ -33,13 +33,27 @@ step agree to rounding (``tests/test_compile_modes.py``). The test suite compile
 first run."""
 
 
+cuda_problem: str | None = None
+"""Why the last :func:`cuda_available` said no (None: it said yes, or was not asked)."""
+
+
 def cuda_available() -> bool:
-    """True when Taichi can run on CUDA here (checked without initialising a runtime)."""
+    """True when Taichi can run on CUDA here (checked without initialising a runtime); when
+    not, :data:`cuda_problem` says why."""
+    global cuda_problem
     try:
         from taichi._lib import core as _ti_core
 
-        return bool(_ti_core.with_cuda()) and _has_cuda_device()
-    except Exception:  # pragma: no cover - depends on the wheel
+        if not _ti_core.with_cuda():
+            cuda_problem = "Taichi reports no CUDA (a build without it, or no driver library)"
+            return False
+        ok = _has_cuda_device()
+        cuda_problem = None if ok else (
+            "TAICHI_SHOCK_NO_CUDA is set" if os.environ.get("TAICHI_SHOCK_NO_CUDA")
+            else "no CUDA device (libcuda not loadable, or cuInit or the device count failed)")
+        return ok
+    except Exception as exc:  # pragma: no cover - depends on the wheel
+        cuda_problem = f"{type(exc).__name__}: {exc}"
         return False
 
 

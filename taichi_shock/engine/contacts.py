@@ -10,9 +10,10 @@ COUNT_SHARD = 512
 """Slots a shard of the pass's active count covers on the CPU. The count is summed in shards,
 one per 64-byte line, so the threads, which take contiguous ranges of slots, do not fight over
 one counter: a single shared counter cost the force pass 2.2x on 2 threads (4.9-5.1 against
-10.6-11.1 ms on a 188k-particle bed), nothing on one. A GPU keeps one counter (its atomics
-on one address are aggregated per warp, and a serial sum of many shards would cost it more
-than the whole count)."""
+10.6-11.1 ms on a 188k-particle bed), nothing on one. A GPU keeps one counter at a constant index,
+so that Taichi accumulates it per thread and adds each thread's total once (an index that
+depends on the slot, even one that is always 0, would make every slot's add an atomic on
+one address); a serial sum of many shards would cost it more than the whole count."""
 
 
 @ti.data_oriented
@@ -35,6 +36,7 @@ class ContactForces:
         self.extra = extra
         self.has_extra = extra is not None
         cpu = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
+        self._sharded = cpu
         self._shard = COUNT_SHARD if cpu else state.capacity + 1  # slots a shard
         self._shards = ti.field(ti.i32, (state.capacity // self._shard + 1) * PAD)
         self.active_count = 0  # the last pass's count (with extra forces)
@@ -114,8 +116,11 @@ class ContactForces:
                 self.store(i, f)
                 if ti.static(self.has_extra):
                     if self.state.active[i] == 1:
-                        ti.atomic_add(self._shards[(i // ti.static(self._shard))
-                                                   * ti.static(PAD)], 1)
+                        if ti.static(self._sharded):
+                            ti.atomic_add(self._shards[(i // ti.static(self._shard))
+                                                       * ti.static(PAD)], 1)
+                        else:
+                            ti.atomic_add(self._shards[0], 1)
                         self.extra.particle(self.state, i)
 
     @ti.func

@@ -127,6 +127,8 @@ class VoronoiVolumeFraction:
         self.cells_seen = 0  # cells that a full refresh would have built
         self.full_refreshes = 0
         self.guard_refreshes = 0
+        self.cells_retried = 0  # cells the Taichi backend redid with larger storage
+        self.cells_from_host = 0  # cells it left to the host backend (Voro++)
         self.reset()
 
     def reset(self) -> None:
@@ -140,13 +142,23 @@ class VoronoiVolumeFraction:
         inside = self._inside(positions)
         phi = np.full(len(positions), self.outside_value)
         if inside.any():
-            phi[inside] = volume_fraction(
-                self.backend.volumes(positions[inside], self.bounds, self.periodic))
+            phi[inside] = volume_fraction(self._volumes(positions[inside]))
         self.calls += 1
         self.cells_built += int(inside.sum())
         self.cells_seen += int(inside.sum())
         self.seconds += time.perf_counter() - t0
         return phi
+
+    def _volumes(self, positions: np.ndarray, subset=None) -> np.ndarray:
+        """The backend's volumes, counting the cells it retried or took from the host."""
+        if subset is None:
+            vol = self.backend.volumes(positions, self.bounds, self.periodic)
+        else:
+            vol = self.backend.volumes(positions, self.bounds, self.periodic, subset=subset)
+        st = getattr(self.backend, "stats", None) or {}
+        self.cells_retried += int(st.get("retried", 0))
+        self.cells_from_host += int(st.get("host", 0))
+        return vol
 
     def _inside(self, positions: np.ndarray) -> np.ndarray:
         x = positions[:, 0]
@@ -180,13 +192,12 @@ class VoronoiVolumeFraction:
         idx_in = np.flatnonzero(inside)
         if todo.any():
             sub = np.flatnonzero(todo[idx_in])
-            vol = self.backend.volumes(pos[idx_in], self.bounds, self.periodic, subset=sub)
+            vol = self._volumes(pos[idx_in], subset=sub)
             phi[idx_in[sub]] = volume_fraction(vol)
         phi[~inside] = self.outside_value
         if not stale_slab.all() and not self._sum_ok(phi[idx_in]):
             self.guard_refreshes += 1
-            phi[idx_in] = volume_fraction(
-                self.backend.volumes(pos[idx_in], self.bounds, self.periodic))
+            phi[idx_in] = volume_fraction(self._volumes(pos[idx_in]))
             todo = inside.copy()
             stale_slab[:] = True
         self.accumulated[stale_slab] = 0.0
@@ -243,7 +254,7 @@ class VoronoiVolumeFraction:
         return abs(got - total) <= (3.0 * self.tolerance + 1e-9) * total
 
     COUNTERS = ("calls", "seconds", "cells_built", "cells_seen", "full_refreshes",
-                "guard_refreshes")
+                "guard_refreshes", "cells_retried", "cells_from_host")
     """Run totals carried through checkpoints (a resumed run reports every leg)."""
 
     def state_dict(self) -> dict:
@@ -266,4 +277,5 @@ class VoronoiVolumeFraction:
         return {"policy": self.policy, "calls": self.calls, "cells_built": self.cells_built,
                 "cells_seen": self.cells_seen,
                 "built_fraction": self.cells_built / self.cells_seen if self.cells_seen else 0.0,
-                "full_refreshes": self.full_refreshes, "guard_refreshes": self.guard_refreshes}
+                "full_refreshes": self.full_refreshes, "guard_refreshes": self.guard_refreshes,
+                "cells_retried": self.cells_retried, "cells_from_host": self.cells_from_host}

@@ -312,6 +312,7 @@ class TaichiVoronoi:
         """Cell volumes of all positions, or of ``positions[subset]`` only (every position
         is still a generator; only the chosen cells are built)."""
         t0 = time.perf_counter()
+        self.stats = {}  # this call's, set when it builds cells
         p = wrap_into(positions, bounds, periodic)
         n = len(p)
         if n == 0:
