@@ -4,8 +4,8 @@
 # Usage: bash tools/device_check.sh [--help | --prepare]
 #   --prepare  here, with network: the wheels the GPU machine lacks into .whl/ (git-ignored
 #              through .git/info/exclude), the taichi wheel without its C API library (20 MB
-#              the Python module never loads), and the size of what a call would carry
-#              against the device tool's 64 MiB.
+#              the Python module never loads), the Voronoi part's points (3.6 MB), and the
+#              size of what a call would carry against the device tool's 64 MiB.
 #   (none)     on the GPU machine, from the repository root: the checks below, within
 #              BUDGET seconds (default 540, inside one 600 s call). Each part prints its
 #              result as it finishes; $OUT (default /tmp/device_out) receives two files,
@@ -25,11 +25,13 @@
 #      the GPU's launches on the CPU against the CPU's (bit for bit);
 #   3. shock_full: `bench --scene` of the full-size case 1 scene on CUDA
 #      (scenes/case1_full_e0.7.toml, 200 steps on its formed-from-scratch bed);
-#   4. tests: tests/test_device_path.py and the arch-parametrised engine and boundary tests
-#      with arch = cuda;
+#   4. tests: tests/test_device_path.py and the arch-parametrised engine, boundary and two
+#      Voronoi tests with arch = cuda;
 #   5. bench_*: `taichi-shock bench --arch cuda` (the DEM workload, 5e4 and 1e6 particles);
 #   6. chunk_sweep (tools/gpu_chunk_sweep.py: the chunk lengths against the default rule)
-#      and voronoi (tools/voronoi_bench.py, the Taichi backend on CUDA).
+#      and voronoi (tools/voronoi_bench.py, the Taichi backend on CUDA on 149k shock-like
+#      points, its scratch interleaved (the GPU default) and slot-contiguous, against the
+#      host backend).
 #
 # The device call, after --prepare here (name .whl in the call's carry):
 #   bash tools/device_check.sh
@@ -40,10 +42,15 @@ prepare() {
     exclude="$(git rev-parse --git-path info/exclude)"
     grep -qx '/.whl/' "$exclude" 2>/dev/null || echo /.whl/ >> "$exclude"
     mkdir -p .whl
-    python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
-        --implementation cp --platform manylinux_2_28_x86_64 --platform manylinux_2_27_x86_64 \
-        --platform manylinux_2_24_x86_64 --platform manylinux_2_17_x86_64 \
-        --platform manylinux2014_x86_64 -d .whl taichi==1.7.4 dill pyvoro2==0.8.0 || return 1
+    local spec
+    for spec in taichi==1.7.4 dill pyvoro2==0.8.0; do  # each once (taichi's is then slimmed)
+        ls .whl/"${spec%%=*}"-*.whl > /dev/null 2>&1 && continue
+        python3 -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 \
+            --implementation cp --platform manylinux_2_28_x86_64 \
+            --platform manylinux_2_27_x86_64 --platform manylinux_2_24_x86_64 \
+            --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 -d .whl "$spec" \
+            || return 1
+    done
     python3 - .whl/taichi-1.7.4-*.whl <<'PY' || return 1
 import os, sys, zipfile
 for path in sys.argv[1:]:
@@ -64,6 +71,11 @@ for path in sys.argv[1:]:
     os.replace(tmp, path)
     print(f"{path}: {drop} removed, {os.path.getsize(path) / 1e6:.1f} MB")
 PY
+    if [ ! -f .whl/shock_points.npy ]; then  # the Voronoi part's points (~50 s to make)
+        python3 -c "import sys, numpy as np; sys.path.insert(0, 'tools')
+from voronoi_bench import shock_like
+np.save('.whl/shock_points.npy', shock_like()[0])" || return 1
+    fi
     local tracked whl
     tracked=$(git ls-files -z | xargs -0 du -cb 2>/dev/null | tail -1 | cut -f1)
     whl=$(du -cb .whl/* | tail -1 | cut -f1)
@@ -156,7 +168,8 @@ sed -n '1,3p' "$WORK/shock_full.txt" >> "$OUT/summary.txt" 2>/dev/null
 
 run tests 130 python3 -m pytest -q -x -p no:cacheprovider -o addopts=-ra \
     tests/test_device_path.py tests/test_dem.py tests/test_neighbors.py \
-    tests/test_boundaries.py -k "cuda"
+    tests/test_boundaries.py tests/test_voronoi_taichi.py::test_uniform_random \
+    tests/test_voronoi_taichi.py::test_scratch_layouts_give_the_same_bits -k "cuda"
 tail -1 "$WORK/tests.txt" >> "$OUT/summary.txt" 2>/dev/null
 
 for n in 50000 1000000; do
@@ -170,9 +183,9 @@ done
 run chunk_sweep 70 python3 tools/gpu_chunk_sweep.py --arch cuda --particles 270000 \
     --steps 500 --chunks 4 8 16 32
 tail -5 "$WORK/chunk_sweep.txt" >> "$OUT/summary.txt" 2>/dev/null
-run voronoi 70 python3 tools/voronoi_bench.py --arch cuda --repeat 3 --no-public \
-    $( [ -f .whl/shock_points.npy ] && echo --cache .whl/shock_points.npy )
-tail -4 "$WORK/voronoi.txt" >> "$OUT/summary.txt" 2>/dev/null
+run voronoi 80 python3 tools/voronoi_bench.py --arch cuda --config shock --repeat 3 \
+    --no-public --layout interleaved slot --cache .whl/shock_points.npy
+grep -E "^shock|machine" "$WORK/voronoi.txt" >> "$OUT/summary.txt" 2>/dev/null
 
 say "failed:${FAILED:- none} ($SECONDS s in all)"
 pack

@@ -146,6 +146,10 @@ def main(argv=None):
     ap.add_argument("--arch", default="auto", help="Taichi arch: auto, cpu, cuda")
     ap.add_argument("--threads", type=int, default=None, help="Taichi CPU threads")
     ap.add_argument("--repeat", type=int, default=2, help="timed calls per backend (best kept)")
+    ap.add_argument("--layout", nargs="+", default=["auto"],
+                    choices=("auto", "slot", "interleaved"),
+                    help="scratch layouts of the Taichi backend to time, one after another "
+                         "(auto: slot on the CPU, interleaved on a GPU)")
     ap.add_argument("--cache", default=None,
                     help="save/load the 'shock' configuration here (.npy) to skip generating")
     ap.add_argument("--no-public", action="store_true",
@@ -186,33 +190,37 @@ def main(argv=None):
                     np.save(args.cache, p)
             info["generate_s"] = time.perf_counter() - t0
         info["n"] = len(p)
-        tv = TaichiVoronoi()
-        tv.volumes(p[:2000], BOUNDS, PERIODIC)  # compile / load the kernel
-        t_taichi, tt, v_taichi, c_taichi = timed(
-            lambda p=p, tv=tv: tv.volumes(p, BOUNDS, PERIODIC), args.repeat)
-        stats = dict(tv.stats)
         t_host, th, v_host, c_host = timed(
             lambda p=p: HostVoronoi().volumes(p, BOUNDS, PERIODIC), args.repeat)
-        row = {"config": name, **info, "taichi_s": t_taichi, "taichi_all_s": tt,
-               "taichi_cpu_s": c_taichi, "host_fast_s": t_host, "host_fast_all_s": th,
-               "host_fast_cpu_s": c_host,
-               "ratio_host_fast": t_host / t_taichi,
-               "max_rel_diff": float(np.max(np.abs(v_taichi - v_host) / v_host)),
-               "n_rel_diff_above_1e-10": int(np.count_nonzero(
-                   np.abs(v_taichi - v_host) > 1e-10 * v_host)),
-               "taichi_stats": stats}
+        t_pub = c_pub = None
         if not args.no_public:
-            t_pub, tp, _, c_pub = timed(
+            t_pub, _, _, c_pub = timed(
                 lambda p=p: HostVoronoi(fast=False).volumes(p, BOUNDS, PERIODIC), 1)
-            row.update(host_public_s=t_pub, host_public_cpu_s=c_pub,
-                       ratio_host_public=t_pub / t_taichi)
-        results.append(row)
-        print(f"{name:8s} n={len(p):7d}  taichi({arch}) {t_taichi:7.3f} s   "
-              f"host(fast) {t_host:7.3f} s  x{t_host / t_taichi:5.1f}"
-              + (f"   host(pyvoro2.compute) {row['host_public_s']:7.3f} s  "
-                 f"x{row['ratio_host_public']:5.1f}" if "host_public_s" in row else "")
-              + f"   max rel diff {row['max_rel_diff']:.2e}"
-              + f"   (cpu s: taichi {c_taichi:.2f}, host {c_host:.2f})", flush=True)
+        for layout in args.layout:
+            tv = TaichiVoronoi(layout=layout)
+            tv.volumes(p[:2000], BOUNDS, PERIODIC)  # compile / load the kernel
+            t_taichi, tt, v_taichi, c_taichi = timed(
+                lambda p=p, tv=tv: tv.volumes(p, BOUNDS, PERIODIC), args.repeat)
+            stats = dict(tv.stats)
+            row = {"config": name, **info, "layout": layout, "taichi_s": t_taichi,
+                   "taichi_all_s": tt, "taichi_cpu_s": c_taichi, "host_fast_s": t_host,
+                   "host_fast_all_s": th, "host_fast_cpu_s": c_host,
+                   "ratio_host_fast": t_host / t_taichi,
+                   "max_rel_diff": float(np.max(np.abs(v_taichi - v_host) / v_host)),
+                   "n_rel_diff_above_1e-10": int(np.count_nonzero(
+                       np.abs(v_taichi - v_host) > 1e-10 * v_host)),
+                   "taichi_stats": stats}
+            if t_pub is not None:
+                row.update(host_public_s=t_pub, host_public_cpu_s=c_pub,
+                           ratio_host_public=t_pub / t_taichi)
+            results.append(row)
+            print(f"{name:8s} n={len(p):7d}  taichi({arch}, {layout}) {t_taichi:7.3f} s   "
+                  f"host(fast) {t_host:7.3f} s  x{t_host / t_taichi:5.1f}"
+                  + (f"   host(pyvoro2.compute) {t_pub:7.3f} s  x{t_pub / t_taichi:5.1f}"
+                     if t_pub is not None else "")
+                  + f"   max rel diff {row['max_rel_diff']:.2e}"
+                  + f"   retried {stats.get('retried')}, from the host {stats.get('host')}"
+                  + f"   (cpu s: taichi {c_taichi:.2f}, host {c_host:.2f})", flush=True)
     machine["load_avg_end"] = os.getloadavg()
     stat1 = proc_stat()
     if stat0 and stat1:

@@ -134,9 +134,30 @@ class _Scratch:
     number of cells asked for.
     """
 
-    def __init__(self, batch: int, max_planes: int, max_triangles: int, max_candidates: int):
+    LAYOUTS = ("slot", "interleaved")
+    """``slot``: each slot's storage contiguous (a CPU thread's cell stays in its own cache
+    lines); ``interleaved``: the slot index fastest, so that the threads of a GPU warp that
+    touch the same entry of their own cells touch neighbouring addresses."""
+
+    def __init__(self, batch: int, max_planes: int, max_triangles: int, max_candidates: int,
+                 layout: str = "slot"):
+        if layout not in self.LAYOUTS:
+            raise ValueError(f"scratch layout must be one of {self.LAYOUTS}, got {layout!r}")
         self.shape = (batch, max_planes, max_triangles, max_candidates)
+        self.layout = layout
         fb = ti.FieldsBuilder()
+
+        def place(field, *rest):
+            """``field`` of shape (batch, *rest) in this layout."""
+            if layout == "slot" or not rest:
+                axes = (ti.i, ti.ij, ti.ijk)[len(rest)]
+                fb.dense(axes, (batch, *rest)).place(field)
+            else:
+                node = fb
+                for axis, size in zip((ti.j, ti.k), rest, strict=False):
+                    node = node.dense(axis, size)
+                node.dense(ti.i, batch).place(field)
+
         self.planes = ti.field(F64)
         self.tris = ti.field(I32)
         self.verts = ti.field(F64)
@@ -149,16 +170,16 @@ class _Scratch:
         self.nv = ti.field(F64)
         # per plane: n (3), d, foot of the site (3), and one unused slot that keeps each
         # plane on one 64-byte line
-        fb.dense(ti.ijk, (batch, max_planes, 8)).place(self.planes)
-        fb.dense(ti.ijk, (batch, max_triangles, 3)).place(self.tris)
-        fb.dense(ti.ijk, (batch, max_triangles, 5)).place(self.verts)
-        fb.dense(ti.ijk, (batch, max_candidates, 4)).place(self.cand)
-        fb.dense(ti.ijk, (batch, max_triangles, 2)).place(self.edges)
-        fb.dense(ti.ij, (batch, max_planes)).place(self.nxt)
-        fb.dense(ti.i, batch).place(self.busy)
-        fb.dense(ti.ij, (batch, max_triangles)).place(self.rml)
-        fb.dense(ti.ij, (batch, max_planes * max_planes)).place(self.etri)
-        fb.dense(ti.ijk, (batch, max_triangles, 4)).place(self.nv)
+        place(self.planes, max_planes, 8)
+        place(self.tris, max_triangles, 3)
+        place(self.verts, max_triangles, 5)
+        place(self.cand, max_candidates, 4)
+        place(self.edges, max_triangles, 2)
+        place(self.nxt, max_planes)
+        place(self.busy)
+        place(self.rml, max_triangles)
+        place(self.etri, max_planes * max_planes)
+        place(self.nv, max_triangles, 4)
         self._tree = fb.finalize()
         self.nxt.fill(-1)
 
@@ -169,9 +190,9 @@ class _Scratch:
 _SCRATCH: dict[tuple, _Scratch] = {}
 
 
-def _scratch(batch: int, p: int, t: int, k: int) -> _Scratch:
-    """The shared scratch for this runtime and these sizes (at most four kept)."""
-    key = (_runtime_id(), batch, p, t, k)
+def _scratch(batch: int, p: int, t: int, k: int, layout: str = "slot") -> _Scratch:
+    """The shared scratch for this runtime, these sizes and layout (at most four kept)."""
+    key = (_runtime_id(), batch, p, t, k, layout)
     if key not in _SCRATCH:
         stale = [old for old in _SCRATCH if old[0] != key[0]]
         for old in stale:
@@ -179,7 +200,7 @@ def _scratch(batch: int, p: int, t: int, k: int) -> _Scratch:
         if len(_SCRATCH) >= 4:
             for old in list(_SCRATCH):
                 _SCRATCH.pop(old).destroy()
-        _SCRATCH[key] = _Scratch(batch, p, t, k)
+        _SCRATCH[key] = _Scratch(batch, p, t, k, layout)
     return _SCRATCH[key]
 
 
@@ -191,6 +212,9 @@ class TaichiVoronoi:
 
     ``stats`` after each call: particles computed on the first pass, retried with larger
     storage, and taken from the host, and the status counts of the first pass.
+
+    ``layout`` of the per-cell scratch (:attr:`_Scratch.LAYOUTS`): ``auto`` takes ``slot`` on
+    the CPU and ``interleaved`` on a GPU; the volumes are the same bit for bit in either.
     """
 
     name = "taichi"
@@ -202,7 +226,12 @@ class TaichiVoronoi:
                  start_box: float | None = 3.0, first_block: int = 1,
                  first_radius: float | None = 1.6,
                  workers: int | None = None, retry_factor: int = 4,
-                 host_fallback: bool = True, check_sum: bool = True):
+                 host_fallback: bool = True, check_sum: bool = True,
+                 layout: str = "auto"):
+        if layout not in ("auto", *_Scratch.LAYOUTS):
+            raise ValueError(f"layout must be 'auto' or one of {_Scratch.LAYOUTS}, "
+                             f"got {layout!r}")
+        self.layout = layout
         self.max_planes = int(max_planes)
         self.max_triangles = int(max_triangles)
         self.max_candidates = int(max_candidates)
@@ -299,7 +328,10 @@ class TaichiVoronoi:
             nw = max(1, min(nw, self.SCRATCH_BYTES // slot_bytes))
             ns = nw
             chunk = -(-n_items // nw)
-        s = _scratch(ns, p, t, k)
+        layout = self.layout
+        if layout == "auto":
+            layout = "slot" if runtime_on_cpu() else "interleaved"
+        s = _scratch(ns, p, t, k, layout)
         stride = _scatter_stride(nw) if pooled else 1
         _cells_kernel(pos, start, sub, n_items, nw, chunk, stride, fp, ip, s.planes, s.tris,
                       s.verts, s.cand, s.edges, s.nxt, s.rml, s.etri, s.nv, s.busy, pooled,
