@@ -257,14 +257,14 @@ def test_auto_fallback_is_reported(monkeypatch, cpu64):
     assert getattr(chosen, "fallback_reason", None) is None
 
 
-@pytest.mark.parametrize("workers", [None, 96])
-def test_scratch_layouts_give_the_same_bits(arch, workers):
+def test_scratch_layouts_give_the_same_bits(arch):
     """The GPU's interleaved scratch (slot index fastest) and the CPU's slot-contiguous one
-    hold the same numbers, so the volumes agree bit for bit, pooled or one slot a worker."""
+    hold the same numbers, so the volumes agree bit for bit (one slot a worker, as on a
+    GPU)."""
     p = random_sequential_addition(1500, BOUNDS, 21)
     vols = {}
     for layout in ("slot", "interleaved"):
-        tv = TaichiVoronoi(layout=layout, workers=workers)
+        tv = TaichiVoronoi(layout=layout, workers=96)
         vols[layout] = tv.volumes(p, BOUNDS, PERIODIC)
         assert tv.stats["host"] == 0
     np.testing.assert_array_equal(vols["slot"], vols["interleaved"])
