@@ -7,9 +7,12 @@ it to each value in turn, and the row of the default rule is marked).
     python tools/gpu_chunk_sweep.py --particles 1000000 --steps 500 --chunks 4 8 16 32 \\
         [--arch cuda] [--json]
 
-Every chunk length runs the same start for the same steps, so the end states must agree bit
-for bit (the chunks only group the displacement bounds, whose min / max are exact): the
-script checks that and prints one row per length. On the CPU the chunk length of ``run()``
+Every chunk length runs the same start for the same steps, so the end states agree bit for
+bit when the list is rebuilt at the same steps (the chunks only group the displacement
+bounds; in f64 the stepped bounds of a chunk exceed the measured ones by ~1e-12 relative, so
+two lengths may rebuild a pass apart, and then the states differ by rounding): the script
+checks that, prints one row per length, and exits 1 when two runs with the same number of
+builds end in different states. On the CPU the chunk length of ``run()``
 is at least 64 whatever ``GPU_CHUNK`` says, so there the rows differ only by noise.
 """
 
@@ -64,12 +67,13 @@ def main(argv=None) -> int:
             d = eng.state.to_numpy()
             end = d["position"][np.argsort(d["pid"])]
             if first is None:
-                first = end
+                first, first_builds = end, eng.rebuilds
             same = bool(np.array_equal(end, first))
             rows.append({"chunk": chunk, "slots_per_chunk": eng.nlist.chunk,
                          "particle_steps_per_s": eng.state.n * a.steps / wall,
                          "wall_s": wall, "rebuilds": eng.rebuilds,
                          "end_state_equals_first": same,
+                         "builds_equal_first": eng.rebuilds == first_builds,
                          "default_rule": chunk == rule})
     finally:
         VerletList.GPU_CHUNK = default
@@ -83,8 +87,10 @@ def main(argv=None) -> int:
             print(f"  chunk {r['chunk']:4d} ({r['slots_per_chunk']} slots): "
                   f"{r['particle_steps_per_s']:.4g} particle-steps/s, {r['rebuilds']} builds, "
                   f"end state {'equal' if r['end_state_equals_first'] else 'DIFFERENT'}"
+                  f"{'' if r['builds_equal_first'] else ' (another build count: rounding)'}"
                   f"{' (the default rule)' if r['default_rule'] else ''}")
-    return 0 if all(r["end_state_equals_first"] for r in rows) else 1
+    return 0 if all(r["end_state_equals_first"] or not r["builds_equal_first"]
+                    for r in rows) else 1
 
 
 if __name__ == "__main__":
