@@ -10,10 +10,11 @@ COUNT_SHARD = 512
 """Slots a shard of the pass's active count covers on the CPU. The count is summed in shards,
 one per 64-byte line, so the threads, which take contiguous ranges of slots, do not fight over
 one counter: a single shared counter cost the force pass 2.2x on 2 threads (4.9-5.1 against
-10.6-11.1 ms on a 188k-particle bed), nothing on one. A GPU keeps one counter at a constant index,
-so that Taichi accumulates it per thread and adds each thread's total once (an index that
-depends on the slot, even one that is always 0, would make every slot's add an atomic on
-one address); a serial sum of many shards would cost it more than the whole count."""
+10.6-11.1 ms on a 188k-particle bed), nothing on one. A GPU keeps one counter, at a constant
+index: Taichi can then accumulate the adds in each thread and make one atomic of each
+thread's total (its thread-local pass needs a loop-invariant address; an index computed from
+the slot, even one always 0, leaves an atomic on one address for every slot). A serial sum of
+many shards would cost a GPU more than the whole count."""
 
 
 @ti.data_oriented
