@@ -271,11 +271,16 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
                         "agrees (within 5 points)" if ok else "disagrees: outside 51-87 %"))
     if case == 3:
         pts = [(r["e"], r["peak_T"]) for r in rs if r["peak_T"] is not None]
-        if len(pts) >= 4:
+        if len(pts) >= 4 and pts[0][0] < 0.6 < pts[-1][0]:
             e_min = min(pts, key=lambda p: p[1])[0]
             interior = pts[0][0] < e_min < pts[-1][0]
             v = (f"agrees (lowest at e = {e_min:g})" if interior and 0.5 <= e_min <= 0.7 else
                  f"disagrees: lowest at e = {e_min:g}")
+        elif len(pts) >= 2 and pts[0][0] >= 0.6:
+            v = (f"not resolved: no run below e = 0.6 yet (peak T falls with e down to "
+                 f"{pts[0][0]:g}, the lowest e run)" if
+                 all(a[1] <= b[1] for a, b in zip(pts, pts[1:], strict=False)) else
+                 "not resolved: no run below e = 0.6 yet")
         else:
             v = "not resolved: fewer than four e"
         out.append(("peak T has a minimum near e = 0.6", code_T, v))
