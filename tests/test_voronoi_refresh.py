@@ -217,7 +217,7 @@ def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
     the state's fields, against NumPy over host copies: equal bit for bit. Holes, particles
     never refreshed (VCHECK_UNSET), entries, exits and displacements across the periodic
     y and z boundaries are all present."""
-    from taichi_shock.domain.voronoi.refresh import _slab_moments
+    from taichi_shock.domain.voronoi.refresh import FIXED_SCALE, slab_moments
     from taichi_shock.engine.state import VCHECK_UNSET
 
     rng = np.random.default_rng(11)
@@ -229,10 +229,7 @@ def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
     active = (rng.random(n) > 0.1).astype(np.int32)
     state = ParticleState(n)
     state.load_numpy({"position": pos, "x_vcheck": prev, "active": active})
-    mom = np.zeros((nslab, 5))
-    event = np.zeros(nslab, dtype=np.int32)
-    _slab_moments(state.position, state.x_vcheck, state.active, n, X_IN, X_OUT, slab, W, mom,
-                  event, True)
+    mom, event = slab_moments(state, (X_IN, X_OUT), slab, W, nslab, serial=True)
     act = active == 1
     inside = act & (pos[:, 0] >= X_IN) & (pos[:, 0] <= X_OUT)
     was = act & (prev[:, 0] >= X_IN) & (prev[:, 0] <= X_OUT)
@@ -250,13 +247,15 @@ def test_slab_moments_kernel_equals_the_numpy_reference(cpu64):
     ref_event[np.clip(np.floor((xs - X_IN) / slab).astype(int), 0, nslab - 1)] = 1
     assert changed.sum() > 50 and both.sum() > 1000
     np.testing.assert_array_equal(event, ref_event)
-    # the parallel form (GPUs): the same up to the order of the additions
-    mom2 = np.zeros((nslab, 5))
-    event2 = np.zeros(nslab, dtype=np.int32)
-    _slab_moments(state.position, state.x_vcheck, state.active, n, X_IN, X_OUT, slab, W, mom2,
-                  event2, False)
-    np.testing.assert_allclose(mom2, ref, rtol=1e-12, atol=1e-12)
+    # the parallel form (GPUs): fixed-point sums, within half a unit a particle of the
+    # reference, and the same bits from call to call whatever the order of the additions
+    mom2, event2 = slab_moments(state, (X_IN, X_OUT), slab, W, nslab, serial=False)
+    np.testing.assert_array_equal(mom2[:, 0], ref[:, 0])
+    assert np.all(np.abs(mom2 - ref) <= 0.5 * ref[:, :1] / FIXED_SCALE + 1e-12 * np.abs(ref))
     np.testing.assert_array_equal(event2, ref_event)
+    for _ in range(3):
+        again, _ = slab_moments(state, (X_IN, X_OUT), slab, W, nslab, serial=False)
+        np.testing.assert_array_equal(again, mom2)
 
 
 def test_periodic_full_rebuild_counts_from_the_last_full_refresh(cpu64, bed):

@@ -28,17 +28,25 @@ def _window_sum(a: np.ndarray, k: int) -> np.ndarray:
     return c[hi] - c[lo]
 
 
+FIXED_SCALE = 2.0**32
+"""Units per d of the parallel form's fixed-point sums (a resolution of 2.3e-10 d; 2^63 units
+hold more than 10^5 particles' squares of a 15 d displacement)."""
+
+
 @ti.kernel
 def _slab_moments(pos: ti.template(), prev: ti.template(), active: ti.template(), n: ti.i32,
                   x_lo: ti.f64, x_hi: ti.f64, slab: ti.f64, width: ti.f64,
                   mom: ti.types.ndarray(dtype=ti.f64, ndim=2),
+                  fixed: ti.types.ndarray(dtype=ti.i64, ndim=2),
                   event: ti.types.ndarray(dtype=ti.i32, ndim=1), serial: ti.template()):
     """Per x slab (of the current position) of the active particles inside the walls now and
     at the previous refresh: count, sum of the displacement since then (3, minimum image in
-    y and z) and of its square, into mom[s, 0:5]; event[s] = 1 where a particle entered or
-    left (slab of its position inside). ``serial`` (the CPU): in slot order, so the sums are
-    NumPy's bincount's bit for bit; else (a GPU) parallel with atomic adds (the sums may
-    differ in the last bits from run to run). No copy of the state to the host either way."""
+    y and z) and of its square; event[s] = 1 where a particle entered or left (slab of its
+    position inside). ``serial`` (the CPU): into mom[s, 0:5], in slot order, so the sums are
+    NumPy's bincount's bit for bit; else (a GPU) parallel, into fixed[s, 0:5] as integers of
+    :data:`FIXED_SCALE` units per d (the count as itself), whose atomic adds give the same
+    sums in any order, so a GPU run decides the same way every time it is run or resumed.
+    No copy of the state to the host either way."""
     if ti.static(serial):
         ti.loop_config(serialize=True)
     for i in range(n):
@@ -54,15 +62,39 @@ def _slab_moments(pos: ti.template(), prev: ti.template(), active: ti.template()
                 for a in ti.static(range(1, 3)):
                     da = ti.cast(pos[i][a], ti.f64) - ti.cast(prev[i][a], ti.f64)
                     d[a] = da - width * ti.round(da / width)
-                mom[s, 0] += 1.0
-                for a in ti.static(range(3)):
-                    mom[s, 1 + a] += d[a]
-                mom[s, 4] += d.dot(d)
+                if ti.static(serial):
+                    mom[s, 0] += 1.0
+                    for a in ti.static(range(3)):
+                        mom[s, 1 + a] += d[a]
+                    mom[s, 4] += d.dot(d)
+                else:
+                    ti.atomic_add(fixed[s, 0], ti.cast(1, ti.i64))
+                    for a in ti.static(range(3)):
+                        ti.atomic_add(fixed[s, 1 + a],
+                                      ti.cast(ti.round(d[a] * FIXED_SCALE), ti.i64))
+                    ti.atomic_add(fixed[s, 4], ti.cast(ti.round(d.dot(d) * FIXED_SCALE),
+                                                       ti.i64))
             elif inside != was:
                 xs = x if inside else px
                 s = ti.min(ti.max(ti.cast(ti.floor((xs - x_lo) / slab), ti.i32), 0),
                            event.shape[0] - 1)
                 event[s] = 1
+
+
+def slab_moments(state, x_range, slab: float, width: float, nslab: int,
+                 serial: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(moments (nslab, 5): count, displacement sums, sum of squares; events (nslab,)) of
+    :func:`_slab_moments`; ``serial`` defaults to the CPU's form on the CPU."""
+    serial = runtime_on_cpu() if serial is None else bool(serial)
+    mom = np.zeros((nslab, 5))
+    fixed = np.zeros((nslab if not serial else 1, 5), dtype=np.int64)
+    event = np.zeros(nslab, dtype=np.int32)
+    _slab_moments(state.position, state.x_vcheck, state.active, state.n, float(x_range[0]),
+                  float(x_range[1]), float(slab), float(width), mom, fixed, event, serial)
+    if not serial:
+        mom[:, 0] = fixed[:, 0]
+        mom[:, 1:] = fixed[:, 1:] / FIXED_SCALE
+    return mom, event
 
 
 @ti.kernel
@@ -223,12 +255,7 @@ class VoronoiVolumeFraction:
         k, ns = self.reach, self.nslab
         # per slab: count, displacement sums and squares of the particles inside now and at
         # the previous refresh (minimum image across y and z); entries and exits
-        mom = np.zeros((ns, 5))
-        event = np.zeros(ns, dtype=np.int32)
-        (x_lo, x_hi) = self.bounds[0]
-        _slab_moments(state.position, state.x_vcheck, state.active, state.n, x_lo, x_hi,
-                      self.slab, self.width, mom, event,
-                      runtime_on_cpu())
+        mom, event = slab_moments(state, self.bounds[0], self.slab, self.width, ns)
         cnt, mom1, mom2 = mom[:, 0], mom[:, 1:4], mom[:, 4]
         # window sums over slabs s - k .. s + k (prefix sums)
         c = _window_sum(cnt, k)
