@@ -29,6 +29,9 @@ from taichi_shock.analysis.reproduction_figures import (  # noqa: E402
     write_figures,
 )
 
+sys.path.insert(0, str(ROOT / "tools"))
+from make_scenes import CASES as PAPER_CASES  # noqa: E402  (phi0, delta, downstream_d)
+
 DEFAULT_DATA = ROOT / "docs" / "reproduction" / "data"
 DEFAULT_OUT = ROOT / "docs" / "reproduction"
 DEFAULT_REPORT = ROOT / "docs" / "reproduction.md"
@@ -152,8 +155,6 @@ with the same force laws and phi from continuity, `taichi-shock particle --case 
 --volume-fraction continuity` (docs/model.md section 3 gives the commands)."""
 REPRESENTATIVE_RELAX_1PCT = {1: 58.0, 2: 328.0, 3: 657.0}
 """The same particle's distance to 1 % of the slip left, d."""
-PAPER_X_OUT = {1: 150.0, 2: 500.0, 3: 500.0}
-"""The outflow plane of the paper's domains, d behind the shock."""
 
 
 def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -201,9 +202,10 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
              f"phi0 u0 / <v_x> = {worst['phi_continuity_downstream']:.4f}, gives the measured "
              "<phi>")
         one = REPRESENTATIVE_RELAX_1PCT[case]
-        if one > PAPER_X_OUT[case]:
+        x_out = PAPER_CASES[case][2]  # the paper's outflow plane, d behind the shock
+        if one > x_out:
             v += (f"; one particle of these laws keeps 1 % of its slip until {one:.0f} d, "
-                  f"past the outflow at {PAPER_X_OUT[case]:.0f} d")
+                  f"past the outflow at {x_out:.0f} d")
     elif lens and any(x is None for x in lens):
         v = f"disagrees: {dev:.0%} below phi_e (the domain ends inside the relaxation zone)"
     else:

@@ -183,10 +183,7 @@ class VoronoiVolumeFraction:
 
     def _volumes(self, positions: np.ndarray, subset=None) -> np.ndarray:
         """The backend's volumes, counting the cells it retried or took from the host."""
-        if subset is None:
-            vol = self.backend.volumes(positions, self.bounds, self.periodic)
-        else:
-            vol = self.backend.volumes(positions, self.bounds, self.periodic, subset=subset)
+        vol = self.backend.volumes(positions, self.bounds, self.periodic, subset=subset)
         st = getattr(self.backend, "stats", None) or {}
         self.cells_retried += int(st.get("retried", 0))
         self.cells_from_host += int(st.get("host", 0))
