@@ -494,7 +494,7 @@ class Simulation:
     def state_dict(self) -> tuple[dict[str, np.ndarray], dict]:
         """Everything needed to continue bit for bit: arrays and JSON-able metadata."""
         self.settle()
-        self.state.compact()
+        self.dem.compact()  # parallel, the same slots as the state's serial compaction
         arrays = self.state.to_numpy(only_active=False)
         meta = {
             "step": self.step_count,
