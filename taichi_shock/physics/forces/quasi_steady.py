@@ -106,6 +106,19 @@ def quasi_steady_force(v, psi, phi, u0, u1, rho0, rho1, rho_p, nu_g):
 
 
 @ti.func
+def cached_wen_yu_factor(state: ti.template(), i, phi):
+    """(1 - phi)^-3.7 for particle ``i`` from its cache unless its phi changed (a Voronoi
+    refresh, or an unset phi_v following v_x): one pow instead of two on most steps, the
+    same value; the cache is updated when it did."""
+    cache = state.wen_yu_cache[i]
+    wy = cache[1]
+    if cache[0] != phi:
+        wy = wen_yu_factor(phi)
+        state.wen_yu_cache[i] = ti.Vector([phi, wy])
+    return wy
+
+
+@ti.func
 def add_quasi_steady(state: ti.template(), i, u0, u1, rho0, rho1, rho_p, nu_g, phi0,
                      mode: ti.template()):
     """Particle ``i``'s f_qs added to ``state.force`` (and written to ``f_qs``); the one
@@ -113,13 +126,7 @@ def add_quasi_steady(state: ti.template(), i, u0, u1, rho0, rho1, rho_p, nu_g, p
     v = state.velocity[i]
     psi = surface_fraction(state.position[i][0])
     phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
-    # The Wen-Yu power from the particle's cache unless its phi changed (a Voronoi refresh,
-    # or an unset phi_v following v_x): one pow instead of two on most steps, same value.
-    cache = state.wen_yu_cache[i]
-    wy = cache[1]
-    if cache[0] != phi:
-        wy = wen_yu_factor(phi)
-        state.wen_yu_cache[i] = ti.Vector([phi, wy])
+    wy = cached_wen_yu_factor(state, i, phi)
     f = quasi_steady_force_wy(v, psi, wy, u0, u1, rho0, rho1, rho_p, nu_g)
     state.force[i] += f
     if ti.static(state.force_components):
@@ -136,11 +143,7 @@ def add_quasi_steady_coupled(state: ti.template(), i, table: ti.template(), u0, 
     v = state.velocity[i]
     psi, ud, rd, _ = coupled_gas_state(table, state.position[i][0], blend, post_u, post_rho)
     phi = effective_volume_fraction(state.phi_v[i], v[0], phi0, u0, u1, mode)
-    cache = state.wen_yu_cache[i]
-    wy = cache[1]
-    if cache[0] != phi:
-        wy = wen_yu_factor(phi)
-        state.wen_yu_cache[i] = ti.Vector([phi, wy])
+    wy = cached_wen_yu_factor(state, i, phi)
     f = quasi_steady_force_wy(v, psi, wy, u0, ud, rho0, rd, rho_p, nu_g)
     state.force[i] += f
     if ti.static(state.force_components):
