@@ -316,3 +316,29 @@ def test_half_jump_positions_follow_a_moving_wave():
     assert got == pytest.approx([20.0, 24.0, 27.0], abs=1e-9)
     flat = {"gas_profiles": {"x": x.tolist(), "u": [np.ones_like(x).tolist()]}}
     assert reproduce.half_jump_positions(flat) == [None]
+
+
+def _case3_rows(peaks):
+    """The committed case 3 full rows, as many as ``peaks``, with those (e, peak T)."""
+    rows = json.loads((Path(__file__).resolve().parents[1] / "docs" / "reproduction"
+                       / "numbers.json").read_text())
+    c3 = [r for r in rows if r["case"] == 3 and r["size"] == "full"][:len(peaks)]
+    return [{**r, "e": e, "peak_T": t} for r, (e, t) in zip(c3, peaks, strict=True)]
+
+
+@pytest.mark.parametrize("peaks, verdict", [
+    ([(0.4, 2.10), (0.6, 1.97), (0.8, 2.04), (1.0, 2.27)], "agrees (lowest at e = 0.6)"),
+    ([(0.4, 1.9701), (0.6, 1.97), (0.8, 2.04), (1.0, 2.27)], "not resolved: peak T falls"),
+    ([(0.4, 1.90), (0.6, 1.97), (0.8, 2.04), (1.0, 2.27)], "disagrees: lowest at e = 0.4"),
+    ([(0.4, 2.10), (0.5, 1.96), (0.6, 2.0), (1.0, 2.27)], "agrees (lowest at e = 0.5)"),
+    ([(0.4, 2.3), (0.6, 2.2), (0.8, 2.0), (1.0, 2.1)], "disagrees: lowest at e = 0.8"),
+])
+def test_minimum_of_peak_temperature_needs_both_ends_above_it(peaks, verdict):
+    """The report calls a minimum of case 3's peak T over e only where both ends of the e range
+    rise above it by more than MIN_CONTRAST; a plateau at the low end is not resolved."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    import reproduce
+
+    rs = _case3_rows(peaks)
+    rows = [r for r in reproduce.statement_rows(3, rs, rs) if "minimum" in r[0]]
+    assert len(rows) == 1 and rows[0][2].startswith(verdict), rows

@@ -274,10 +274,19 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
     if case == 3:
         pts = [(r["e"], r["peak_T"]) for r in rs if r["peak_T"] is not None]
         if len(pts) >= 4 and pts[0][0] < 0.6 < pts[-1][0]:
-            e_min = min(pts, key=lambda p: p[1])[0]
+            e_min, t_min = min(pts, key=lambda p: p[1])
+            # a minimum only where both ends rise above it by more than MIN_CONTRAST
+            rise_lo, rise_hi = pts[0][1] / t_min - 1.0, pts[-1][1] / t_min - 1.0
             interior = pts[0][0] < e_min < pts[-1][0]
-            v = (f"agrees (lowest at e = {e_min:g})" if interior and 0.5 <= e_min <= 0.7 else
-                 f"disagrees: lowest at e = {e_min:g}")
+            if interior and min(rise_lo, rise_hi) > MIN_CONTRAST:
+                v = (f"agrees (lowest at e = {e_min:g})" if 0.5 <= e_min <= 0.7 else
+                     f"disagrees: lowest at e = {e_min:g}")
+            elif interior and rise_hi > MIN_CONTRAST:
+                v = (f"not resolved: peak T falls with e down to e = {e_min:g} and is flat "
+                     f"below it (e = {pts[0][0]:g} within {100 * rise_lo:.1g} %; a minimum "
+                     f"needs both ends {100 * MIN_CONTRAST:.0f} % above it)")
+            else:
+                v = f"disagrees: lowest at e = {e_min:g}"
         elif len(pts) >= 2 and pts[0][0] >= 0.6:
             v = (f"not resolved: no run below e = 0.6 yet (peak T falls with e down to "
                  f"{pts[0][0]:g}, the lowest e run)" if
@@ -300,6 +309,11 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
             out.append(("peak T 3 to 4 times smaller than case 1's", "-",
                         "not resolved: no case 1 run at the same e"))
     return out
+
+
+MIN_CONTRAST = 0.01
+"""How far (relative) peak T must rise at both ends of the e range above its lowest value for
+the report to call that a minimum (the values of two e within it are a plateau)."""
 
 
 PEER_SUFFIX = "_frozen"
