@@ -76,6 +76,14 @@ def test_local_cluster_survives_a_pause():
     with local_cluster(os.cpu_count() or 1) as cluster, Client(cluster) as client:
         assert client.run_on_scheduler(lambda dask_scheduler: dask_scheduler.worker_ttl) \
             is None
+        # and it is quiet while the runs go: the workers got the settings (no profiler)
+        assert set(client.run(_worker_profiles).values()) == {False}
+
+
+def _worker_profiles():
+    import dask
+
+    return dask.config.get("distributed.worker.profile.enabled")
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="PR_SET_PDEATHSIG is Linux's")

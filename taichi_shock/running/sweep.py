@@ -212,14 +212,29 @@ def _stop_reason(returncode: int) -> str | None:
     return None
 
 
+QUIET_CLUSTER = {
+    "distributed.scheduler.worker-ttl": None,  # never retire a silent worker (pauses)
+    "distributed.worker.profile.enabled": False,  # a stack sample every 10 ms a worker
+    "distributed.admin.system-monitor.interval": "10s",  # psutil every 0.5 s a process
+    "distributed.worker.memory.monitor-interval": "5s",  # 0.1 s
+    "distributed.admin.tick.interval": "1s",  # the event loops' 20 ms tick
+    "distributed.scheduler.work-stealing": False,  # one task a run: nothing to steal
+}
+"""The Dask settings of a sweep's own cluster. Its workers only wait for their run
+processes, and with Dask's defaults the scheduler and two idle workers took 10 % of one CPU
+(3-4 % each: the profiler, the monitors, the ticks), which long runs on a small machine
+lose; with these, 1.3 % (60 s of two waiting tasks, CPU time of the three processes)."""
+
+
 def local_cluster(threads_per_run: int):
-    """A LocalCluster of one worker per ``threads_per_run`` cores whose scheduler never
-    retires a silent worker (see the module docstring: pauses)."""
+    """A LocalCluster of one worker per ``threads_per_run`` cores, quiet while its runs go
+    (:data:`QUIET_CLUSTER`), whose scheduler never retires a silent worker (see the module
+    docstring: pauses)."""
     import dask
     from dask.distributed import LocalCluster
 
     n = max(1, (os.cpu_count() or 1) // max(1, threads_per_run))
-    with dask.config.set({"distributed.scheduler.worker-ttl": None}):
+    with dask.config.set(QUIET_CLUSTER):
         return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                             dashboard_address=None)
 
