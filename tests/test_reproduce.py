@@ -320,8 +320,7 @@ def test_half_jump_positions_follow_a_moving_wave():
 
 def _case3_rows(peaks):
     """The committed case 3 full rows, as many as ``peaks``, with those (e, peak T)."""
-    rows = json.loads((Path(__file__).resolve().parents[1] / "docs" / "reproduction"
-                       / "numbers.json").read_text())
+    rows = json.loads((ROOT / "docs" / "reproduction" / "numbers.json").read_text())
     c3 = [r for r in rows if r["case"] == 3 and r["size"] == "full"][:len(peaks)]
     return [{**r, "e": e, "peak_T": t} for r, (e, t) in zip(c3, peaks, strict=True)]
 
@@ -336,7 +335,7 @@ def _case3_rows(peaks):
 def test_minimum_of_peak_temperature_needs_both_ends_above_it(peaks, verdict):
     """The report calls a minimum of case 3's peak T over e only where both ends of the e range
     rise above it by more than MIN_CONTRAST; a plateau at the low end is not resolved."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+    sys.path.insert(0, str(ROOT / "tools"))
     import reproduce
 
     rs = _case3_rows(peaks)

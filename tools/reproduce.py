@@ -155,6 +155,9 @@ with the same force laws and phi from continuity, `taichi-shock particle --case 
 --volume-fraction continuity` (docs/model.md section 3 gives the commands)."""
 REPRESENTATIVE_RELAX_1PCT = {1: 58.0, 2: 328.0, 3: 657.0}
 """The same particle's distance to 1 % of the slip left, d."""
+MIN_CONTRAST = 0.01
+"""How far (relative) peak T must rise at both ends of the e range above its lowest value for
+the report to call that a minimum (the values of two e within it are a plateau)."""
 
 
 def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tuple[str, str, str]]:
@@ -309,11 +312,6 @@ def statement_rows(case: int, rs: list[dict], all_rows: list[dict]) -> list[tupl
             out.append(("peak T 3 to 4 times smaller than case 1's", "-",
                         "not resolved: no case 1 run at the same e"))
     return out
-
-
-MIN_CONTRAST = 0.01
-"""How far (relative) peak T must rise at both ends of the e range above its lowest value for
-the report to call that a minimum (the values of two e within it are a plateau)."""
 
 
 PEER_SUFFIX = "_frozen"
